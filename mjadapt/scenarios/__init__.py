@@ -1,0 +1,54 @@
+"""Scenario registry and the two environment factories.
+
+Each scenario lives in one module (like dm_control's suite domains); a task
+file names its scenario, and these factories build either environment of it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+from typing import Any
+
+SCENARIOS = {"car": "car", "linear-car": "linear_car", "cruise": "cruise"}
+ENVIRONMENTS = ("deployment", "training")
+
+
+def scenario_module(name: str) -> ModuleType:
+    if name not in SCENARIOS:
+        raise KeyError(f"unknown scenario (known: {', '.join(SCENARIOS)})")
+    return importlib.import_module(f"mjadapt.scenarios.{SCENARIOS[name]}")
+
+
+def training_model(task: Any):
+    """The analytic training model of ``task`` (torch, batched)."""
+    return scenario_module(task.scenario).TrainingModel(task, task.training)
+
+
+def make_training_env(task: Any, seed: int = 0, steps: int | None = None):
+    from mjadapt.scenarios.base import AnalyticEnvironment
+
+    return AnalyticEnvironment(task, training_model(task), seed=seed, steps=steps)
+
+
+def make_deployment_env(task: Any, variant: str | None = None, seed: int = 0,
+                        steps: int | None = None, params: Any = None):
+    """The MuJoCo deployment environment of a variant (or of explicit ``params``)."""
+    from mjadapt.scenarios.base import DeploymentEnvironment
+
+    module = scenario_module(task.scenario)
+    params = params if params is not None else task.variant(variant).deployment
+    physics = module.make_physics(task, params)
+    n_sub = max(1, int(round(task.episode.dt / params.physics_timestep)))
+    physics.model.opt.timestep = task.episode.dt / n_sub  # substeps tile the control step exactly
+    return DeploymentEnvironment(physics, module.DeploymentTask(task, params, seed=seed),
+                                 steps=steps or task.episode.steps, n_sub_steps=n_sub)
+
+
+def make_env(task: Any, env: str = "deployment", variant: str | None = None, seed: int = 0,
+             steps: int | None = None):
+    if env == "training":
+        return make_training_env(task, seed=seed, steps=steps)
+    if env == "deployment":
+        return make_deployment_env(task, variant, seed=seed, steps=steps)
+    raise ValueError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")

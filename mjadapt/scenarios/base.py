@@ -1,0 +1,271 @@
+"""What every scenario provides, and the two dm_env environments built on it.
+
+A scenario module (``car.py``, ``linear_car.py``, ``cruise.py``) declares:
+
+* ``STATE_NAMES``/``ACTION_NAMES`` and the parameter dataclasses
+  ``TrainingParams``, ``DeploymentParams`` and ``ObjectiveParams``;
+* ``TrainingModel`` (a :class:`TrainingModel`): the paper's analytic model in
+  torch, batched and differentiable, used to train pi* and to roll out tau_opt;
+* ``policy_cost(task, states, actions, extras)``: the objective pi* minimises;
+* ``make_physics(task, params)`` and ``DeploymentTask`` (a :class:`DeploymentTask`):
+  the MuJoCo deployment model built from the MJCF file with ``dm_control.mjcf``.
+
+Both environments expose the same observation dict: ``state`` (the task's
+state vector, what tau_opt and the surrogates live in) plus scenario extras
+(e.g. the cruise gap), and both can ``snapshot()``/``restore()`` for the
+one-step-ahead oracle.
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+from typing import Any
+
+import dm_env
+import numpy as np
+import torch
+from dm_control.rl import control
+from dm_env import specs
+
+
+class TrainingModel(abc.ABC):
+    """A batched, differentiable analytic model in torch.
+
+    The model keeps a *full* internal state (e.g. both cars' positions for the
+    cruise scenario) and maps it to the task's state vector with ``observe``.
+    """
+
+    full_dim: int
+    noise_dim: int
+
+    def __init__(self, task: Any, params: Any):
+        self.task = task
+        self.params = params
+        self.dt = task.episode.dt
+
+    @abc.abstractmethod
+    def initial(self, batch: int, initial_state: torch.Tensor | None = None) -> torch.Tensor:
+        """Full states (batch, full_dim) for the task's initial state."""
+
+    @abc.abstractmethod
+    def step(self, full: torch.Tensor, action: torch.Tensor, k: int,
+             noise: torch.Tensor | None) -> torch.Tensor:
+        """Next full state after step ``k`` with standard-normal ``noise`` (or none)."""
+
+    @abc.abstractmethod
+    def observe(self, full: torch.Tensor) -> torch.Tensor:
+        """The task's state vector (batch, n) of full states."""
+
+    def extras(self, full: torch.Tensor, k: int) -> dict[str, torch.Tensor]:
+        """Scenario quantities beside the state (e.g. gap, safe gap)."""
+        return {}
+
+    def sample_noise(self, batch: int, generator: torch.Generator) -> torch.Tensor:
+        return torch.randn(batch, self.noise_dim, generator=generator, dtype=torch.float64)
+
+
+def clip_action(task: Any, action: np.ndarray) -> np.ndarray:
+    low = np.asarray(task.episode.action_low)
+    high = np.asarray(task.episode.action_high)
+    return np.clip(np.asarray(action, dtype=np.float64).reshape(low.shape), low, high)
+
+
+def _state_specs(task: Any, extras: dict[str, Any]) -> dict[str, specs.Array]:
+    n = len(task.episode.state_names)
+    out = {"state": specs.Array((n,), np.float64, "state")}
+    for key, value in extras.items():
+        out[key] = specs.Array(np.shape(value), np.float64, key)
+    return out
+
+
+def _action_spec(task: Any) -> specs.BoundedArray:
+    ep = task.episode
+    return specs.BoundedArray((len(ep.action_names),), np.float64, np.asarray(ep.action_low),
+                              np.asarray(ep.action_high), name=",".join(ep.action_names))
+
+
+class AnalyticEnvironment(dm_env.Environment):
+    """The training model behind the dm_env interface (one episode, numpy in/out)."""
+
+    def __init__(self, task: Any, model: TrainingModel, seed: int = 0, steps: int | None = None):
+        self.task = task
+        self.model = model
+        self.seed = seed
+        self.steps = steps or task.episode.steps
+        self.noise_enabled = True
+        self._generator = torch.Generator().manual_seed(seed)
+        self._full: torch.Tensor | None = None
+        self._k = 0
+
+    def reset(self) -> dm_env.TimeStep:
+        self._generator.manual_seed(self.seed)
+        self._full = self.model.initial(1)
+        self._k = 0
+        return dm_env.restart(self._observation())
+
+    def step(self, action) -> dm_env.TimeStep:
+        if self._full is None:
+            return self.reset()
+        a = torch.as_tensor(clip_action(self.task, action), dtype=torch.float64)[None]
+        noise = self.model.sample_noise(1, self._generator)
+        if not self.noise_enabled:
+            noise = torch.zeros_like(noise)
+        with torch.no_grad():
+            self._full = self.model.step(self._full, a, self._k, noise)
+        self._k += 1
+        if self._k >= self.steps:
+            return dm_env.truncation(0.0, self._observation())
+        return dm_env.transition(0.0, self._observation())
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        with torch.no_grad():
+            obs = {"state": self.model.observe(self._full)[0].numpy().copy()}
+            for key, value in self.model.extras(self._full, self._k).items():
+                obs[key] = np.asarray(value[0].numpy(), dtype=np.float64)
+        return obs
+
+    def observation_spec(self):
+        self.reset() if self._full is None else None
+        return _state_specs(self.task, {k: v for k, v in self._observation().items() if k != "state"})
+
+    def action_spec(self):
+        return _action_spec(self.task)
+
+    @property
+    def time(self) -> float:
+        return self._k * self.task.episode.dt
+
+    def snapshot(self) -> Any:
+        return (self._full.clone(), self._k, self._generator.get_state())
+
+    def restore(self, snap: Any) -> None:
+        full, k, gen = snap
+        self._full, self._k = full.clone(), k
+        self._generator.set_state(gen)
+
+    @contextlib.contextmanager
+    def noise_free(self):
+        old, self.noise_enabled = self.noise_enabled, False
+        try:
+            yield self
+        finally:
+            self.noise_enabled = old
+
+
+class DeploymentTask(control.Task):
+    """Shared MuJoCo task logic: clip the action, step, add the declared noise.
+
+    Subclasses implement ``reset_physics``, ``apply_action`` (write controls),
+    ``state`` (physics -> task state vector), ``add_noise`` and optionally
+    ``extras``, ``update`` (task-side integrators) and ``get/set_task_state``.
+    """
+
+    def __init__(self, task: Any, params: Any, seed: int = 0):
+        self.random = np.random.RandomState(seed)
+        self.task = task
+        self.params = params
+        self.noise_enabled = True
+        self.k = 0
+
+    # -- scenario hooks -------------------------------------------------------------
+    def reset_physics(self, physics) -> None:
+        """Put the physics in the task's initial state."""
+        raise NotImplementedError
+
+    def apply_action(self, action: np.ndarray, physics) -> None:
+        raise NotImplementedError
+
+    def state(self, physics) -> np.ndarray:
+        raise NotImplementedError
+
+    def add_noise(self, physics) -> None:
+        """Perturb the physics state with the declared process noise."""
+
+    def extras(self, physics) -> dict[str, np.ndarray]:
+        return {}
+
+    def get_task_state(self) -> Any:
+        return None
+
+    def set_task_state(self, value: Any) -> None:
+        pass
+
+    # -- control.Task ---------------------------------------------------------------
+    def initialize_episode(self, physics) -> None:
+        self.k = 0
+        self.reset_physics(physics)
+        physics.forward()
+
+    def before_step(self, action, physics) -> None:
+        self.apply_action(clip_action(self.task, action), physics)
+
+    def after_step(self, physics) -> None:
+        if self.noise_enabled:
+            self.add_noise(physics)
+            physics.forward()
+        self.k += 1
+        self.update(physics)
+
+    def update(self, physics) -> None:
+        """Task-side bookkeeping after each control step (default: nothing)."""
+
+    def get_observation(self, physics) -> dict[str, np.ndarray]:
+        obs = {"state": np.asarray(self.state(physics), dtype=np.float64)}
+        obs.update({k: np.asarray(v, dtype=np.float64) for k, v in self.extras(physics).items()})
+        return obs
+
+    def get_reward(self, physics) -> float:
+        return 0.0
+
+    def action_spec(self, physics):
+        return _action_spec(self.task)
+
+
+class DeploymentEnvironment(control.Environment):
+    """dm_control Environment with snapshot/restore and a noise-free mode."""
+
+    def __init__(self, physics, task: DeploymentTask, steps: int, n_sub_steps: int):
+        super().__init__(physics, task, time_limit=float("inf"), n_sub_steps=n_sub_steps,
+                         flat_observation=False)
+        self.steps = steps
+        self._k = 0
+
+    def reset(self) -> dm_env.TimeStep:
+        self._k = 0
+        return super().reset()
+
+    def step(self, action) -> dm_env.TimeStep:
+        ts = super().step(action)
+        self._k += 1
+        if self._k >= self.steps:
+            return dm_env.truncation(ts.reward, ts.observation)
+        return ts
+
+    def snapshot(self) -> Any:
+        return (self.physics.get_state().copy(), self.physics.data.act.copy(),
+                self.physics.data.time, self._k, self.task.k, self.task.get_task_state(),
+                self.task.random.get_state())
+
+    def restore(self, snap: Any) -> None:
+        state, act, time, k, task_k, task_state, rng = snap
+        with self.physics.reset_context():
+            self.physics.set_state(state)
+            self.physics.data.act[:] = act
+            self.physics.data.time = time
+        self._k, self.task.k = k, task_k
+        self.task.set_task_state(task_state)
+        self.task.random.set_state(rng)
+        self._reset_next_step = False
+
+    @contextlib.contextmanager
+    def noise_free(self):
+        old, self.task.noise_enabled = self.task.noise_enabled, False
+        try:
+            yield self
+        finally:
+            self.task.noise_enabled = old
+
+    @property
+    def time(self) -> float:
+        return self._k * self.task.task.episode.dt

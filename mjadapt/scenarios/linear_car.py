@@ -1,0 +1,161 @@
+"""Linear car (paper §5): position, velocity and a lagged acceleration.
+
+Training: the paper's discrete model x' = A x + B u + nu, nu ~ N([0, 0, 0.2],
+e^-8 I), with the matrices exactly as printed (their first entry of B is ten
+times the exact zero-order hold of a 0.5 s lag; we keep the paper's numbers).
+Deployment: a MuJoCo cart on a rail whose actuator is a first-order filter
+(time constant ``lag``) of the commanded acceleration; the paper's deployment
+matrices are the zero-order hold of this system with lag 0.4 s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from dm_control import mjcf
+from dm_control import mujoco as dm_mujoco
+
+from mjadapt.scenarios import base
+from mjadapt.schema import require
+
+STATE_NAMES = ("position", "velocity", "acceleration")
+ACTION_NAMES = ("acceleration_command",)
+PAPER_A_TRAIN = (1.0, 0.1, 0.0047, 0.0, 1.0, 0.0906, 0.0, 0.0, 0.8187)
+PAPER_B_TRAIN = (0.003, 0.0094, 0.1813)
+
+
+@dataclass(frozen=True)
+class TrainingParams:
+    a_matrix: tuple[float, ...] = PAPER_A_TRAIN
+    b_vector: tuple[float, ...] = PAPER_B_TRAIN
+    noise_mean: tuple[float, ...] = (0.0, 0.0, 0.2)
+    noise_std: float = math.exp(-4.0)
+
+    def check(self) -> None:
+        require(len(self.a_matrix) == 9, "a_matrix", self.a_matrix, "needs 9 entries (3x3, row-major)")
+        require(len(self.b_vector) == 3, "b_vector", self.b_vector, "needs 3 entries")
+        require(len(self.noise_mean) == 3, "noise_mean", self.noise_mean, "needs 3 entries")
+        require(self.noise_std >= 0, "noise_std", self.noise_std, "must be >= 0")
+
+
+@dataclass(frozen=True)
+class DeploymentParams:
+    mjcf: str
+    lag: float = 0.4
+    mass: float = 1000.0
+    noise_std: float = math.exp(-4.0)
+    physics_timestep: float = 0.001
+
+    def check(self) -> None:
+        require(self.lag > 0, "lag", self.lag, "must be positive (a time constant in s)")
+        require(self.mass > 0, "mass", self.mass, "must be positive")
+        require(self.noise_std >= 0, "noise_std", self.noise_std, "must be >= 0")
+        require(self.physics_timestep > 0, "physics_timestep", self.physics_timestep, "must be positive")
+
+
+@dataclass(frozen=True)
+class ObjectiveParams:
+    """Move from rest to ``target`` and stop there."""
+
+    target: float = 5.0
+    position_weight: float = 1.0
+    velocity_weight: float = 0.5
+    action_weight: float = 0.01
+    terminal_weight: float = 20.0
+
+
+def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order hold of x'' = a, a' = (u - a)/lag over ``dt``."""
+    e = math.exp(-dt / lag)
+    a13 = lag * (dt - lag * (1 - e))
+    a23 = lag * (1 - e)
+    A = np.array([[1, dt, a13], [0, 1, a23], [0, 0, e]])
+    B = np.array([dt * dt / 2 - a13, dt - a23, 1 - e])
+    return A, B
+
+
+class TrainingModel(base.TrainingModel):
+    full_dim = 3
+    noise_dim = 3
+
+    def __init__(self, task, params: TrainingParams):
+        super().__init__(task, params)
+        self.A = torch.tensor(params.a_matrix, dtype=torch.float64).reshape(3, 3)
+        self.B = torch.tensor(params.b_vector, dtype=torch.float64)
+        self.mean = torch.tensor(params.noise_mean, dtype=torch.float64)
+
+    def initial(self, batch, initial_state=None):
+        s0 = torch.tensor(self.task.episode.initial_state, dtype=torch.float64)
+        return s0.expand(batch, 3).clone() if initial_state is None else initial_state
+
+    def step(self, full, action, k, noise):
+        nxt = full @ self.A.T + action[:, :1] * self.B + self.mean
+        return nxt if noise is None else nxt + self.params.noise_std * noise
+
+    def observe(self, full):
+        return full
+
+
+def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras) -> torch.Tensor:
+    """Quadratic move-and-stop cost per rollout (batch,)."""
+    obj = task.objective
+    pos_err = states[:, 1:, 0] - obj.target
+    vel = states[:, 1:, 1]
+    running = obj.position_weight * pos_err ** 2 + obj.velocity_weight * vel ** 2
+    running = running + obj.action_weight * actions[..., 0] ** 2
+    terminal = obj.terminal_weight * (pos_err[:, -1] ** 2 + vel[:, -1] ** 2)
+    return running.mean(dim=1) + terminal
+
+
+def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
+    """The base MJCF with the variant's lag and mass written in."""
+    from mjadapt.tasks import MJCF_DIR
+
+    root = mjcf.from_path(str(MJCF_DIR / params.mjcf))
+    root.option.timestep = params.physics_timestep
+    root.find("geom", "chassis").mass = params.mass
+    throttle = root.find("actuator", "throttle")
+    throttle.dynprm = [params.lag]
+    throttle.gainprm = [params.mass]
+    low, high = task.episode.action_low[0], task.episode.action_high[0]
+    throttle.ctrlrange = [low, high]
+    return root
+
+
+class Physics(dm_mujoco.Physics):
+    def position(self) -> float:
+        return float(self.named.data.qpos["slide"][0])
+
+    def velocity(self) -> float:
+        return float(self.named.data.qvel["slide"][0])
+
+    def acceleration(self) -> float:
+        return float(self.data.act[0])
+
+
+def make_physics(task, params: DeploymentParams) -> Physics:
+    root = build_model(task, params)
+    return Physics.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+
+
+class DeploymentTask(base.DeploymentTask):
+    def reset_physics(self, physics: Physics) -> None:
+        x, v, a = self.task.episode.initial_state
+        physics.named.data.qpos["slide"] = x
+        physics.named.data.qvel["slide"] = v
+        physics.data.act[0] = a
+
+    def apply_action(self, action, physics: Physics) -> None:
+        physics.data.ctrl[0] = action[0]
+
+    def state(self, physics: Physics) -> np.ndarray:
+        return np.array([physics.position(), physics.velocity(), physics.acceleration()])
+
+    def add_noise(self, physics: Physics) -> None:
+        noise = self.params.noise_std * self.random.standard_normal(3)
+        physics.named.data.qpos["slide"] += noise[0]
+        physics.named.data.qvel["slide"] += noise[1]
+        physics.data.act[0] += noise[2]

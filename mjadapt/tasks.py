@@ -1,0 +1,297 @@
+"""Task files (``tasks/*.toml``) loaded into frozen, validated dataclasses.
+
+A task file declares one scenario: the analytic training model, the MuJoCo
+deployment model and its named variants, the episode (time step, horizon,
+bounds, initial state), a sweep range for the shifted parameters, and the
+settings of the policy, the surrogates and the adapters. Scenario-specific
+tables (``training``, ``deployment``, ``objective``) are validated by the
+dataclasses the scenario module declares; everything else is generic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mjadapt.schema import TaskError, as_dict, build, require
+
+ROOT = Path(os.environ.get("MJADAPT_ROOT", Path(__file__).resolve().parents[1]))
+TASKS_DIR = ROOT / "tasks"
+MJCF_DIR = ROOT / "mjcf"
+DEFAULT_VARIANT = "deploy"
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """Time step, horizon, bounds and the state layout shared by both environments."""
+
+    dt: float
+    steps: int
+    initial_state: tuple[float, ...]
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    policy_inputs: tuple[int, ...] = ()
+
+    @property
+    def policy_indices(self) -> list[int]:
+        """State components pi* reads (all of them unless the task says otherwise)."""
+        return list(self.policy_inputs) or list(range(len(self.state_names)))
+
+    def check(self) -> None:
+        require(all(0 <= i < len(self.state_names) for i in self.policy_inputs),
+                "policy_inputs", self.policy_inputs, "indices must name state components")
+        require(self.dt > 0, "dt", self.dt, "must be positive")
+        require(self.steps > 0, "steps", self.steps, "must be positive")
+        n = len(self.state_names)
+        require(n > 0, "state_names", self.state_names, "must not be empty")
+        require(len(self.initial_state) == n, "initial_state", self.initial_state,
+                f"needs {n} entries (one per state name)")
+        m = len(self.action_names)
+        require(m > 0, "action_names", self.action_names, "must not be empty")
+        require(len(self.action_low) == m, "action_low", self.action_low, f"needs {m} entries")
+        require(len(self.action_high) == m, "action_high", self.action_high, f"needs {m} entries")
+        require(all(lo < hi for lo, hi in zip(self.action_low, self.action_high)),
+                "action_high", self.action_high, "bounds are empty (each high must exceed its low)")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """How pi* is trained in the analytic model (backprop through the model)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    iterations: int = 300
+    batch: int = 64
+    learning_rate: float = 3e-3
+    initial_spread: tuple[float, ...] = ()
+
+    def check(self) -> None:
+        require(all(h > 0 for h in self.hidden), "hidden", self.hidden, "sizes must be positive")
+        require(self.activation in ("tanh", "relu"), "activation", self.activation, "tanh or relu")
+        require(self.iterations > 0, "iterations", self.iterations, "must be positive")
+        require(self.batch > 0, "batch", self.batch, "must be positive")
+        require(self.learning_rate > 0, "learning_rate", self.learning_rate, "must be positive")
+
+
+@dataclass(frozen=True)
+class SurrogateSpec:
+    """Data collection in MuJoCo and the three surrogate networks."""
+
+    mu_hidden: tuple[int, ...]
+    embed_dim: int = 0
+    embed_hidden: tuple[int, ...] = (32,)
+    deep_hidden: tuple[int, ...] = (200, 200, 200, 200, 200, 200, 200)
+    sigma_hidden: tuple[int, ...] = (64, 64)
+    policy_rollouts: int = 16
+    random_rollouts: int = 16
+    exploration_std: float = 0.2
+    covariance_states: int = 200
+    covariance_samples: int = 16
+    epochs: int = 300
+    deep_epochs: int = 200
+    learning_rate: float = 3e-3
+    heldout_fraction: float = 0.2
+
+    def check(self) -> None:
+        require(len(self.mu_hidden) > 0, "mu_hidden", self.mu_hidden, "needs a hidden layer")
+        require(self.embed_dim >= 0, "embed_dim", self.embed_dim, "must be >= 0")
+        require(self.covariance_samples >= 2, "covariance_samples", self.covariance_samples,
+                "needs at least 2 samples for a covariance")
+        require(0 < self.heldout_fraction < 1, "heldout_fraction", self.heldout_fraction,
+                "must be in (0, 1)")
+
+
+@dataclass(frozen=True)
+class AdapterSpec:
+    """Settings shared by the adapters (confidence level, budgets, resolutions)."""
+
+    probability: float = 0.9
+    delta: float = 1e-6
+    pso_budget_s: float = 0.027
+    pso_particles: int = 24
+    grid_points: int = 201
+    lifted_state: str = "observed"
+    trust_weight: float = 0.0
+    coverage_samples: int = 256
+    certify_every: int = 1
+
+    def check(self) -> None:
+        require(0 < self.probability < 1, "probability", self.probability, "must be in (0, 1)")
+        require(self.delta > 0, "delta", self.delta, "must be positive")
+        require(self.pso_budget_s > 0, "pso_budget_s", self.pso_budget_s, "must be positive")
+        require(self.grid_points >= 3, "grid_points", self.grid_points, "must be >= 3")
+        require(self.lifted_state in ("observed", "set"), "lifted_state", self.lifted_state,
+                "must be 'observed' or 'set'")
+        require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
+        require(self.certify_every >= 1, "certify_every", self.certify_every, "must be >= 1")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named deployment setting: the deployment parameters it resolves to."""
+
+    name: str
+    deployment: Any
+
+
+@dataclass(frozen=True)
+class Task:
+    id: str
+    scenario: str
+    title: str
+    path: Path
+    episode: EpisodeSpec
+    training: Any
+    deployment: Any
+    objective: Any
+    policy: PolicySpec
+    surrogate: SurrogateSpec
+    adapter: AdapterSpec
+    variants: tuple[tuple[str, dict], ...]
+    sweep: tuple[tuple[str, tuple[float, ...]], ...]
+    raw: dict = field(repr=False, compare=False, hash=False)
+
+    @property
+    def variant_names(self) -> list[str]:
+        return [name for name, _ in self.variants]
+
+    def variant(self, name: str | None = None) -> Variant:
+        name = name or DEFAULT_VARIANT
+        overrides = dict(self.variants).get(name)
+        if overrides is None:
+            raise TaskError(f"unknown variant {name!r} of task {self.id!r} "
+                            f"(known: {', '.join(self.variant_names)})")
+        return Variant(name, dataclasses.replace(self.deployment, **overrides))
+
+    def sweep_variant(self, parameter: str, value: float) -> Variant:
+        """The default variant with one swept parameter set to ``value``."""
+        base = self.variant(DEFAULT_VARIANT).deployment
+        return Variant(f"sweep-{parameter}={value:g}", dataclasses.replace(base, **{parameter: value}))
+
+    def fingerprint(self, *parts: Any) -> str:
+        """Stable hash of the task file content plus extra parts (for caches)."""
+        blob = json.dumps([self.raw, [_jsonable(p) for p in parts]], sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def describe(self, variant: str | None = None) -> dict:
+        v = self.variant(variant)
+        return {
+            "task": self.id,
+            "title": self.title,
+            "variant": v.name,
+            "episode": as_dict(self.episode),
+            "training": as_dict(self.training),
+            "deployment": as_dict(v.deployment),
+            "objective": as_dict(self.objective),
+            "sweep": {k: list(vals) for k, vals in self.sweep},
+        }
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return as_dict(obj)
+    return obj
+
+
+def task_files() -> list[Path]:
+    return sorted(TASKS_DIR.glob("*.toml"))
+
+
+def task_ids() -> list[str]:
+    return [p.stem for p in task_files()]
+
+
+def load_task(task_id: str) -> Task:
+    path = TASKS_DIR / f"{task_id}.toml"
+    if not path.is_file():
+        raise TaskError(f"unknown task {task_id!r} (known: {', '.join(task_ids())})")
+    return load_task_file(path)
+
+
+def load_task_file(path: Path) -> Task:
+    from mjadapt.scenarios import scenario_module
+
+    path = Path(path)
+    name = path.name
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as err:
+        raise TaskError(f"{name}: cannot read: {err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise TaskError(f"{name}: not valid TOML: {err}") from None
+
+    known = {"id", "scenario", "title", "episode", "training", "deployment", "objective",
+             "policy", "surrogate", "adapter", "variants", "sweep"}
+    for key in data:
+        if key not in known:
+            raise TaskError(f"{name}: unknown key {key!r} (known: {', '.join(sorted(known))})")
+    for key in ("id", "scenario", "episode", "training", "deployment", "surrogate"):
+        if key not in data:
+            raise TaskError(f"{name}: missing field {key!r}")
+    task_id = data["id"]
+    if task_id != path.stem:
+        raise TaskError(f"{name}: id = {task_id!r}: must equal the file name {path.stem!r}")
+    try:
+        scenario = scenario_module(data["scenario"])
+    except KeyError as err:
+        raise TaskError(f"{name}: scenario = {data['scenario']!r}: {err.args[0]}") from None
+
+    episode = build(EpisodeSpec, data["episode"], f"{name}: [episode]")
+    if tuple(episode.state_names) != tuple(scenario.STATE_NAMES):
+        raise TaskError(f"{name}: [episode] state_names = {list(episode.state_names)!r}: "
+                        f"scenario {data['scenario']!r} observes {list(scenario.STATE_NAMES)!r}")
+    training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
+    deployment = build(scenario.DeploymentParams, data["deployment"], f"{name}: [deployment]")
+    if not (MJCF_DIR / deployment.mjcf).is_file():
+        raise TaskError(f"{name}: [deployment] mjcf = {deployment.mjcf!r}: no such file in {MJCF_DIR}")
+    objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
+    policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
+    surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
+    adapter = build(AdapterSpec, data.get("adapter", {}), f"{name}: [adapter]")
+
+    raw_variants = data.get("variants", {})
+    if not isinstance(raw_variants, dict):
+        raise TaskError(f"{name}: variants = {raw_variants!r}: expected tables [variants.NAME]")
+    for required in (DEFAULT_VARIANT, "nominal"):
+        if required not in raw_variants:
+            raise TaskError(f"{name}: [variants]: missing variant {required!r}")
+    deployment_table = dict(data["deployment"])
+    variants = []
+    for vname, overrides in raw_variants.items():
+        where = f"{name}: [variants.{vname}]"
+        if not isinstance(overrides, dict):
+            raise TaskError(f"{where} = {overrides!r}: expected a table")
+        if "mjcf" in overrides:
+            raise TaskError(f"{where} mjcf: a variant changes parameters, not the model file")
+        merged = build(scenario.DeploymentParams, {**deployment_table, **overrides}, where)
+        changed = {k: getattr(merged, k) for k in overrides}
+        variants.append((vname, changed))
+
+    raw_sweep = data.get("sweep", {})
+    if not isinstance(raw_sweep, dict) or not raw_sweep:
+        raise TaskError(f"{name}: [sweep]: declare at least one swept deployment parameter")
+    sweep = []
+    numeric = {f.name for f in dataclasses.fields(scenario.DeploymentParams) if f.type in ("float", float)}
+    for param, values in raw_sweep.items():
+        where = f"{name}: [sweep] {param}"
+        if param not in numeric:
+            raise TaskError(f"{where}: not a numeric deployment parameter (known: {', '.join(sorted(numeric))})")
+        if not isinstance(values, list) or len(values) < 2 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            raise TaskError(f"{where} = {values!r}: expected a list of at least two numbers")
+        for v in values:
+            build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} value")
+        sweep.append((param, tuple(float(v) for v in values)))
+
+    return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
+                path=path, episode=episode, training=training, deployment=deployment,
+                objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
+                variants=tuple(variants), sweep=tuple(sweep), raw=data)
