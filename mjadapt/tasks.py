@@ -72,6 +72,8 @@ class PolicySpec:
     batch: int = 64
     learning_rate: float = 3e-3
     initial_spread: tuple[float, ...] = ()
+    train_steps: int = 0
+    reference_seed: int = 0
 
     def check(self) -> None:
         require(all(h > 0 for h in self.hidden), "hidden", self.hidden, "sizes must be positive")
@@ -79,6 +81,7 @@ class PolicySpec:
         require(self.iterations > 0, "iterations", self.iterations, "must be positive")
         require(self.batch > 0, "batch", self.batch, "must be positive")
         require(self.learning_rate > 0, "learning_rate", self.learning_rate, "must be positive")
+        require(self.train_steps >= 0, "train_steps", self.train_steps, "must be >= 0 (0 = the task horizon)")
 
 
 @dataclass(frozen=True)
@@ -177,8 +180,8 @@ class Task:
         return Variant(f"sweep-{parameter}={value:g}", dataclasses.replace(base, **{parameter: value}))
 
     def fingerprint(self, *parts: Any) -> str:
-        """Stable hash of the task file content plus extra parts (for caches)."""
-        blob = json.dumps([self.raw, [_jsonable(p) for p in parts]], sort_keys=True, default=str)
+        """Stable hash of the task id and the parts an artifact depends on (for caches)."""
+        blob = json.dumps([self.id, [_jsonable(p) for p in parts]], sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def describe(self, variant: str | None = None) -> dict:

@@ -1,0 +1,93 @@
+"""On-disk cache of trained artifacts and atomic file writes.
+
+An artifact is an ``.npz`` of named arrays plus a JSON header holding the key
+(a hash of everything the artifact depends on). ``load`` returns ``None`` for a
+missing, corrupt or stale file, so callers rebuild instead of silently using
+it. Every write goes to a temporary file in the same folder and is moved into
+place, so an interrupted run never leaves a half-written file behind.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import warnings
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjadapt.tasks import ROOT
+
+CODE_VERSION = "1"  # bump when a model's code changes what an artifact means
+CACHE_DIR = Path(os.environ.get("MJADAPT_CACHE", ROOT / ".cache"))
+SHIPPED_DIR = Path(__file__).resolve().parent / "artifacts"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def save(path: Path, key: str, arrays: dict[str, np.ndarray], meta: dict | None = None) -> None:
+    """Write an artifact atomically with its key and metadata."""
+    header = json.dumps({"key": key, "code_version": CODE_VERSION, "meta": meta or {}})
+    buf = io.BytesIO()
+    np.savez_compressed(buf, __header__=np.frombuffer(header.encode(), dtype=np.uint8),
+                        **{k: np.asarray(v) for k, v in arrays.items()})
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load(path: Path, key: str) -> tuple[dict[str, np.ndarray], dict] | None:
+    """The artifact's arrays and metadata, or None if missing, corrupt or stale."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(bytes(data["__header__"]).decode())
+            arrays = {k: data[k] for k in data.files if k != "__header__"}
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, EOFError) as err:
+        warnings.warn(f"{path}: corrupt cache file ({err.__class__.__name__}); rebuilding", stacklevel=2)
+        return None
+    if header.get("key") != key or header.get("code_version") != CODE_VERSION:
+        return None
+    return arrays, header.get("meta", {})
+
+
+def artifact_path(kind: str, task_id: str, variant: str, key: str) -> Path:
+    return CACHE_DIR / task_id / f"{kind}-{variant}-{key}.npz"
+
+
+def shipped_path(kind: str, task_id: str, variant: str) -> Path:
+    return SHIPPED_DIR / f"{task_id}-{variant}-{kind}.npz"
+
+
+def load_any(kind: str, task_id: str, variant: str, key: str):
+    """Look in the local cache, then in the artifacts shipped with the package."""
+    for path in (artifact_path(kind, task_id, variant, key), shipped_path(kind, task_id, variant)):
+        found = load(path, key)
+        if found is not None:
+            return found
+    return None

@@ -1,0 +1,176 @@
+"""pi*: a feedback policy trained in the analytic model, and its rollout tau_opt.
+
+The training models are differentiable torch code, so pi* is trained by
+backpropagation through batched rollouts (a deterministic-policy analogue of
+model-based RL that takes minutes on a CPU). The trained weights and the
+optimal trajectory tau_opt are cached together, keyed by a hash of everything
+they depend on.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from mjadapt import cache
+from mjadapt.scenarios import scenario_module, training_model
+
+POLICY_CODE_VERSION = "policy-1"
+
+
+class PolicyNet(torch.nn.Module):
+    """MLP on the policy's inputs, affine input scaling, tanh squashed into the action box."""
+
+    def __init__(self, n_in: int, hidden: tuple[int, ...], activation: str,
+                 low: np.ndarray, high: np.ndarray):
+        super().__init__()
+        act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[activation]
+        layers, width = [], n_in
+        for h in hidden:
+            layers += [torch.nn.Linear(width, h), act()]
+            width = h
+        layers.append(torch.nn.Linear(width, len(low)))
+        self.net = torch.nn.Sequential(*layers).double()
+        self.register_buffer("in_mean", torch.zeros(n_in, dtype=torch.float64))
+        self.register_buffer("in_scale", torch.ones(n_in, dtype=torch.float64))
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float64))
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float64))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        u = torch.tanh(self.net((x - self.in_mean) / self.in_scale))
+        return self.low + (u + 1) * 0.5 * (self.high - self.low)
+
+
+@dataclass
+class Policy:
+    """pi* as a numpy callable on task state vectors, plus tau_opt."""
+
+    net: PolicyNet
+    indices: list[int]
+    tau_opt: np.ndarray       # (T+1, n) states of the training-model rollout
+    tau_actions: np.ndarray   # (T, m)
+    report: dict
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        s = np.asarray(state, dtype=np.float64)
+        single = s.ndim == 1
+        with torch.no_grad():
+            a = self.net(torch.as_tensor(np.atleast_2d(s)[:, self.indices])).numpy()
+        return a[0] if single else a
+
+
+def policy_key(task) -> str:
+    return task.fingerprint(POLICY_CODE_VERSION, task.episode, task.training, task.objective, task.policy)
+
+
+def _make_net(task) -> PolicyNet:
+    ep, spec = task.episode, task.policy
+    return PolicyNet(len(ep.policy_indices), spec.hidden, spec.activation,
+                     np.asarray(ep.action_low), np.asarray(ep.action_high))
+
+
+def rollout(task, model, net: PolicyNet, full: torch.Tensor, steps: int,
+            generator: torch.Generator | None, k0: int = 0):
+    """Batched closed-loop rollout: states (B,T+1,n), actions (B,T,m), extras dict of (B,T+1)."""
+    idx = task.episode.policy_indices
+    states, actions, extras = [model.observe(full)], [], [model.extras(full, k0)]
+    for k in range(k0, k0 + steps):
+        a = net(states[-1][:, idx])
+        noise = None if generator is None else model.sample_noise(full.shape[0], generator)
+        full = model.step(full, a, k, noise)
+        states.append(model.observe(full))
+        actions.append(a)
+        extras.append(model.extras(full, k + 1))
+    stacked = {key: torch.stack([e[key] for e in extras], dim=1) for key in extras[0]} if extras[0] else {}
+    return torch.stack(states, 1), torch.stack(actions, 1), stacked
+
+
+def train_policy(task, seed: int = 0, progress: bool = True) -> tuple[PolicyNet, dict]:
+    """Adam on the task objective through the differentiable training model."""
+    torch.manual_seed(seed)
+    spec, model = task.policy, training_model(task)
+    cost_fn = scenario_module(task.scenario).policy_cost
+    net = _make_net(task)
+    gen = torch.Generator().manual_seed(seed)
+    steps = spec.train_steps or task.episode.steps
+    spread = torch.tensor(spec.initial_spread or [0.0] * model.full_dim, dtype=torch.float64)
+    if spread.numel() != model.full_dim:
+        raise ValueError(f"{task.path.name}: [policy] initial_spread needs {model.full_dim} entries "
+                         f"(one per full model state), got {spread.numel()}")
+
+    with torch.no_grad():  # input scaling from an open-loop rollout of the untrained net
+        s, _, _ = rollout(task, model, net, model.initial(8), task.episode.steps, gen)
+        flat = s.reshape(-1, s.shape[-1])[:, task.episode.policy_indices]
+        net.in_mean.copy_(flat.mean(0))
+        net.in_scale.copy_(flat.std(0).clamp_min(1e-3))
+
+    opt = torch.optim.Adam(net.parameters(), lr=spec.learning_rate)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, spec.iterations, eta_min=spec.learning_rate * 0.05)
+    losses, t0 = [], time.perf_counter()
+    bar = tqdm(range(spec.iterations), desc=f"pi* {task.id}", disable=not progress, leave=False, mininterval=1.0)
+    for _ in bar:
+        full = model.initial(spec.batch)
+        full = full + spread * torch.randn(full.shape, generator=gen, dtype=torch.float64)
+        k0 = 0
+        if steps < task.episode.steps:
+            k0 = int(torch.randint(0, task.episode.steps - steps + 1, (1,), generator=gen))
+            with torch.no_grad():  # start the chunk where pi* itself would be at k0
+                for k in range(k0):
+                    a = net(model.observe(full)[:, task.episode.policy_indices])
+                    full = model.step(full, a, k, model.sample_noise(full.shape[0], gen))
+        states, actions, extras = rollout(task, model, net, full, steps, gen, k0)
+        loss = cost_fn(task, states, actions, extras).mean()
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+        bar.set_postfix(loss=f"{losses[-1]:.4g}")
+    report = {"iterations": spec.iterations, "batch": spec.batch, "train_steps": steps,
+              "final_loss": float(np.mean(losses[-10:])), "first_loss": losses[0],
+              "train_seconds": time.perf_counter() - t0, "seed": seed}
+    if progress:
+        print(f"pi* {task.id}: loss {losses[0]:.4g} -> {report['final_loss']:.4g} "
+              f"in {report['train_seconds']:.1f} s")
+    return net, report
+
+
+def optimal_trajectory(task, net: PolicyNet) -> tuple[np.ndarray, np.ndarray]:
+    """tau_opt: pi* in the training model from the task's initial state, seeded noise."""
+    model = training_model(task)
+    gen = torch.Generator().manual_seed(task.policy.reference_seed)
+    with torch.no_grad():
+        s, a, _ = rollout(task, model, net, model.initial(1), task.episode.steps, gen)
+    return s[0].numpy(), a[0].numpy()
+
+
+def _to_arrays(net: PolicyNet) -> dict[str, np.ndarray]:
+    return {f"policy/{k}": v.detach().numpy() for k, v in net.state_dict().items()}
+
+
+def _from_arrays(task, arrays: dict[str, np.ndarray]) -> PolicyNet:
+    net = _make_net(task)
+    state = {k[len("policy/"):]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("policy/")}
+    net.load_state_dict(state)
+    return net
+
+
+def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
+    """pi* and tau_opt from the cache (or shipped artifact); trained if missing or stale."""
+    key = policy_key(task)
+    found = None if force else cache.load_any("policy", task.id, "training", key)
+    if found is not None:
+        arrays, meta = found
+        net = _from_arrays(task, arrays)
+        return Policy(net, task.episode.policy_indices, arrays["tau_opt"], arrays["tau_actions"],
+                      {**meta, "cached": True})
+    net, report = train_policy(task, progress=progress)
+    tau, tau_a = optimal_trajectory(task, net)
+    cache.save(cache.artifact_path("policy", task.id, "training", key), key,
+               {**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a}, report)
+    return Policy(net, task.episode.policy_indices, tau, tau_a, {**report, "cached": False})
