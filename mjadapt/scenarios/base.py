@@ -28,6 +28,8 @@ import torch
 from dm_control.rl import control
 from dm_env import specs
 
+ENV_SEED_OFFSET = 1_000_003  # tau_opt uses the policy's reference seed; runs draw other noise
+
 
 class TrainingModel(abc.ABC):
     """A batched, differentiable analytic model in torch.
@@ -94,12 +96,12 @@ class AnalyticEnvironment(dm_env.Environment):
         self.seed = seed
         self.steps = steps or task.episode.steps
         self.noise_enabled = True
-        self._generator = torch.Generator().manual_seed(seed)
+        self._generator = torch.Generator()
         self._full: torch.Tensor | None = None
         self._k = 0
 
     def reset(self) -> dm_env.TimeStep:
-        self._generator.manual_seed(self.seed)
+        self._generator.manual_seed(ENV_SEED_OFFSET + self.seed)  # never the tau_opt noise stream
         self._full = self.model.initial(1)
         self._k = 0
         return dm_env.restart(self._observation())

@@ -1,0 +1,113 @@
+"""The one small interface every adapter implements.
+
+An adapter sees, at each step, the observed state, pi*'s action, the target
+tau_opt(t+1) and the predicted state set of Algorithm 1, and returns the
+action to apply. Anything it needs beyond that (surrogates, the live
+environment for the oracle) comes from the :class:`Context` built once per run.
+Adding a method is one file that subclasses :class:`Adapter` and registers its
+id in ``mjadapt/adapters/__init__.py``.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+
+@dataclass
+class Context:
+    """What a run shares between its methods (built once per run)."""
+
+    task: Any
+    policy: Any                # mjadapt.policy.Policy: pi* and tau_opt
+    surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
+    seed: int = 0
+    env_factory: Any = None    # () -> a fresh environment of the run (for oracles)
+    measured: dict = field(default_factory=dict)   # e.g. paper-sdp solve-time p95, for budgets
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.asarray(self.task.episode.action_low, dtype=np.float64)
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.asarray(self.task.episode.action_high, dtype=np.float64)
+
+    @property
+    def rho(self) -> float:
+        """Chi-square radius of the p-confidence ellipsoid in the SDP's state space."""
+        n = self.surrogates.relu_net.n_state
+        return float(stats.chi2.ppf(self.task.adapter.probability, n))
+
+    def sdp_state_set(self, step: "StepInput") -> tuple[np.ndarray, np.ndarray]:
+        """The step's state set mapped into mu_NN's input space (embedded for the car)."""
+        mean, cov = step.state_set
+        return self.surrogates.embedded_state_set(mean, cov)
+
+
+@dataclass
+class StepInput:
+    k: int
+    state: np.ndarray                      # observed s_t
+    policy_action: np.ndarray              # pi*(s_t)
+    target: np.ndarray                     # tau_opt(t+1)
+    state_set: tuple[np.ndarray, np.ndarray] | None   # (mean, covariance) of s_t (Algorithm 1)
+    env: Any = None                        # the live environment (oracles only read a snapshot)
+
+
+@dataclass
+class Decision:
+    action: np.ndarray
+    fallback: bool = False                 # the method's own action was not used
+    reason: str | None = None
+    solve_ms: float | None = None          # the whole call
+    solver_ms: float | None = None         # the solver's own time, where there is one
+    info: dict = field(default_factory=dict)
+
+
+class Adapter(abc.ABC):
+    id: str = ""
+    needs_surrogates: bool = True
+    needs_env: bool = False
+
+    def __init__(self, context: Context):
+        self.context = context
+
+    def reset(self) -> None:
+        """Start of an episode (state kept between steps is cleared here)."""
+
+    @abc.abstractmethod
+    def act(self, step: StepInput) -> Decision:
+        """The action for this step."""
+
+
+def residual_norm(predict, state: np.ndarray, actions: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """||tau_opt(t+1) - f(s_t, a)|| for a batch of candidate actions (eq. mainopt)."""
+    actions = np.atleast_2d(actions)
+    states = np.broadcast_to(state, (actions.shape[0], state.shape[-1]))
+    return np.linalg.norm(predict(states, actions) - target, axis=1)
+
+
+def compare_with_policy(context: Context, step: StepInput, candidate: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Eq. (12): keep the candidate only if the deep surrogate says it tracks better than pi*."""
+    both = np.stack([np.asarray(step.policy_action, float), np.asarray(candidate, float)])
+    err = residual_norm(context.surrogates.deep, step.state, both, step.target)
+    use_candidate = bool(err[1] < err[0])
+    return (both[1] if use_candidate else both[0]), use_candidate
+
+
+class Timer:
+    """Wall time of a block in milliseconds."""
+
+    def __enter__(self):
+        self.start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.ms = (time.perf_counter() - self.start) * 1e3
+        return False

@@ -1,0 +1,147 @@
+"""The ``mjadapt`` command line: list, describe, run, train, bench, inspect.
+
+User errors (unknown task, variant or method, bad task files, unreadable
+recordings) print one line and exit with status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+
+def _cmd_list(args) -> None:
+    from mjadapt.tasks import load_task, task_ids
+
+    for tid in task_ids():
+        task = load_task(tid)
+        print(tid)
+        for name in task.variant_names:
+            print(f"  {name}")
+
+
+def _cmd_describe(args) -> None:
+    from mjadapt.tasks import load_task
+
+    print(json.dumps(load_task(args.task).describe(args.variant), indent=2))
+
+
+def _cmd_run(args) -> None:
+    from mjadapt.run import execute
+
+    out, result = execute(args.task, args.variant, args.env, args.method, args.seed, args.steps,
+                          Path(args.out) if args.out else None, record=not args.no_record,
+                          progress=not args.quiet)
+    if args.quiet:
+        print(out)
+        return
+    print(f"{'method':>12} {'err mean':>10} {'err max':>10} {'solve ms':>9} {'fallback':>8} {'cover':>6}")
+    for r in result["runs"]:
+        solve = "-" if r["solve_ms_median"] is None else f"{r['solve_ms_median']:.2f}"
+        cover = "-" if r["certificate_coverage"] is None else f"{r['certificate_coverage']:.3f}"
+        extra = ""
+        if r["min_gap_m"] is not None:
+            extra = f"  min gap {r['min_gap_m']:.2f} m, collided {r['collided']}, " \
+                    f"gap<D_safe {r['safe_gap_violation_s']:.1f} s"
+        print(f"{r['method']:>12} {r['tracking_error_mean']:>10.4g} {r['tracking_error_max']:>10.4g} "
+              f"{solve:>9} {r['fallback_steps']:>8} {cover:>6}{extra}")
+    print(f"wrote {out / 'metrics.json'}" + ("" if args.no_record else f" and {out / 'recording.rrd'}"))
+
+
+def _cmd_train(args) -> None:
+    from mjadapt.train import train
+
+    out, report = train(args.task, args.variant, Path(args.out) if args.out else None,
+                        force=args.force, progress=not args.quiet)
+    print(json.dumps(report, indent=2) if not args.quiet else out)
+
+
+def _cmd_bench(args) -> None:
+    from mjadapt.bench import bench
+
+    out = bench(tasks=args.tasks, methods=args.methods, seeds=args.seeds, quick=args.quick,
+                out=Path(args.out), jobs=args.jobs, progress=not args.quiet)
+    print(f"wrote {out / 'README.md'}")
+
+
+def _cmd_inspect(args) -> None:
+    from mjadapt.recording import inspect_recording
+
+    print(json.dumps(inspect_recording(Path(args.file)), indent=2, default=str))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mjadapt", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("list", help="task ids and their variants").set_defaults(func=_cmd_list)
+
+    d = sub.add_parser("describe", help="resolved parameters of both environments (JSON)")
+    d.add_argument("task")
+    d.add_argument("--variant")
+    d.set_defaults(func=_cmd_describe)
+
+    r = sub.add_parser("run", help="run methods on a task variant; writes metrics.json and recording.rrd")
+    r.add_argument("task")
+    r.add_argument("--variant")
+    r.add_argument("--env", default="deployment", choices=["deployment", "training"])
+    r.add_argument("--method", action="append", help="repeatable; default: every method")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--steps", type=int)
+    r.add_argument("--out")
+    r.add_argument("--no-record", action="store_true")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.set_defaults(func=_cmd_run)
+
+    t = sub.add_parser("train", help="train (or load) pi* and the surrogates; writes train_report.json")
+    t.add_argument("task")
+    t.add_argument("--variant")
+    t.add_argument("--out")
+    t.add_argument("--force", action="store_true", help="retrain even if a valid cache exists")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=_cmd_train)
+
+    b = sub.add_parser("bench", help="every task x method x seed; tables, CSV and plots")
+    b.add_argument("--quick", action="store_true", help="short horizons, one seed (minutes)")
+    b.add_argument("--tasks", nargs="+")
+    b.add_argument("--methods", nargs="+")
+    b.add_argument("--seeds", type=int)
+    b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")
+    b.add_argument("--out", default="results")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=_cmd_bench)
+
+    i = sub.add_parser("inspect", help="summary of a recording")
+    i.add_argument("file")
+    i.set_defaults(func=_cmd_inspect)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mjadapt.schema import TaskError
+
+    args = parser().parse_args(argv)
+    user_errors: tuple[type[BaseException], ...] = (TaskError, FileNotFoundError)
+    try:
+        from mjadapt.recording import RecordingError
+        user_errors += (RecordingError,)
+    except ImportError:
+        pass
+    try:
+        args.func(args)
+    except user_errors as err:
+        print(f"mjadapt: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mjadapt: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

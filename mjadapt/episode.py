@@ -1,0 +1,167 @@
+"""The per-step loop (Algorithm 1, generalised to any adapter) and its metrics.
+
+Every method of a run shares the task, variant, seed and tau_opt. At each
+step the loop asks the adapter for an action, applies it in the environment,
+certifies the residual reach set of the applied action (Lemma 2) where
+surrogates exist, and propagates the state set of Algorithm 1 with the deep
+surrogate and Sigma_NN.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from mjadapt.adapters import Context, Decision, StepInput, adapter_class
+from mjadapt.scenarios.base import clip_action
+
+
+@dataclass
+class Trace:
+    """Everything one method's episode produced (arrays over steps)."""
+
+    method: str
+    states: np.ndarray                 # (T+1, n)
+    actions: np.ndarray                # (T, m)
+    errors: np.ndarray                 # (T+1,) ||tau_opt(t) - s_t||
+    solve_ms: list[float | None]
+    solver_ms: list[float | None]
+    fallbacks: int
+    fallback_reasons: dict[str, int]
+    coverage: list[float]
+    extras: dict[str, np.ndarray]      # (T+1,) per scenario extra (gap, safe_gap, ...)
+    wall_s: float
+    info: dict = field(default_factory=dict)
+
+
+def run_method(context: Context, method: str, env, steps: int, recorder=None,
+               certifier=None, progress: bool = False) -> Trace:
+    task = context.task
+    adapter = adapter_class(method)(context)
+    adapter.reset()
+    tau = context.policy.tau_opt
+    sur = context.surrogates
+    rng = np.random.default_rng(context.seed)
+
+    ts = env.reset()
+    obs = ts.observation
+    s = np.asarray(obs["state"], dtype=np.float64)
+    states, actions, errors = [s], [], [float(np.linalg.norm(tau[0] - s))]
+    extras = {k: [np.asarray(v, float)] for k, v in obs.items() if k not in ("state", "body_pose")}
+    solve_ms, solver_ms, coverage = [], [], []
+    fallbacks, reasons = 0, {}
+    state_set = None
+    if sur is not None:
+        state_set = (s.copy(), sur.sigma(s[None], context.policy(s)[None])[0])
+    if recorder is not None:
+        recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
+                          state_set=state_set)
+    t_start = time.perf_counter()
+    bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
+    for k in bar:
+        pa = np.asarray(context.policy(s), dtype=np.float64)
+        step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None)
+        try:
+            decision = adapter.act(step)
+        except Exception as err:  # a method bug must not end the episode: count it, use pi*
+            decision = Decision(pa, fallback=True, reason=f"{err.__class__.__name__}: {err}")
+        a = np.asarray(decision.action, dtype=np.float64).reshape(pa.shape)
+        if not np.all(np.isfinite(a)):
+            a, decision.fallback, decision.reason = pa, True, "non-finite action"
+        a = clip_action(task, a)
+        if decision.fallback:
+            fallbacks += 1
+            key = decision.reason or "pi* chosen"
+            reasons[key] = reasons.get(key, 0) + 1
+        solve_ms.append(decision.solve_ms)
+        solver_ms.append(decision.solver_ms)
+
+        reach = None
+        if certifier is not None and state_set is not None and k % task.adapter.certify_every == 0:
+            reach, cov = _certify(context, certifier, state_set, a, tau[k + 1], rng)
+            if cov is not None:
+                coverage.append(cov)
+
+        prev_s = s
+        ts = env.step(a)
+        obs = ts.observation
+        s = np.asarray(obs["state"], dtype=np.float64)
+        states.append(s)
+        actions.append(a)
+        errors.append(float(np.linalg.norm(tau[k + 1] - s)))
+        for key in extras:
+            extras[key].append(np.asarray(obs[key], float))
+        if sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma_NN
+            state_set = (sur.deep(prev_s[None], a[None])[0], sur.sigma(prev_s[None], a[None])[0])
+        if recorder is not None:
+            recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
+                              state_set=state_set, reach_set=reach, body_pose=_pose(obs),
+                              extras=_scalars(obs))
+    return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
+                 fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
+                 time.perf_counter() - t_start)
+
+
+def _pose(obs: dict):
+    pose = obs.get("body_pose")
+    if pose is None:
+        return None
+    return np.asarray(pose[:3]), np.asarray(pose[3:7])
+
+
+def _scalars(obs: dict) -> dict[str, float] | None:
+    out = {k: float(v) for k, v in obs.items() if k not in ("state", "body_pose") and np.ndim(v) == 0}
+    return out or None
+
+
+def _certify(context: Context, certifier, state_set, action, target, rng):
+    """Lemma 2 for the applied action: residual ellipsoid, and its Monte-Carlo coverage."""
+    from mjadapt.sdp.certificate import coverage as mc_coverage
+
+    sur = context.surrogates
+    mean, cov = sur.embedded_state_set(*state_set)
+    res = certifier.certify(mean, cov, context.rho, action, target)
+    if not res.ok:
+        return None, None
+    frac = mc_coverage(sur.relu_net, mean, cov, context.rho, action, target, res.omega,
+                       context.task.adapter.coverage_samples, rng)
+    # the reach set as a next-state ellipsoid centred on tau_opt(t+1): {x: (x-c)^T Omega (x-c) <= 1}
+    return (np.asarray(target), np.linalg.inv(res.omega)), frac
+
+
+def _percentile(values: list[float | None], q: float) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.percentile(vals, q)) if vals else None
+
+
+def metrics(task, trace: Trace) -> dict:
+    """The DESIGN §2 metrics of one method's episode (null where they do not apply)."""
+    err = trace.errors[1:]
+    out = {
+        "method": trace.method,
+        "tracking_error_mean": float(err.mean()),
+        "tracking_error_max": float(err.max()),
+        "tracking_error_final": float(err[-1]),
+        "solve_ms_median": _percentile(trace.solve_ms, 50),
+        "solve_ms_p95": _percentile(trace.solve_ms, 95),
+        "solver_ms_median": _percentile(trace.solver_ms, 50),
+        "fallback_steps": int(trace.fallbacks),
+        "fallback_reasons": trace.fallback_reasons,
+        "certificate_coverage": float(np.mean(trace.coverage)) if trace.coverage else None,
+        "certificate_coverage_min": float(np.min(trace.coverage)) if trace.coverage else None,
+        "min_gap_m": None,
+        "collided": None,
+        "safe_gap_violation_s": None,
+        "wall_s": trace.wall_s,
+    }
+    if "gap" in trace.extras:
+        gap = trace.extras["gap"]
+        out["min_gap_m"] = float(gap.min())
+        out["collided"] = bool((gap <= 0).any())
+        if "safe_gap" in trace.extras:
+            out["safe_gap_violation_s"] = float((gap < trace.extras["safe_gap"]).sum() * task.episode.dt)
+    return out

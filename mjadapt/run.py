@@ -1,0 +1,130 @@
+"""One benchmark run: a task variant, an environment, several methods, one seed.
+
+All methods share tau_opt and the seed and go into one metrics file and one
+recording. ``paper-sdp`` runs first so that budgets derived from its measured
+solve time (``pso`` in measured-budget mode) are available to later methods.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from mjadapt import cache
+from mjadapt.adapters import Context, adapter_class, available_methods
+from mjadapt.episode import metrics, run_method
+from mjadapt.scenarios import ENVIRONMENTS, make_env
+from mjadapt.schema import TaskError
+from mjadapt.tasks import ROOT, load_task
+
+RUNS_DIR = ROOT / "runs"
+
+
+def default_out(task_id: str, variant: str, env: str, seed: int) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = RUNS_DIR / f"{task_id}-{variant}-{env}-s{seed}-{stamp}"
+    out, i = base, 1
+    while out.exists():
+        out, i = Path(f"{base}-{i}"), i + 1
+    return out
+
+
+def resolve_methods(methods: list[str] | None) -> list[str]:
+    methods = list(dict.fromkeys(methods or available_methods()))
+    for m in methods:
+        try:
+            adapter_class(m)
+        except KeyError as err:
+            raise TaskError(err.args[0]) from None
+        except ImportError as err:
+            raise TaskError(f"method {m!r} is not available in this build ({err})") from None
+    # paper-sdp first: its measured p95 feeds the measured-budget PSO
+    return sorted(methods, key=lambda m: m != "paper-sdp")
+
+
+def execute(task_id: str, variant: str | None = None, env: str = "deployment",
+            methods: list[str] | None = None, seed: int = 0, steps: int | None = None,
+            out: Path | None = None, record: bool = True, progress: bool = True) -> tuple[Path, dict]:
+    from mjadapt import policy as policy_mod
+
+    task = load_task(task_id)
+    v = task.variant(variant)
+    if env not in ENVIRONMENTS:
+        raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
+    methods = resolve_methods(methods)
+    horizon = task.episode.steps
+    steps = steps or horizon
+    if not 1 <= steps <= horizon:
+        raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
+    needs = [m for m in methods if adapter_class(m).needs_surrogates]
+    if env == "training" and needs:
+        raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "
+                        f"use --env deployment (the training env runs only 'none')")
+
+    pi = policy_mod.load_or_train(task, progress=progress)
+    sur = None
+    certifier = None
+    if env == "deployment":
+        from mjadapt import surrogates as sur_mod
+        from mjadapt.sdp.certificate import ReachCertifier
+
+        sur = sur_mod.load_or_train(task, v.name, pi, progress=progress)
+        certifier = ReachCertifier(sur.relu_net)
+    context = Context(task=task, policy=pi, surrogates=sur, seed=seed,
+                      env_factory=lambda: make_env(task, env, v.name, seed=seed, steps=steps))
+    out = Path(out) if out else default_out(task.id, v.name, env, seed)
+    out.mkdir(parents=True, exist_ok=True)
+
+    recorder = None
+    if record:
+        from mjadapt.recording import Recorder
+
+        recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods))
+        recorder.log_reference(pi.tau_opt[: steps + 1])
+    runs = []
+    try:
+        for m in methods:
+            environment = make_env(task, env, v.name, seed=seed, steps=steps)
+            trace = run_method(context, m, environment, steps, recorder, certifier, progress)
+            row = metrics(task, trace)
+            if m == "paper-sdp" and row["solve_ms_p95"] is not None:
+                context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
+            runs.append(row)
+            if progress:
+                print(f"  {task.id}/{v.name} {env} {m:>10}: tracking error mean "
+                      f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)")
+        result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
+                  "tau_opt_source": "pi* in the training model, reference seed "
+                                    f"{task.policy.reference_seed}", "runs": runs}
+        if recorder is not None:
+            recorder.log_metrics(result)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    cache.atomic_write_json(out / "metrics.json", result)
+    return out, result
+
+
+def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str]) -> dict:
+    names = list(task.episode.state_names)
+    planar = {"car": (0, 1)}.get(task.scenario)
+    ellipsoid = tuple(range(3)) if len(names) >= 3 else None
+    if task.scenario == "cruise":
+        ellipsoid = (names.index("v_ego"), names.index("d_rel"), names.index("v_rel"))
+        planar = (names.index("d_rel"), names.index("v_rel"))
+    return dict(task=task.id, variant=variant, env=env, seed=seed, methods=methods,
+                state_names=names, action_names=list(task.episode.action_names),
+                dt=task.episode.dt, scene=task.scenario, planar_indices=planar,
+                ellipsoid_indices=ellipsoid)
+
+
+def load_metrics(path: Path) -> dict:
+    return json.loads(Path(path).read_text())
+
+
+def tracking_errors(result: dict) -> dict[str, float]:
+    return {r["method"]: r["tracking_error_mean"] for r in result["runs"]}
+
+
+__all__ = ["execute", "default_out", "resolve_methods", "load_metrics", "tracking_errors"]
