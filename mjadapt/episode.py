@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import stats
 from tqdm.auto import tqdm
 
 from mjadapt.adapters import Context, Decision, StepInput, adapter_class
@@ -57,9 +58,10 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     state_set = None
     if sur is not None:
         state_set = (s.copy(), sur.sigma(s[None], context.policy(s)[None])[0])
+    rho_state = float(stats.chi2.ppf(task.adapter.probability, s.shape[0]))
     if recorder is not None:
         recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
-                          state_set=state_set)
+                          state_set=_confidence(state_set, rho_state))
     t_start = time.perf_counter()
     bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
     for k in bar:
@@ -99,11 +101,17 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
             state_set = (sur.deep(prev_s[None], a[None])[0], sur.sigma(prev_s[None], a[None])[0])
         if recorder is not None:
             recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
-                              state_set=state_set, reach_set=reach, body_pose=_pose(obs),
+                              state_set=_confidence(state_set, rho_state), reach_set=reach,
+                              body_pose=_pose(obs),
                               extras=_scalars(obs))
     return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
                  fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
                  time.perf_counter() - t_start)
+
+
+def _confidence(state_set, rho: float):
+    """The p-confidence ellipsoid E(mu, rho Sigma) of a Gaussian state set, for display."""
+    return None if state_set is None else (state_set[0], rho * state_set[1])
 
 
 def _pose(obs: dict):

@@ -120,6 +120,7 @@ class AdapterSpec:
     delta: float = 1e-6
     pso_budget_s: float = 0.027
     pso_particles: int = 24
+    pso_iterations: int = 30
     grid_points: int = 201
     lifted_state: str = "observed"
     trust_weight: float = 0.0

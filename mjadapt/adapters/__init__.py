@@ -14,6 +14,7 @@ METHODS = {
     "lifted-sdp": "lifted_sdp:LiftedSdpAdapter",
     "pso": "pso:PsoAdapter",
     "pso-deep": "pso:PsoDeepAdapter",
+    "pso-p95": "pso:PsoMeasuredBudgetAdapter",
     "grid": "grid:GridAdapter",
     "sim-oracle": "sim_oracle:SimOracleAdapter",
 }

@@ -1,0 +1,50 @@
+"""``pso`` / ``pso-deep`` / ``pso-p95``: particle swarm on eq. (mainopt).
+
+``pso`` searches over mu_NN (the surrogate the SDPs use), ``pso-deep`` over the
+deep surrogate mu*_NN. The per-step wall-time cap is the paper's 0.027 s
+(``pso_budget_s``); ``pso-p95`` caps it at the measured p95 solve time of
+``paper-sdp`` in the same run. A fixed iteration count keeps runs
+deterministic; steps that hit the cap are counted in the method's info.
+pi*(s_t) is one of the initial particles, so PSO never does worse than pi* on
+its own objective.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mjadapt.adapters.base import Adapter, Decision, StepInput, Timer, residual_norm
+from mjadapt.adapters.search import particle_swarm
+
+
+class PsoAdapter(Adapter):
+    id = "pso"
+    surrogate = "mu"
+
+    def budget_s(self) -> float:
+        return self.context.task.adapter.pso_budget_s
+
+    def act(self, step: StepInput) -> Decision:
+        spec = self.context.task.adapter
+        predict = getattr(self.context.surrogates, self.surrogate)
+        rng = np.random.default_rng([self.context.seed, step.k])
+        with Timer() as t:
+            res = particle_swarm(lambda a: residual_norm(predict, step.state, a, step.target),
+                                 self.context.low, self.context.high, rng,
+                                 particles=spec.pso_particles, iterations=spec.pso_iterations,
+                                 budget_s=self.budget_s(), seed_points=step.policy_action)
+        return Decision(res.action, solve_ms=t.ms,
+                        info={"iterations": res.iterations, "budget_hit": res.budget_hit})
+
+
+class PsoDeepAdapter(PsoAdapter):
+    id = "pso-deep"
+    surrogate = "deep"
+
+
+class PsoMeasuredBudgetAdapter(PsoAdapter):
+    id = "pso-p95"
+
+    def budget_s(self) -> float:
+        p95 = self.context.measured.get("paper-sdp_p95_ms")
+        return self.context.task.adapter.pso_budget_s if p95 is None else p95 / 1e3

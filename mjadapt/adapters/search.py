@@ -1,0 +1,85 @@
+"""Derivative-free minimisers over the action box, batched over candidates.
+
+``grid_search`` is exhaustive at a stated resolution then refines locally, so
+for m <= 2 it is the global minimiser up to that resolution. ``particle_swarm``
+is a standard inertia-weight PSO (Kennedy & Eberhart) with a fixed iteration
+count and a wall-time cap; the count keeps runs deterministic under a seed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+Objective = Callable[[np.ndarray], np.ndarray]   # (B, m) actions -> (B,) costs
+
+
+@dataclass
+class SearchResult:
+    action: np.ndarray
+    cost: float
+    evaluations: int
+    iterations: int = 0
+    budget_hit: bool = False
+
+
+def _mesh(low: np.ndarray, high: np.ndarray, points: int) -> np.ndarray:
+    axes = [np.linspace(lo, hi, points) for lo, hi in zip(low, high)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(low))
+
+
+def grid_search(f: Objective, low: np.ndarray, high: np.ndarray, points: int,
+                refine_rounds: int = 2, refine_points: int = 11, max_points: int = 60_000) -> SearchResult:
+    """Dense grid of ``points`` per dimension (capped at ``max_points`` in all), then zoom in."""
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    m = len(low)
+    per_dim = max(3, min(points, int(max_points ** (1.0 / m))))
+    cand = _mesh(low, high, per_dim)
+    cost = f(cand)
+    best = int(np.argmin(cost))
+    a, c, evals = cand[best], float(cost[best]), len(cand)
+    half = (high - low) / (per_dim - 1)
+    for _ in range(refine_rounds):
+        lo, hi = np.maximum(low, a - half), np.minimum(high, a + half)
+        cand = _mesh(lo, hi, refine_points)
+        cost = f(cand)
+        evals += len(cand)
+        i = int(np.argmin(cost))
+        if cost[i] < c:
+            a, c = cand[i], float(cost[i])
+        half = half * 2 / (refine_points - 1)
+    return SearchResult(a.copy(), c, evals)
+
+
+def particle_swarm(f: Objective, low: np.ndarray, high: np.ndarray, rng: np.random.Generator,
+                   particles: int = 24, iterations: int = 30, budget_s: float | None = None,
+                   seed_points: np.ndarray | None = None, inertia: float = 0.7,
+                   cognitive: float = 1.5, social: float = 1.5) -> SearchResult:
+    """Inertia-weight PSO in the box; ``seed_points`` (e.g. pi*'s action) join the swarm."""
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    start = time.perf_counter()
+    x = rng.uniform(low, high, size=(particles, len(low)))
+    if seed_points is not None:
+        seeds = np.atleast_2d(seed_points)[:particles]
+        x[: len(seeds)] = np.clip(seeds, low, high)
+    v = rng.uniform(-(high - low), high - low, size=x.shape) * 0.1
+    cost = f(x)
+    pbest, pcost = x.copy(), cost.copy()
+    g = int(np.argmin(pcost))
+    evals, it, hit = particles, 0, False
+    for it in range(1, iterations + 1):
+        if budget_s is not None and time.perf_counter() - start > budget_s:
+            hit, it = True, it - 1
+            break
+        r1, r2 = rng.random(x.shape), rng.random(x.shape)
+        v = inertia * v + cognitive * r1 * (pbest - x) + social * r2 * (pbest[g] - x)
+        x = np.clip(x + v, low, high)
+        cost = f(x)
+        evals += particles
+        better = cost < pcost
+        pbest[better], pcost[better] = x[better], cost[better]
+        g = int(np.argmin(pcost))
+    return SearchResult(pbest[g].copy(), float(pcost[g]), evals, it, hit)
