@@ -1,0 +1,366 @@
+"""Adaptive cruise control (paper §5; MathWorks "Train DDPG Agent for ACC").
+
+Two cars on a straight road. Each car's acceleration is a first-order lag
+1/(tau s + 1) of its command, followed by two integrators. The lead follows the
+command 0.6 sin(0.2 t) (optionally a braking event); the ego's command is the
+action in [-3, 2] m/s^2. The "signal processing block" of the MathWorks model
+turns positions and speeds into the speed error
+
+    D_safe = D_default + t_gap * v_ego
+    v_ref  = min(v_lead, v_set)  if d_rel < D_safe  else  v_set
+    v_err  = v_ref - v_ego,      d_rel = x_lead - x_ego,
+
+and pi* reads [int v_err, v_err, v_ego] (the MathWorks observation). That
+observation is not Markov (the ego acceleration and the gap are hidden), so the
+task's state vector appends them:
+
+    STATE_NAMES = (int_v_err, v_err, v_ego, a_ego, d_rel, v_rel),  v_rel = v_lead - v_ego,
+
+with ``policy_inputs = [0, 1, 2]`` in the task file. int v_err is a forward
+Euler sum (int += v_err * T_s per control step, v_err taken before the step)
+in both the training model and the MuJoCo task.
+
+Training: the exact zero-order hold of each car's lag + double integrator over
+T_s (lag 0.5 s for both cars, v_set = 30 m/s), process noise on the ego
+acceleration. Deployment: MuJoCo, two slide-joint bodies whose actuators are
+``dyntype="filter"`` lags (paper: v_set 34.5 m/s, lags 0.45 lead / 0.55 ego).
+The lead's command is held over each control step at its value at t = k T_s in
+both environments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from dm_control import mjcf
+from dm_control import mujoco as dm_mujoco
+
+from mjadapt.scenarios import base
+from mjadapt.schema import require
+
+STATE_NAMES = ("int_v_err", "v_err", "v_ego", "a_ego", "d_rel", "v_rel")
+ACTION_NAMES = ("ego_acceleration_command",)
+EGO_X0 = 10.0  # m; the lead starts at EGO_X0 + d_rel (50 m for the paper's d_rel = 40 m)
+FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_err")
+
+
+def _check_common(p) -> None:
+    require(p.v_set > 0, "v_set", p.v_set, "must be positive (m/s)")
+    require(p.lead_lag > 0, "lead_lag", p.lead_lag, "must be positive (a time constant in s)")
+    require(p.ego_lag > 0, "ego_lag", p.ego_lag, "must be positive (a time constant in s)")
+    require(p.noise_std >= 0, "noise_std", p.noise_std, "must be >= 0")
+    require(p.d_default >= 0, "d_default", p.d_default, "must be >= 0 (m)")
+    require(p.t_gap >= 0, "t_gap", p.t_gap, "must be >= 0 (s)")
+    require(p.lead_frequency >= 0, "lead_frequency", p.lead_frequency, "must be >= 0 (rad/s)")
+    if p.lead_brake_time is not None:
+        require(p.lead_brake_time >= 0, "lead_brake_time", p.lead_brake_time, "must be >= 0 (s)")
+        require(p.lead_brake_decel > 0, "lead_brake_decel", p.lead_brake_decel,
+                "must be positive when lead_brake_time is set (m/s^2, braking)")
+        require(p.lead_brake_duration > 0, "lead_brake_duration", p.lead_brake_duration,
+                "must be positive when lead_brake_time is set (s)")
+
+
+@dataclass(frozen=True)
+class TrainingParams:
+    """The MathWorks ACC model as trained: v_set 30 m/s, both lags 0.5 s."""
+
+    v_set: float = 30.0
+    lead_lag: float = 0.5
+    ego_lag: float = 0.5
+    noise_std: float = 0.01           # m/s^2 per step, on the ego acceleration
+    d_default: float = 10.0
+    t_gap: float = 1.4
+    lead_amplitude: float = 0.6       # lead command A sin(w t)
+    lead_frequency: float = 0.2
+    lead_brake_time: float | None = None   # optional braking event (none in the paper)
+    lead_brake_decel: float = 0.0
+    lead_brake_duration: float = 0.0
+
+    def check(self) -> None:
+        _check_common(self)
+
+
+@dataclass(frozen=True)
+class DeploymentParams:
+    """The MuJoCo road; defaults are the paper's deployment setting."""
+
+    mjcf: str
+    v_set: float = 34.5
+    lead_lag: float = 0.45
+    ego_lag: float = 0.55
+    lead_mass: float = 1500.0
+    ego_mass: float = 1500.0
+    noise_std: float = 0.01
+    physics_timestep: float = 0.001
+    d_default: float = 10.0
+    t_gap: float = 1.4
+    lead_amplitude: float = 0.6
+    lead_frequency: float = 0.2
+    lead_brake_time: float | None = None
+    lead_brake_decel: float = 0.0
+    lead_brake_duration: float = 0.0
+
+    def check(self) -> None:
+        _check_common(self)
+        require(self.lead_mass > 0, "lead_mass", self.lead_mass, "must be positive")
+        require(self.ego_mass > 0, "ego_mass", self.ego_mass, "must be positive")
+        require(self.physics_timestep > 0, "physics_timestep", self.physics_timestep, "must be positive")
+
+
+@dataclass(frozen=True)
+class ObjectiveParams:
+    """Smooth MathWorks ACC objective, averaged over the steps of a rollout.
+
+    per step: speed_weight v_err^2 + action_weight u^2 + action_rate_weight (du)^2
+              + safe_gap_weight relu(D_safe - gap)^2 + collision_weight relu(-gap)^2
+    (MathWorks reward: -(0.1 e^2 + u_{t-1}^2) + bonus; collisions are avoided
+    there only through the v_ref logic, here also by the gap penalties).
+    """
+
+    speed_weight: float = 0.1
+    action_weight: float = 0.01
+    action_rate_weight: float = 0.1
+    safe_gap_weight: float = 1.0
+    collision_weight: float = 100.0
+
+    def check(self) -> None:
+        for name in ("speed_weight", "action_weight", "action_rate_weight", "safe_gap_weight",
+                     "collision_weight"):
+            require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
+
+
+# -- the signal-processing block (numpy or torch) ---------------------------------------
+def safe_gap(v_ego, d_default: float, t_gap: float):
+    """D_safe = D_default + t_gap * v_ego."""
+    return d_default + t_gap * v_ego
+
+
+def reference_speed(d_rel, v_lead, v_ego, v_set: float, d_default: float, t_gap: float):
+    """v_ref = min(v_lead, v_set) if d_rel < D_safe else v_set (hard logic)."""
+    d_safe = safe_gap(v_ego, d_default, t_gap)
+    if isinstance(d_rel, torch.Tensor):
+        return torch.where(d_rel < d_safe, torch.clamp(v_lead, max=v_set),
+                           torch.full_like(d_rel, v_set))
+    return np.where(d_rel < d_safe, np.minimum(v_lead, v_set), v_set)
+
+
+def speed_error(d_rel, v_lead, v_ego, v_set: float, d_default: float, t_gap: float):
+    """v_err = v_ref - v_ego."""
+    return reference_speed(d_rel, v_lead, v_ego, v_set, d_default, t_gap) - v_ego
+
+
+def lead_command(t, p):
+    """The lead's acceleration command at time ``t`` (s): A sin(w t), or -decel while braking."""
+    is_torch = isinstance(t, torch.Tensor)
+    sin, where = (torch.sin, torch.where) if is_torch else (np.sin, np.where)
+    u = p.lead_amplitude * sin(p.lead_frequency * t)
+    if p.lead_brake_time is not None:
+        t0, t1 = p.lead_brake_time, p.lead_brake_time + p.lead_brake_duration
+        braking = (t >= t0) & (t < t1)
+        u = where(braking, -p.lead_brake_decel * (torch.ones_like(u) if is_torch else 1.0), u)
+    return u
+
+
+def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order hold of [x, v, a] with x' = v, v' = a, a' = (u - a)/lag over ``dt``."""
+    e = math.exp(-dt / lag)
+    a13 = lag * (dt - lag * (1 - e))
+    a23 = lag * (1 - e)
+    A = np.array([[1, dt, a13], [0, 1, a23], [0, 0, e]])
+    B = np.array([dt * dt / 2 - a13, dt - a23, 1 - e])
+    return A, B
+
+
+class TrainingModel(base.TrainingModel):
+    """Full state [x_lead, v_lead, a_lead, x_ego, v_ego, a_ego, int_v_err] (FULL_NAMES)."""
+
+    full_dim = 7
+    noise_dim = 1
+
+    def __init__(self, task, params: TrainingParams):
+        super().__init__(task, params)
+        mats = [zoh_matrices(lag, self.dt) for lag in (params.lead_lag, params.ego_lag)]
+        self.A_lead, self.B_lead = (torch.tensor(m, dtype=torch.float64) for m in mats[0])
+        self.A_ego, self.B_ego = (torch.tensor(m, dtype=torch.float64) for m in mats[1])
+        self.low = float(task.episode.action_low[0])
+        self.high = float(task.episode.action_high[0])
+
+    def full_from_state(self, state: torch.Tensor, x_ego: float = EGO_X0) -> torch.Tensor:
+        """Full states of task state vectors (B, 6): the ego at ``x_ego``, the lead's acceleration 0.
+
+        The state's v_err is not used (it is a function of the rest).
+        """
+        s = state.to(torch.float64)
+        v_ego, a_ego, d_rel, v_rel = s[:, 2], s[:, 3], s[:, 4], s[:, 5]
+        x_e = torch.full_like(v_ego, x_ego)
+        return torch.stack([x_e + d_rel, v_ego + v_rel, torch.zeros_like(v_ego),
+                            x_e, v_ego, a_ego, s[:, 0]], dim=1)
+
+    def initial(self, batch, initial_state=None):
+        """Full states; ``initial_state`` may be task states (B, 6) or full states (B, 7)."""
+        if initial_state is None:
+            s0 = torch.tensor(self.task.episode.initial_state, dtype=torch.float64)
+            return self.full_from_state(s0.expand(batch, len(STATE_NAMES)))
+        if initial_state.shape[-1] == self.full_dim:
+            return initial_state.to(torch.float64)
+        return self.full_from_state(initial_state)
+
+    def v_err(self, full: torch.Tensor) -> torch.Tensor:
+        p = self.params
+        return speed_error(full[:, 0] - full[:, 3], full[:, 1], full[:, 4], p.v_set, p.d_default, p.t_gap)
+
+    def step(self, full, action, k, noise):
+        t = torch.as_tensor(k, dtype=torch.float64) * self.dt
+        u_lead = torch.broadcast_to(lead_command(t, self.params), (full.shape[0],))  # k: int or (B,)
+        u_ego = torch.clamp(action[:, 0].to(torch.float64), self.low, self.high)
+        lead = full[:, 0:3] @ self.A_lead.T + u_lead[:, None] * self.B_lead
+        ego = full[:, 3:6] @ self.A_ego.T + u_ego[:, None] * self.B_ego
+        integ = full[:, 6:7] + self.v_err(full)[:, None] * self.dt
+        if noise is not None:
+            ego = ego + torch.cat([torch.zeros_like(ego[:, :2]), self.params.noise_std * noise[:, :1]], dim=1)
+        return torch.cat([lead, ego, integ], dim=1)
+
+    def observe(self, full):
+        d_rel = full[:, 0] - full[:, 3]
+        v_rel = full[:, 1] - full[:, 4]
+        return torch.stack([full[:, 6], self.v_err(full), full[:, 4], full[:, 5], d_rel, v_rel], dim=1)
+
+    def extras(self, full, k):
+        p = self.params
+        return {"gap": full[:, 0] - full[:, 3],
+                "safe_gap": safe_gap(full[:, 4], p.d_default, p.t_gap),
+                "lead_x": full[:, 0], "ego_x": full[:, 3], "v_lead": full[:, 1]}
+
+
+def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras=None) -> torch.Tensor:
+    """Mean per-step ACC cost of each rollout (batch,).
+
+    ``states`` (B, T+1, 6), ``actions`` (B, T, 1). The gap and the safe gap are
+    read from the state vector (d_rel, v_ego), so ``extras`` (a dict of stacked
+    (B, T+1) tensors, or a list of per-step dicts) is accepted but not needed.
+    """
+    obj, p = task.objective, task.training
+    s = states[:, 1:]
+    gap = s[..., 4]
+    d_safe = safe_gap(s[..., 2], p.d_default, p.t_gap)
+    u = actions[..., 0]
+    running = (obj.speed_weight * s[..., 1] ** 2
+               + obj.action_weight * u ** 2
+               + obj.safe_gap_weight * torch.relu(d_safe - gap) ** 2
+               + obj.collision_weight * torch.relu(-gap) ** 2)
+    cost = running.mean(dim=1)
+    if u.shape[1] > 1:
+        cost = cost + obj.action_rate_weight * (u[:, 1:] - u[:, :-1]).pow(2).mean(dim=1)
+    return cost
+
+
+# -- MuJoCo deployment --------------------------------------------------------------------
+def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
+    """The base MJCF with the variant's lags, masses (inertia and gain) and bounds written in."""
+    from mjadapt.tasks import MJCF_DIR
+
+    root = mjcf.from_path(str(MJCF_DIR / params.mjcf))
+    root.option.timestep = params.physics_timestep
+    for car, lag, mass in (("lead", params.lead_lag, params.lead_mass),
+                           ("ego", params.ego_lag, params.ego_mass)):
+        root.find("body", car).inertial.mass = mass
+        throttle = root.find("actuator", f"{car}_throttle")
+        throttle.dynprm = [lag]
+        throttle.gainprm = [mass]
+    root.find("actuator", "ego_throttle").ctrlrange = [task.episode.action_low[0],
+                                                       task.episode.action_high[0]]
+    brake = params.lead_brake_decel if params.lead_brake_time is not None else 0.0
+    reach = max(abs(params.lead_amplitude), brake) + 1.0
+    root.find("actuator", "lead_throttle").ctrlrange = [-reach, reach]
+    return root
+
+
+class Physics(dm_mujoco.Physics):
+    """Named accessors for the two cars (position, speed, acceleration = actuator activation)."""
+
+    def _act(self, car: str) -> float:
+        return float(self.data.act[self.model.actuator(f"{car}_throttle").actadr[0]])
+
+    def lead_x(self) -> float:
+        return float(self.named.data.qpos["lead_slide"][0])
+
+    def lead_v(self) -> float:
+        return float(self.named.data.qvel["lead_slide"][0])
+
+    def lead_a(self) -> float:
+        return self._act("lead")
+
+    def ego_x(self) -> float:
+        return float(self.named.data.qpos["ego_slide"][0])
+
+    def ego_v(self) -> float:
+        return float(self.named.data.qvel["ego_slide"][0])
+
+    def ego_a(self) -> float:
+        return self._act("ego")
+
+    def gap(self) -> float:
+        return self.lead_x() - self.ego_x()
+
+    def set_act(self, car: str, value: float) -> None:
+        self.data.act[self.model.actuator(f"{car}_throttle").actadr[0]] = value
+
+
+def make_physics(task, params: DeploymentParams) -> Physics:
+    root = build_model(task, params)
+    return Physics.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+
+
+class DeploymentTask(base.DeploymentTask):
+    """Writes both cars' commands and integrates int v_err (forward Euler, like the training model)."""
+
+    def __init__(self, task, params: DeploymentParams, seed: int = 0):
+        super().__init__(task, params, seed=seed)
+        self.int_v_err = float(task.episode.initial_state[0])
+        self._v_err_before = 0.0
+
+    def v_err(self, physics: Physics) -> float:
+        p = self.params
+        return float(speed_error(physics.gap(), physics.lead_v(), physics.ego_v(),
+                                 p.v_set, p.d_default, p.t_gap))
+
+    def reset_physics(self, physics: Physics) -> None:
+        int_v_err, _, v_ego, a_ego, d_rel, v_rel = self.task.episode.initial_state
+        physics.named.data.qpos["ego_slide"] = EGO_X0
+        physics.named.data.qvel["ego_slide"] = v_ego
+        physics.named.data.qpos["lead_slide"] = EGO_X0 + d_rel
+        physics.named.data.qvel["lead_slide"] = v_ego + v_rel
+        physics.set_act("ego", a_ego)
+        physics.set_act("lead", 0.0)
+        self.int_v_err = float(int_v_err)
+
+    def apply_action(self, action, physics: Physics) -> None:
+        self._v_err_before = self.v_err(physics)
+        physics.named.data.ctrl["lead_throttle"] = float(lead_command(self.k * self.task.episode.dt, self.params))
+        physics.named.data.ctrl["ego_throttle"] = action[0]
+
+    def update(self, physics: Physics) -> None:
+        self.int_v_err += self._v_err_before * self.task.episode.dt
+
+    def state(self, physics: Physics) -> np.ndarray:
+        return np.array([self.int_v_err, self.v_err(physics), physics.ego_v(), physics.ego_a(),
+                         physics.gap(), physics.lead_v() - physics.ego_v()])
+
+    def add_noise(self, physics: Physics) -> None:
+        physics.set_act("ego", physics.ego_a() + self.params.noise_std * self.random.standard_normal())
+
+    def extras(self, physics: Physics) -> dict[str, np.ndarray]:
+        p = self.params
+        return {"gap": np.float64(physics.gap()),
+                "safe_gap": np.float64(safe_gap(physics.ego_v(), p.d_default, p.t_gap)),
+                "lead_x": np.float64(physics.lead_x()), "ego_x": np.float64(physics.ego_x()),
+                "v_lead": np.float64(physics.lead_v())}
+
+    def get_task_state(self):
+        return self.int_v_err
+
+    def set_task_state(self, value) -> None:
+        self.int_v_err = float(value)
