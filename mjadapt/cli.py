@@ -57,7 +57,7 @@ def _cmd_train(args) -> None:
     from mjadapt.train import train
 
     out, report = train(args.task, args.variant, Path(args.out) if args.out else None,
-                        force=args.force, progress=not args.quiet)
+                        force=args.force, progress=not args.quiet, ship=args.ship)
     print(json.dumps(report, indent=2) if not args.quiet else out)
 
 
@@ -104,6 +104,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--out")
     t.add_argument("--force", action="store_true", help="retrain even if a valid cache exists")
     t.add_argument("--quiet", action="store_true")
+    t.add_argument("--ship", action="store_true", help="copy the artifacts into the package (maintainers)")
     t.set_defaults(func=_cmd_train)
 
     b = sub.add_parser("bench", help="every task x method x seed; tables, CSV and plots")

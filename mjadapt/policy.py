@@ -90,7 +90,20 @@ def rollout(task, model, net: PolicyNet, full: torch.Tensor, steps: int,
 
 
 def train_policy(task, seed: int = 0, progress: bool = True) -> tuple[PolicyNet, dict]:
-    """Adam on the task objective through the differentiable training model."""
+    """Adam on the task objective through the differentiable training model.
+
+    Runs single-threaded: the tensors are tiny, so intra-op threads only add
+    overhead (and contend with parallel benchmark workers).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _train_policy(task, seed, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train_policy(task, seed: int, progress: bool) -> tuple[PolicyNet, dict]:
     torch.manual_seed(seed)
     spec, model = task.policy, training_model(task)
     cost_fn = scenario_module(task.scenario).policy_cost

@@ -1,0 +1,54 @@
+"""``mjadapt train``: pi* and the three surrogates of a variant, and their report.
+
+Artifacts are cached (keyed by a hash of what they depend on); ``--force``
+retrains, ``--ship`` copies the result into the package's ``artifacts/`` so a
+fresh install starts without training.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+from mjadapt import cache
+from mjadapt.tasks import ROOT, load_task
+
+
+def train(task_id: str, variant: str | None = None, out: Path | None = None, force: bool = False,
+          progress: bool = True, ship: bool = False) -> tuple[Path, dict]:
+    from mjadapt import policy as policy_mod
+    from mjadapt import surrogates as sur_mod
+
+    task = load_task(task_id)
+    v = task.variant(variant)
+    t0 = time.perf_counter()
+    pi = policy_mod.load_or_train(task, progress=progress, force=force)
+    sur = sur_mod.load_or_train(task, v.name, pi, progress=progress, force=force)
+    report = sur_mod.train_report(task, v.name, pi, sur)
+    report["task"], report["variant"] = task.id, v.name
+    report["wall_s"] = time.perf_counter() - t0
+    out = Path(out) if out else ROOT / "runs" / f"train-{task.id}-{v.name}"
+    cache.atomic_write_json(out / "train_report.json", report)
+    if ship:
+        ship_artifacts(task, v.name)
+    return out, report
+
+
+def ship_artifacts(task, variant: str) -> list[Path]:
+    """Copy the valid cached artifacts of a variant into mjadapt/artifacts/."""
+    from mjadapt import policy as policy_mod
+    from mjadapt import surrogates as sur_mod
+
+    pairs = [("policy", "training", policy_mod.policy_key(task)),
+             ("surrogates", variant, sur_mod.surrogate_key(task, variant))]
+    shipped = []
+    for kind, name, key in pairs:
+        src = cache.artifact_path(kind, task.id, name, key)
+        if cache.load(src, key) is None:
+            raise FileNotFoundError(f"{src}: no valid {kind} artifact to ship; run `mjadapt train {task.id}`")
+        dst = cache.shipped_path(kind, task.id, name)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+        shipped.append(dst)
+    return shipped
