@@ -126,8 +126,9 @@ def _train_policy(task, seed: int, progress: bool) -> tuple[PolicyNet, dict]:
     losses, t0 = [], time.perf_counter()
     bar = tqdm(range(spec.iterations), desc=f"pi* {task.id}", disable=not progress, leave=False, mininterval=1.0)
     for _ in bar:
-        full = model.initial(spec.batch)
-        full = full + spread * torch.randn(full.shape, generator=gen, dtype=torch.float64)
+        full = model.initial(spec.batch)  # perturbed, then re-projected by the model (car heading)
+        full = model.initial(spec.batch, full + spread * torch.randn(full.shape, generator=gen,
+                                                                     dtype=torch.float64))
         k0 = 0
         if steps < task.episode.steps:
             k0 = int(torch.randint(0, task.episode.steps - steps + 1, (1,), generator=gen))

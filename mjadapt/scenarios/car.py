@@ -1,0 +1,403 @@
+"""Car (paper §5): a kinematic car following a curving road.
+
+Training: the paper's kinematic car, state [x, y, sin θ, cos θ], action the
+steering angle φ, constant speed u, wheelbase ℓ:
+ẋ = u cos θ, ẏ = u sin θ, θ̇ = (u/ℓ) tan φ (written by the paper on sin θ, cos θ).
+One control step holds φ, so the curvature is constant over the step and the
+step is integrated *exactly* on the arc: the heading turns by
+a = (u dt / ℓ) tan φ and the rear-axle point moves by the chord
+u dt · sinc(a/2) in the direction θ + a/2; (sin θ, cos θ) is rotated as a unit
+vector (two half-angle rotations), so sin² + cos² = 1 is kept to rounding.
+Process noise: Gaussian on x, y (m) and on the heading angle (rad, a rotation).
+
+Deployment: a four-wheeled MuJoCo car (``mjcf/car.xml``): chassis on a free
+joint, Ackermann-steered front wheels on stiff position servos, rear wheels
+driven through an open differential by a velocity servo at u / r, sphere
+tyres with Coulomb friction (condim 3) on a ground plane. The state is read at
+the rear-axle midpoint (the kinematic model's reference point).
+
+Objective: follow the road y_r(x) = A (1 − cos(2π x / L)) (a left then a right
+then a left bend), penalising the lateral offset, the heading error to the road
+tangent and the steering effort.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+from dm_control import mjcf
+from dm_control import mujoco as dm_mujoco
+
+from mjadapt.scenarios import base
+from mjadapt.schema import require
+
+STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
+ACTION_NAMES = ("steering",)
+
+SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")
+STEER_JOINTS = ("steer_left", "steer_right")
+TYRES = ("rear_left_tyre", "rear_right_tyre", "front_left_tyre", "front_right_tyre")
+
+
+@dataclass(frozen=True)
+class TrainingParams:
+    """The paper's kinematic car: wheelbase ℓ (m), speed u (m/s), process noise."""
+
+    wheelbase: float = 2.5
+    speed: float = 4.9
+    noise_std: tuple[float, ...] = (1e-3, 1e-3, 1e-3)   # x (m), y (m), heading (rad) per step
+
+    def check(self) -> None:
+        require(self.wheelbase > 0, "wheelbase", self.wheelbase, "must be positive (m)")
+        require(self.speed > 0, "speed", self.speed, "must be positive (m/s)")
+        require(len(self.noise_std) == 3, "noise_std", self.noise_std,
+                "needs 3 entries (x, y, heading)")
+        require(all(s >= 0 for s in self.noise_std), "noise_std", self.noise_std, "must be >= 0")
+
+
+@dataclass(frozen=True)
+class DeploymentParams:
+    """The MuJoCo car. Lengths in m, masses in kg, speed in m/s, gains in SI units."""
+
+    mjcf: str
+    wheelbase: float = 2.1            # rear axle to front axle (moves the front axle)
+    speed: float = 5.1                # target speed: the drive servo targets speed / wheel_radius
+    wheel_radius: float = 0.3
+    track: float = 1.5                # left-right wheel distance (both axles)
+    chassis_mass: float = 1200.0
+    wheel_mass: float = 20.0
+    friction: float = 1.0             # tyre-ground Coulomb coefficient (both tangential directions)
+    steer_kp: float = 8000.0          # steering position servo stiffness (N m / rad)
+    steer_dampratio: float = 1.0      # steering servo damping ratio
+    drive_kv: float = 1000.0          # drive velocity servo gain (N m s / rad on the mean wheel speed)
+    noise_std: float = 1e-3           # per step: x, y (m) and heading (rad)
+    physics_timestep: float = 0.002   # the 0.01 s control step is split into substeps
+
+    def check(self) -> None:
+        for name in ("wheelbase", "speed", "wheel_radius", "track", "chassis_mass", "wheel_mass",
+                     "friction", "steer_kp", "steer_dampratio", "drive_kv", "physics_timestep"):
+            require(getattr(self, name) > 0, name, getattr(self, name), "must be positive")
+        require(self.noise_std >= 0, "noise_std", self.noise_std, "must be >= 0")
+        require(self.physics_timestep <= 0.005, "physics_timestep", self.physics_timestep,
+                "must be <= 0.005 s (stiff tyre contact and steering servo)")
+        require(self.track < 2 * self.wheelbase, "track", self.track, "must be < 2 * wheelbase")
+
+
+@dataclass(frozen=True)
+class ObjectiveParams:
+    """Follow the road y_r(x) = A (1 − cos(2π x / L)) from [0, 0, 0, 1]."""
+
+    road_amplitude: float = 2.0       # A (m)
+    road_wavelength: float = 25.0     # L (m); ~24.5 m are driven in 500 steps
+    lateral_weight: float = 1.0       # on the lateral offset to the centreline (m²)
+    heading_weight: float = 1.0       # on 2 − 2 cos(θ − ψ_road) (≈ heading error², rad²)
+    steering_weight: float = 0.01     # on φ² (rad²)
+    steering_rate_weight: float = 0.0  # on ((φ_t − φ_{t−1}) / dt)²
+
+    def check(self) -> None:
+        require(self.road_wavelength > 0, "road_wavelength", self.road_wavelength, "must be positive")
+        for name in ("lateral_weight", "heading_weight", "steering_weight", "steering_rate_weight"):
+            require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
+
+
+# ---- road ---------------------------------------------------------------------------
+
+def _road(objective: ObjectiveParams, x, lib):
+    """Centreline y_r(x) and slope dy_r/dx (numpy or torch)."""
+    k = 2.0 * math.pi / objective.road_wavelength
+    return (objective.road_amplitude * (1.0 - lib.cos(k * x)),
+            objective.road_amplitude * k * lib.sin(k * x))
+
+
+def road_centerline(objective: ObjectiveParams, x: np.ndarray) -> np.ndarray:
+    """y of the road centreline at ``x`` (for plots and recordings)."""
+    return _road(objective, np.asarray(x, dtype=np.float64), np)[0]
+
+
+def road_heading(objective: ObjectiveParams, x: np.ndarray) -> np.ndarray:
+    """Heading angle (rad) of the road tangent at ``x``."""
+    return np.arctan(_road(objective, np.asarray(x, dtype=np.float64), np)[1])
+
+
+def road_errors(objective: ObjectiveParams, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Lateral offset (m, first order: (y − y_r) cos ψ_r) and heading cost 2 − 2 cos(θ − ψ_r)."""
+    x, y, s, c = states[..., 0], states[..., 1], states[..., 2], states[..., 3]
+    yr, slope = _road(objective, x, torch)
+    inv = torch.rsqrt(1.0 + slope ** 2)              # cos ψ_r; sin ψ_r = slope * inv
+    lateral = (y - yr) * inv
+    heading = 2.0 - 2.0 * (c * inv + s * slope * inv)
+    return lateral, heading
+
+
+def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras) -> torch.Tensor:
+    """Road-following cost per rollout (batch,): mean over the steps of the running cost."""
+    obj = task.objective
+    lateral, heading = road_errors(obj, states[:, 1:])
+    phi = actions[..., 0]
+    running = obj.lateral_weight * lateral ** 2 + obj.heading_weight * heading
+    running = running + obj.steering_weight * phi ** 2
+    cost = running.mean(dim=1)
+    if obj.steering_rate_weight > 0 and phi.shape[1] > 1:
+        rate = (phi[:, 1:] - phi[:, :-1]) / task.episode.dt
+        cost = cost + obj.steering_rate_weight * (rate ** 2).mean(dim=1)
+    return cost
+
+
+# ---- training model -----------------------------------------------------------------
+
+class TrainingModel(base.TrainingModel):
+    """Exact constant-curvature integration of the kinematic car (see the module doc).
+
+    Over one step the heading turns by a = (u dt / ℓ) tan φ and the rear-axle
+    point moves along the arc, i.e. by the chord u dt · sinc(a/2) in the
+    direction θ + a/2. The heading is rotated as a unit vector (half-angle
+    rotations), so sin² + cos² = 1 holds to rounding. ``initial`` projects
+    (sin θ, cos θ) of perturbed initial states onto the unit circle.
+    """
+
+    full_dim = 4
+    noise_dim = 3
+
+    def __init__(self, task, params: TrainingParams):
+        super().__init__(task, params)
+        self.noise_scale = torch.tensor(params.noise_std, dtype=torch.float64)
+        self.step_length = params.speed * self.dt
+        self.turn_gain = self.step_length / params.wheelbase
+
+    def initial(self, batch, initial_state=None):
+        if initial_state is None:
+            s0 = torch.tensor(self.task.episode.initial_state, dtype=torch.float64)
+            initial_state = s0.expand(batch, 4)
+        return _unit_heading(initial_state.to(torch.float64)).clone()
+
+    def step(self, full, action, k, noise):
+        x, y, s, c = full.unbind(-1)
+        half = (0.5 * self.turn_gain) * torch.tan(action[:, 0])   # half the heading change
+        ch, sh = torch.cos(half), torch.sin(half)
+        sm, cm = s * ch + c * sh, c * ch - s * sh                   # heading at mid-step
+        chord = self.step_length * torch.sinc(half / math.pi)       # sin(h)/h, smooth at 0
+        x, y = x + chord * cm, y + chord * sm
+        if noise is not None:
+            n = noise * self.noise_scale
+            x, y = x + n[:, 0], y + n[:, 1]
+            half = half + n[:, 2]                                  # heading noise: extra turn
+            ch, sh = torch.cos(half), torch.sin(half)
+        return torch.stack([x, y, sm * ch + cm * sh, cm * ch - sm * sh], dim=-1)
+
+    def observe(self, full):
+        return full
+
+
+def _unit_heading(full: torch.Tensor) -> torch.Tensor:
+    """Project (sin θ, cos θ) back onto the unit circle (perturbed initial states)."""
+    norm = torch.sqrt(full[..., 2] ** 2 + full[..., 3] ** 2).clamp_min(1e-12)
+    return torch.cat([full[..., :2], full[..., 2:4] / norm[..., None]], dim=-1)
+
+
+# ---- MuJoCo model -------------------------------------------------------------------
+
+def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
+    """The base MJCF with the variant's geometry, masses, friction and gains written in."""
+    from mjadapt.tasks import MJCF_DIR
+
+    root = mjcf.from_path(str(MJCF_DIR / params.mjcf))
+    root.option.timestep = params.physics_timestep
+    L, r, half = params.wheelbase, params.wheel_radius, params.track / 2
+    overhang = 0.8
+
+    chassis = root.find("body", "chassis")
+    chassis.pos = [0.0, 0.0, r]
+    body = root.find("geom", "body")
+    body.pos = [L / 2, 0.0, r]
+    body.size = [L / 2 + overhang, max(half - 0.05, 0.2), 0.25]
+    body.mass = params.chassis_mass
+
+    for side, y in (("left", half), ("right", -half)):
+        root.find("body", f"rear_{side}").pos = [0.0, y, 0.0]
+        root.find("body", f"front_{side}_knuckle").pos = [L, y, 0.0]
+    for name in ("rear_left", "rear_right", "front_left", "front_right"):
+        tyre = root.find("geom", f"{name}_tyre")
+        tyre.size = [r]
+        tyre.mass = params.wheel_mass
+        tyre.friction = [params.friction, 0.005, 0.0001]
+        root.find("geom", f"{name}_rim").size = [r, 0.1]
+    root.find("geom", "ground").friction = [params.friction, 0.005, 0.0001]
+
+    for name in STEER_JOINTS:
+        servo = root.find("actuator", name)
+        servo.kp = params.steer_kp
+        servo.dampratio = params.steer_dampratio
+    root.find("actuator", "drive").kv = params.drive_kv
+    return root
+
+
+class Physics(dm_mujoco.Physics):
+    """Named accessors of the car's state."""
+
+    def after_reset(self):
+        """A full ``mj_forward`` (dm_control's own disables actuation here).
+
+        dm_control's ``after_reset`` runs ``mj_forward`` with actuation disabled,
+        which leaves ``actuator_velocity`` at 0; the legacy step then starts with
+        ``mj_step2`` on that stale value, so on the first substep after a reset or
+        a ``restore`` the velocity servos see a wheel at rest (a 8.5 kN m kick on the
+        rear wheels, a bump of 0.08 m/s) and a restored step is not the original one.
+        """
+        self.forward()
+
+    def rear_axle_xy(self) -> np.ndarray:
+        return self.named.data.site_xpos["rear_axle"][:2].copy()
+
+    def heading_vector(self) -> np.ndarray:
+        """(sin θ, cos θ) of the chassis yaw (its forward axis projected on the ground)."""
+        fwd = self.named.data.xmat["chassis"].reshape(3, 3)[:, 0]
+        norm = math.hypot(fwd[0], fwd[1])
+        return np.array([fwd[1] / norm, fwd[0] / norm])
+
+    def heading(self) -> float:
+        s, c = self.heading_vector()
+        return math.atan2(s, c)
+
+    def speed(self) -> float:
+        """Horizontal speed of the rear-axle point (m/s)."""
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model.ptr, self.data.ptr, mujoco.mjtObj.mjOBJ_SITE,
+                                 self.model.site("rear_axle").id, vel, 0)
+        return float(np.hypot(vel[3], vel[4]))
+
+    def steering_angles(self) -> np.ndarray:
+        return np.array([self.named.data.qpos[j][0] for j in STEER_JOINTS])
+
+    def chassis_pose(self) -> np.ndarray:
+        """[px, py, pz, qw, qx, qy, qz] of the chassis body."""
+        return np.concatenate([self.named.data.xpos["chassis"], self.named.data.xquat["chassis"]])
+
+
+def make_physics(task, params: DeploymentParams) -> Physics:
+    root = build_model(task, params)
+    return Physics.from_xml_string(root.to_xml_string(), assets=root.get_assets())
+
+
+def ackermann(phi: float, wheelbase: float, track: float) -> tuple[float, float]:
+    """Left and right front-wheel angles for the bicycle steering angle ``phi``.
+
+    Both wheel axes meet the rear-axle line at the turning centre, at distance
+    R = ℓ / tan φ from the rear-axle midpoint: tan δ = ℓ tan φ / (ℓ ∓ (t/2) tan φ).
+    """
+    t = math.tan(phi)
+    half = track / 2
+    return (math.atan(wheelbase * t / (wheelbase - half * t)),
+            math.atan(wheelbase * t / (wheelbase + half * t)))
+
+
+def _quat_yaw(theta: float) -> np.ndarray:
+    return np.array([math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2)])
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.zeros(4)
+    mujoco.mju_mulQuat(out, a, b)
+    return out
+
+
+def _rot_z(v: np.ndarray, theta: float) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+class DeploymentTask(base.DeploymentTask):
+    """Start settled and rolling straight at the target speed; steer by Ackermann angles.
+
+    The settled rolling state (ride height, pitch/roll, wheel spin, chassis
+    velocity in the heading frame) is found once per model by driving straight
+    for ``SETTLE_S`` seconds; each reset moves/rotates it to the initial state.
+    The ground is flat and level, so this is an exact symmetry of the physics.
+    """
+
+    SETTLE_S = 1.5
+
+    def __init__(self, task, params: DeploymentParams, seed: int = 0):
+        super().__init__(task, params, seed=seed)
+        self._settled: dict | None = None
+        self._settled_key = None
+
+    # -- settling -------------------------------------------------------------------
+    def _wheel_rate(self) -> float:
+        return self.params.speed / self.params.wheel_radius
+
+    def _settle(self, physics: Physics) -> dict:
+        p = self.params
+        m, d = physics.model.ptr, physics.data.ptr
+        mujoco.mj_resetData(m, d)
+        physics.named.data.qpos["root"][:3] = [0.0, 0.0, p.wheel_radius]
+        physics.named.data.qpos["root"][3:] = [1.0, 0.0, 0.0, 0.0]
+        physics.named.data.qvel["root"][:3] = [p.speed, 0.0, 0.0]
+        for j in SPIN_JOINTS:
+            physics.named.data.qvel[j] = self._wheel_rate()
+        self._write_controls(physics, 0.0)
+        for _ in range(int(round(self.SETTLE_S / physics.model.opt.timestep))):
+            mujoco.mj_step(m, d)
+        root_q = physics.named.data.qpos["root"].copy()
+        yaw = physics.heading()
+        return {
+            "z": float(root_q[2]),
+            "tilt": _quat_mul(_quat_yaw(-yaw), root_q[3:]),            # pitch/roll, yaw removed
+            "lin_vel": _rot_z(physics.named.data.qvel["root"][:3].copy(), -yaw),
+            "ang_vel": physics.named.data.qvel["root"][3:].copy(),      # body frame: yaw-free
+            "qpos": {j: float(physics.named.data.qpos[j][0]) for j in SPIN_JOINTS + STEER_JOINTS},
+            "qvel": {j: float(physics.named.data.qvel[j][0]) for j in SPIN_JOINTS + STEER_JOINTS},
+            "act": physics.data.act.copy(),
+        }
+
+    def settled(self, physics: Physics) -> dict:
+        key = (id(physics), float(physics.model.opt.timestep))
+        if self._settled is None or self._settled_key != key:
+            self._settled, self._settled_key = self._settle(physics), key
+        return self._settled
+
+    # -- hooks ------------------------------------------------------------------------
+    def reset_physics(self, physics: Physics) -> None:
+        st = self.settled(physics)
+        mujoco.mj_resetData(physics.model.ptr, physics.data.ptr)
+        x, y, s, c = self.task.episode.initial_state
+        theta = math.atan2(s, c)
+        physics.named.data.qpos["root"][:3] = [x, y, st["z"]]
+        physics.named.data.qpos["root"][3:] = _quat_mul(_quat_yaw(theta), st["tilt"])
+        physics.named.data.qvel["root"][:3] = _rot_z(st["lin_vel"], theta)
+        physics.named.data.qvel["root"][3:] = st["ang_vel"]
+        for j in SPIN_JOINTS + STEER_JOINTS:
+            physics.named.data.qpos[j] = st["qpos"][j]
+            physics.named.data.qvel[j] = st["qvel"][j]
+        physics.data.act[:] = st["act"]
+        self._write_controls(physics, 0.0)
+
+    def _write_controls(self, physics: Physics, phi: float) -> None:
+        left, right = ackermann(phi, self.params.wheelbase, self.params.track)
+        physics.named.data.ctrl["steer_left"] = left
+        physics.named.data.ctrl["steer_right"] = right
+        physics.named.data.ctrl["drive"] = self._wheel_rate()
+
+    def apply_action(self, action, physics: Physics) -> None:
+        self._write_controls(physics, float(action[0]))
+
+    def state(self, physics: Physics) -> np.ndarray:
+        return np.concatenate([physics.rear_axle_xy(), physics.heading_vector()])
+
+    def add_noise(self, physics: Physics) -> None:
+        """Shift the car by (dx, dy) and turn it (pose and velocity) about the rear axle by dθ."""
+        if self.params.noise_std == 0:
+            return
+        dx, dy, dth = self.params.noise_std * self.random.standard_normal(3)
+        root_q = physics.named.data.qpos["root"]
+        root_v = physics.named.data.qvel["root"]
+        root_q[0] += dx          # the chassis origin is the rear-axle site: turning about it
+        root_q[1] += dy          # leaves it in place
+        root_q[3:] = _quat_mul(_quat_yaw(dth), root_q[3:].copy())
+        root_v[:3] = _rot_z(root_v[:3].copy(), dth)   # angular velocity is in the body frame
+
+    def extras(self, physics: Physics) -> dict[str, np.ndarray]:
+        return {"body_pose": physics.chassis_pose()}
