@@ -1,0 +1,92 @@
+"""Pre-activation interval bounds: they tighten the ReLU quadratic constraint.
+
+Neurons whose bounds do not straddle 0 are stable (identity or zero); the
+others get interval cuts. Bounds must be *valid* for every input in the sets,
+otherwise certificates become unsound.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .network import ReluNet
+
+
+COV_EPS = 1e-9
+# Retried in order when a solve fails: a nearly flat Σ makes Σ⁻¹ (and the solver data)
+# badly scaled; a larger floor only enlarges the state set, so it stays sound.
+COV_EPS_LADDER = (COV_EPS, 1e-6, 1e-4)
+
+
+def regularised_cov(cov: np.ndarray, eps: float = COV_EPS) -> np.ndarray:
+    """Symmetrise and add eps·max(diag Σ)·I so Σ⁻¹ exists for (near-)singular Σ.
+
+    The added term only enlarges the state set, so certificates stay sound.
+    """
+    cov = np.atleast_2d(np.asarray(cov, dtype=float))
+    cov = 0.5 * (cov + cov.T)
+    scale = max(float(np.max(np.diag(cov))), 1e-300)
+    return cov + eps * scale * np.eye(cov.shape[0])
+
+
+def ellipsoid_box(mean: np.ndarray, cov: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
+    """Tightest axis-aligned box around E(mean, rho Σ): mean ± sqrt(rho diag Σ)."""
+    half = np.sqrt(rho * np.clip(np.diag(cov), 0.0, None))
+    return mean - half, mean + half
+
+
+def interval_bounds(net: ReluNet, x_low: np.ndarray, x_high: np.ndarray,
+                    first: tuple[np.ndarray, np.ndarray] | None = None
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Interval arithmetic on a box [x_low, x_high] of x0 = [s; a].
+
+    `first` may replace the first layer's bounds by tighter valid ones.
+    Returns [(l_k, u_k)] for the pre-activations y_1..y_L.
+    """
+    lo, hi = np.asarray(x_low, float), np.asarray(x_high, float)
+    out = []
+    for k, (w, b) in enumerate(zip(net.weights[:-1], net.biases[:-1])):
+        if k == 0 and first is not None:
+            yl, yu = first
+        else:
+            c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+            yc, yr = w @ c + b, np.abs(w) @ r
+            yl, yu = yc - yr, yc + yr
+        out.append((yl, yu))
+        lo, hi = np.maximum(yl, 0.0), np.maximum(yu, 0.0)
+    return out
+
+
+def preactivation_bounds(net: ReluNet, state_mean: np.ndarray, state_cov: np.ndarray,
+                         rho: float, a_low: np.ndarray, a_high: np.ndarray
+                         ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Bounds for s ∈ E(mean, rho Σ), a ∈ [a_low, a_high].
+
+    Layer 1 uses the ellipsoid's exact support function (wᵀμ ± sqrt(rho wᵀΣw))
+    instead of its bounding box; deeper layers use interval arithmetic.
+    """
+    n = net.n_state
+    s_lo, s_hi = ellipsoid_box(state_mean, state_cov, rho)
+    w0, b0 = net.weights[0], net.biases[0]
+    ws, wa = w0[:, :n], w0[:, n:]
+    a_c, a_r = 0.5 * (a_low + a_high), 0.5 * (a_high - a_low)
+    centre = ws @ state_mean + wa @ a_c + b0
+    radius = np.sqrt(rho * np.einsum("ij,jk,ik->i", ws, state_cov, ws).clip(0.0)) + np.abs(wa) @ a_r
+    first = (centre - radius, centre + radius)
+    x_lo = np.concatenate([s_lo, np.asarray(a_low, float)])
+    x_hi = np.concatenate([s_hi, np.asarray(a_high, float)])
+    return interval_bounds(net, x_lo, x_hi, first=first)
+
+
+def output_bounds(net: ReluNet, bounds: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Interval image of the affine output layer, given the last pre-activation bounds."""
+    lo, hi = np.maximum(bounds[-1][0], 0.0), np.maximum(bounds[-1][1], 0.0)
+    w, b = net.weights[-1], net.biases[-1]
+    c, r = w @ (0.5 * (lo + hi)) + b, np.abs(w) @ (0.5 * (hi - lo))
+    return c - r, c + r
+
+
+def residual_scale(net: ReluNet, bounds, target: np.ndarray) -> float:
+    """Typical size of r = target − μ_NN over the input sets: used only to scale programs."""
+    lo, hi = output_bounds(net, bounds)
+    s = np.linalg.norm(0.5 * (lo + hi) - target) + np.linalg.norm(0.5 * (hi - lo))
+    return float(max(s, 1e-12))

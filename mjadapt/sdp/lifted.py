@@ -1,0 +1,138 @@
+"""The corrected convex adapter: Shor / moment relaxation of eq. (mainopt).
+
+    minimise tr(CᵀC P) [+ w·(tr P_aa − 2 a_anchorᵀp_a + ‖a_anchor‖²)]
+    over P ⪰ 0 on z = [u; a; x_U; 1], P_last,last = 1, p = P[:, last],
+    s.t. the ReLU QCs on P (x ≥ 0, x ≥ y, diag(XPXᵀ) = diag(XPAᵀ), interval cuts),
+         tr(M_s P) ≥ 0 (state_mode="set") or the observed state folded in ("observed"),
+         ℓ ≤ p_a ≤ u and the lifted products (a_i − ℓ_i)(u_j − a_j) ≥ 0 etc.
+
+The action is the a-block of p, clipped into the box. tr(CᵀC P) is a lower
+bound of the best squared residual; it is tight when P is rank one.
+One compiled program per stability pattern (quadratic.Lift); DPP within it.
+"""
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+
+from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
+from .network import ReluNet
+from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
+from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
+
+
+def _box_products(Paa, pa, low, high) -> list[cp.Constraint]:
+    """Lifted (a_i − ℓ_i)(a_j − ℓ_j), (u_i − a_i)(u_j − a_j), (a_i − ℓ_i)(u_j − a_j) ≥ 0."""
+    m = len(low)
+    pc = cp.reshape(pa, (m, 1), order="C")
+    l, u = low[None, :], high[None, :]
+    return [Paa - pc @ l - l.T @ pc.T + low[:, None] * l >= 0,
+            Paa - pc @ u - u.T @ pc.T + high[:, None] * u >= 0,
+            -Paa + pc @ u + l.T @ pc.T - low[:, None] * u >= 0]
+
+
+class _LiftedProgram:
+    def __init__(self, net: ReluNet, pattern, scale, low, high, state_mode: str, families):
+        with_state = state_mode == "set"
+        lift = self.lift = Lift(net, pattern, with_state=with_state, with_action=True, state_scale=scale)
+        self.relu = ReluQC(lift, families)
+        self.out = OutputForm(lift)
+        N, m = lift.N, net.n_action
+        self.P, cons = variable((N, N), psd=True, name="P")
+        p = self.p = self.P[:, lift.last]
+        pa, Paa = p[lift.idx_a], self.P[np.ix_(lift.idx_a, lift.idx_a)]
+        cons += [self.P[lift.last, lift.last] == 1, pa >= low, pa <= high]
+        cons += _box_products(Paa, pa, low, high)
+        cons += self.relu.lifted_constraints(self.P, p)
+        if with_state:
+            self.Qs = cp.Parameter((net.n_state + 1, net.n_state + 1), name="Qs")
+            Ps = self.P[np.ix_(np.r_[lift.idx_s, lift.last], np.r_[lift.idx_s, lift.last])]
+            cons.append(cp.sum(cp.multiply(self.Qs, Ps)) >= 0)
+        # Objective scaled by 1/σ² (σ: residual scale) like Ω in the certificate.
+        self.w_s = cp.Parameter(nonneg=True, name="trust_scaled")  # w/σ²
+        self.wa_s = cp.Parameter(m, name="trust_anchor_scaled")  # w·a_anchor/σ²
+        obj = (cp.trace(self.out.form(np.eye(net.n_out)) @ self.P)
+               + self.w_s * cp.trace(Paa) - 2 * self.wa_s @ pa)
+        self.problem = cp.Problem(cp.Minimize(obj), cons)
+        self.compiled = Compiled(self.problem)
+
+
+class LiftedSDP:
+    """Moment relaxation per network and action box.
+
+    state_mode: "set" optimises over the state ellipsoid as well (the relaxation
+    of the paper's setting), "observed" fixes the state at state_mean.
+    """
+
+    def __init__(self, net: ReluNet, low, high, state_mode: str = "observed",
+                 solver_opts: dict | None = None, families: tuple[str, ...] = ReluQC.ALL,
+                 max_programs: int = 256):
+        if state_mode not in ("set", "observed"):
+            raise ValueError(f"state_mode must be 'set' or 'observed', not {state_mode!r}")
+        self.net, self.state_mode, self.solver_opts = net, state_mode, solver_opts
+        self.low = np.atleast_1d(np.asarray(low, float))
+        self.high = np.atleast_1d(np.asarray(high, float))
+        self.programs = ProgramCache(
+            lambda pat, sc: _LiftedProgram(net, pat, sc, self.low, self.high, state_mode, families),
+            max_programs)
+        self.last = None
+
+    @property
+    def problem(self) -> cp.Problem | None:
+        return self.last.problem if self.last is not None else None
+
+    def solve(self, state_mean, state_cov=None, rho: float = 1.0, target=None,
+              anchor=None, trust_weight: float = 0.0) -> SdpResult:
+        """Relaxed residual minimiser; never raises (ok=False with a reason)."""
+        n = self.net.n_state
+        return guarded(
+            lambda: self._solve(
+                np.asarray(state_mean, float).reshape(-1),
+                np.zeros((n, n)) if state_cov is None else np.atleast_2d(np.asarray(state_cov, float)),
+                float(rho), np.asarray(target, float).reshape(-1),
+                None if anchor is None else np.atleast_1d(np.asarray(anchor, float)),
+                float(trust_weight)),
+            lambda why: SdpResult(None, None, "exception", False, 0.0, float("nan"), why))
+
+    def _solve(self, mean, cov, rho, target, anchor, w) -> SdpResult:
+        if not (finite(mean, cov, target) and np.isfinite(rho) and rho > 0 and np.isfinite(w) and w >= 0):
+            return SdpResult(None, None, "bad_input", False, 0.0, float("nan"), "non-finite input")
+        if self.state_mode == "observed":
+            return self._attempt(mean, cov, rho, target, anchor, w)
+        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, anchor, w),
+                               cov, COV_EPS_LADDER)
+
+    def _attempt(self, mean, cov, rho, target, anchor, w) -> SdpResult:
+        observed = self.state_mode == "observed"
+        bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
+                                      rho, self.low, self.high)
+        pattern = stability(bounds)
+        sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
+        prog = self.last = self.programs.get(pattern, sbin, sc)
+        c, d0 = prog.lift.offsets(mean)
+        prog.relu.update(c, *unstable_bounds(bounds, pattern))
+        if not observed:
+            prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
+        scale = residual_scale(self.net, bounds, target)
+        prog.out.update(d0 - target, scale)
+        anchor = np.zeros(self.net.n_action) if anchor is None else anchor
+        prog.w_s.value = w / scale ** 2
+        prog.wa_s.value = w * anchor / scale ** 2
+        out = prog.compiled.run(self.solver_opts)
+        fail = lambda why: SdpResult(None, None, out.status, False, 0.0, out.solver_ms, why)
+        if not out.ok:
+            return fail(out.reason)
+        P = prog.P.value
+        if not finite(P):
+            return fail("non-finite solution")
+        p = P[:, prog.lift.last]
+        raw = p[prog.lift.idx_a]
+        action = np.clip(raw, self.low, self.high)
+        eig = np.linalg.eigvalsh(0.5 * (P + P.T))
+        CtC = prog.out.form_value(np.eye(self.net.n_out), d0 - target)
+        extra = {"raw_action": raw,
+                 "relaxed_residual2": float(np.sum(CtC * P)),  # lower bound of min ‖r‖²
+                 "rank1_ratio": float(eig[-2] / eig[-1]) if len(eig) > 1 else 0.0}
+        if not observed:
+            extra["relaxed_state"] = mean + sc * p[prog.lift.idx_s]
+        return SdpResult(action, None, out.status, True, 0.0, out.solver_ms, "", extra)

@@ -1,0 +1,162 @@
+"""Convex programs of mjadapt.sdp on small random ReLU nets (fast: a few seconds)."""
+import numpy as np
+import pytest
+
+from mjadapt.sdp import (LiftedSDP, PaperSDP, ReachCertifier, chi2_radius, convex_concave_iterations,
+                         coverage, preactivation_bounds, random_relu_net, sample_ellipsoid)
+from mjadapt.sdp.scaling import scaling_table
+
+RHO = chi2_radius(0.95, 4)
+
+
+def _case(seed, hidden=(8,), m=1, sigma=0.05, noise=0.05):
+    """Random net, state ellipsoid, action and a reachable-ish target."""
+    rng = np.random.default_rng(seed)
+    net = random_relu_net(rng, [4 + m, *hidden, 4], n_state=4)
+    mean = rng.normal(size=4)
+    A = rng.normal(size=(4, 4))
+    cov = sigma ** 2 * (A @ A.T / 4 + 0.2 * np.eye(4))
+    action = rng.uniform(-1, 1, size=m)
+    target = net.forward(mean[None], action[None])[0] + noise * rng.normal(size=4)
+    return rng, net, mean, cov, action, target
+
+
+def _grid_argmin(net, state, target, m, k=401):
+    g = np.linspace(-1, 1, k)
+    grid = np.stack(np.meshgrid(*([g] * m), indexing="ij"), -1).reshape(-1, m)
+    res = np.linalg.norm(target - net.forward(np.repeat(state[None], len(grid), 0), grid), axis=1)
+    return grid[res.argmin()], res.min()
+
+
+def test_chi2_radius():
+    assert chi2_radius(0.95, 4) == pytest.approx(9.4877, abs=1e-3)
+
+
+@pytest.mark.parametrize("hidden", [(8,), (6, 6), (5, 5, 5)])
+def test_interval_bounds_contain_sampled_preactivations(hidden):
+    rng, net, mean, cov, _, _ = _case(3, hidden, sigma=0.3)
+    lo_a, hi_a = np.array([-1.0]), np.array([0.5])
+    bounds = preactivation_bounds(net, mean, cov, RHO, lo_a, hi_a)
+    s = sample_ellipsoid(mean, cov, RHO, 5000, rng)
+    a = rng.uniform(lo_a, hi_a, size=(5000, 1))
+    for (lo, hi), y in zip(bounds, net.preactivations(s, a)):
+        assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
+
+
+@pytest.mark.parametrize("hidden", [(8,), (6, 6), (5, 5, 5)])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_certificate_contains_sampled_residuals(hidden, seed):
+    rng, net, mean, cov, action, target = _case(seed, hidden, sigma=[0.2, 0.05, 0.01][seed])
+    cert = ReachCertifier(net)
+    res = cert.certify(mean, cov, RHO, action, target)
+    assert res.ok, res.reason
+    assert cert.problem.is_dpp()
+    assert coverage(net, mean, cov, RHO, action, target, res.omega, 3000, rng) == 1.0
+    # not vacuous: some sampled residual uses a fair part of the certified set
+    s = sample_ellipsoid(mean, cov, RHO, 3000, rng)
+    r = target - net.forward(s, np.broadcast_to(action, (3000, 1)))
+    assert np.einsum("bi,ij,bj->b", r, res.omega, r).max() > 0.05
+    assert res.solve_ms >= res.solver_ms > 0
+
+
+def test_certificate_reuses_compiled_program_and_handles_singular_cov():
+    rng, net, mean, cov, action, target = _case(5, sigma=1e-3)
+    cert = ReachCertifier(net)
+    first = cert.certify(mean, cov, RHO, action, target)
+    again = cert.certify(mean + 1e-6, cov, RHO, action, target)
+    assert first.ok and again.ok and cert.programs.builds == 1
+    singular = np.diag([1e-4, 1e-4, 1e-4, 0.0])  # regularised before inverting
+    res = cert.certify(mean, singular, RHO, action, target)
+    assert res.ok, res.reason
+    assert coverage(net, mean, singular, RHO, action, target, res.omega, 2000, rng) == 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_paper_sdp_feasible_and_collapses_to_zero(seed):
+    """The documented property (DESIGN §3): a = 0 is always in the certified action set."""
+    _, net, mean, cov, action, target = _case(seed, sigma=0.03, noise=0.0)
+    sdp = PaperSDP(net, [-1.0], [1.0], delta=1e-4)
+    res = sdp.solve(mean, cov, RHO, target)
+    assert res.ok, res.reason
+    assert sdp.problem.is_dpp()
+    U, V, tau2 = res.extra["U"], res.extra["V"], res.extra["tau2"]
+    zero = np.zeros(1)
+    assert -zero @ U @ zero + 2 * zero @ V + tau2 >= 0  # a = 0 satisfies the relaxed action QC
+    assert abs(res.action[0]) < 0.05  # collapsed, although the residual minimiser is elsewhere
+    assert np.linalg.eigvalsh(res.omega)[0] > 0
+
+
+def test_convex_concave_iterations_move_slowly():
+    _, net, mean, cov, action, target = _case(1, sigma=0.03, noise=0.0)
+    its = convex_concave_iterations(net, [-1.0], [1.0], 1e-4, mean, cov, RHO, target, k=2)
+    assert all(r.ok for r in its)
+    steps = np.abs(np.diff([r.action[0] for r in its]))
+    assert np.all(steps < 0.05)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_lifted_sdp_matches_grid_minimiser_m1(seed):
+    _, net, mean, _, _, target = _case(seed, noise=0.02)
+    sdp = LiftedSDP(net, [-1.0], [1.0], state_mode="observed")
+    res = sdp.solve(mean, None, 1.0, target)
+    assert res.ok, res.reason
+    assert sdp.problem.is_dpp()
+    best, _ = _grid_argmin(net, mean, target, 1)
+    assert abs(res.action[0] - best[0]) <= 0.1
+
+
+def test_lifted_sdp_m2():
+    """m = 2 works; the relaxation is a lower bound and usually tight (rank one)."""
+    close = 0
+    for seed in range(4):
+        _, net, mean, _, _, target = _case(seed, m=2, noise=0.02)
+        res = LiftedSDP(net, [-1.0, -1.0], [1.0, 1.0]).solve(mean, None, 1.0, target)
+        assert res.ok, res.reason
+        assert np.all(np.abs(res.action) <= 1.0)
+        best, best_res = _grid_argmin(net, mean, target, 2, k=201)
+        assert res.extra["relaxed_residual2"] <= best_res ** 2 + 1e-6
+        close += np.max(np.abs(res.action - best)) <= 0.1
+    assert close >= 3
+
+
+def test_lifted_sdp_set_mode_and_trust_region():
+    _, net, mean, cov, _, target = _case(2, noise=0.02)
+    sdp = LiftedSDP(net, [-1.0], [1.0], state_mode="set")
+    res = sdp.solve(mean, cov, RHO, target)
+    assert res.ok, res.reason and sdp.problem.is_dpp()
+    d = res.extra["relaxed_state"] - mean
+    assert d @ np.linalg.solve(cov, d) <= RHO * (1 + 1e-4)  # relaxed state stays in the set
+    anchored = sdp.solve(mean, cov, RHO, target, anchor=[0.7], trust_weight=1e6)
+    assert anchored.ok and abs(anchored.action[0] - 0.7) < 1e-2
+
+
+def test_fast_path_equals_cvxpy_solve():
+    """Compiled.run (cone program + Clarabel) gives what problem.solve gives."""
+    _, net, mean, cov, action, target = _case(1, sigma=0.03)
+    cert = ReachCertifier(net)
+    fast = cert.certify(mean, cov, RHO, action, target)
+    assert cert.last.compiled.fast
+    cert.last.compiled.fast = False
+    slow = cert.certify(mean, cov, RHO, action, target)
+    assert fast.ok and slow.ok
+    np.testing.assert_allclose(fast.omega, slow.omega, rtol=1e-6, atol=1e-9)
+
+
+def test_failures_are_reported_not_raised():
+    _, net, mean, cov, action, target = _case(0)
+    forced = {"max_iter": 1}
+    results = [ReachCertifier(net, solver_opts=forced).certify(mean, cov, RHO, action, target),
+               PaperSDP(net, [-1.0], [1.0], solver_opts=forced).solve(mean, cov, RHO, target),
+               LiftedSDP(net, [-1.0], [1.0], solver_opts=forced).solve(mean, None, 1.0, target),
+               ReachCertifier(net).certify(mean * np.nan, cov, RHO, action, target),
+               LiftedSDP(net, [-1.0], [1.0]).solve(mean, None, 1.0, target[:2])]  # bad shape
+    for res in results:
+        assert not res.ok and res.reason
+    with pytest.raises(ValueError):
+        LiftedSDP(net, [-1.0], [1.0], state_mode="nope")
+
+
+def test_scaling_table_smoke():
+    rows = scaling_table(repeats=1, widths=(8,), depths=(1,), seed=0)
+    assert {r["method"] for r in rows} == {"certificate", "paper-sdp", "lifted-sdp"}
+    assert all(r["ok_rate"] == 1.0 for r in rows)
