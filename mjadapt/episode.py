@@ -54,7 +54,7 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     states, actions, errors = [s], [], [float(np.linalg.norm(tau[0] - s))]
     extras = {k: [np.asarray(v, float)] for k, v in obs.items() if k not in ("state", "body_pose")}
     solve_ms, solver_ms, coverage = [], [], []
-    fallbacks, reasons = 0, {}
+    fallbacks, reasons, budget_hits = 0, {}, None
     state_set = None
     if sur is not None:
         state_set = (s.copy(), sur.sigma(s[None], context.policy(s)[None])[0])
@@ -81,6 +81,8 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
             reasons[key] = reasons.get(key, 0) + 1
         solve_ms.append(decision.solve_ms)
         solver_ms.append(decision.solver_ms)
+        if "budget_hit" in decision.info:  # time-budgeted methods: how often the cap cut the search
+            budget_hits = (budget_hits or 0) + bool(decision.info["budget_hit"])
 
         reach = None
         if certifier is not None and state_set is not None and k % task.adapter.certify_every == 0:
@@ -106,7 +108,7 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
                               extras=_scalars(obs))
     return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
                  fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
-                 time.perf_counter() - t_start)
+                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits})
 
 
 def _confidence(state_set, rho: float):
@@ -164,6 +166,7 @@ def metrics(task, trace: Trace) -> dict:
         "min_gap_m": None,
         "collided": None,
         "safe_gap_violation_s": None,
+        "budget_hit_steps": trace.info.get("budget_hit_steps"),
         "wall_s": trace.wall_s,
     }
     if "gap" in trace.extras:

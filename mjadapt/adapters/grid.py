@@ -1,8 +1,9 @@
 """``grid``: the global minimiser of eq. (mainopt) on mu_NN by dense evaluation.
 
 ``grid_points`` per action dimension over the box (201 on [-0.5, 0.5] is a
-5 mrad step), then two rounds of local refinement: exact up to ~1e-5 of the
-box for m <= 2. What the convex programs approximate, computed by brute force.
+5 mrad step), then three rounds of local refinement (each 5x finer): the
+global minimiser to ~1e-5 of the box width for m <= 2 (for larger m the grid
+is capped at 60k points). What the convex programs approximate, by brute force.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ def _mesh(low: np.ndarray, high: np.ndarray, points: int) -> np.ndarray:
 
 
 def grid_search(f: Objective, low: np.ndarray, high: np.ndarray, points: int,
-                refine_rounds: int = 2, refine_points: int = 11, max_points: int = 60_000) -> SearchResult:
+                refine_rounds: int = 3, refine_points: int = 11, max_points: int = 60_000) -> SearchResult:
     """Dense grid of ``points`` per dimension (capped at ``max_points`` in all), then zoom in."""
     low, high = np.asarray(low, float), np.asarray(high, float)
     m = len(low)

@@ -1,0 +1,102 @@
+"""End-to-end runs: metrics contract, certificates, fallbacks, determinism, recordings."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mjadapt.run import execute
+
+FIELDS = {"method", "tracking_error_mean", "tracking_error_max", "tracking_error_final",
+          "solve_ms_median", "solve_ms_p95", "fallback_steps", "certificate_coverage",
+          "min_gap_m", "collided", "safe_gap_violation_s"}
+
+
+@pytest.fixture(scope="module")
+def car_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("car-run")
+    proc = subprocess.run([sys.executable, "-m", "mjadapt.cli", "run", "car", "--method", "none",
+                           "--method", "paper-sdp", "--steps", "50", "--out", str(out), "--quiet"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_run_writes_the_metrics_contract(car_run):
+    result = json.loads((car_run / "metrics.json").read_text())
+    assert (result["task"], result["variant"], result["env"], result["seed"], result["steps"]) == \
+        ("car", "deploy", "deployment", 0, 50)
+    by_method = {r["method"]: r for r in result["runs"]}
+    assert set(by_method) == {"none", "paper-sdp"}
+    for r in result["runs"]:
+        assert FIELDS <= set(r)
+        assert r["min_gap_m"] is None and r["collided"] is None   # not a cruise task
+        # Lemma 2 certificate: every sampled residual lies in the certified ellipsoid
+        assert r["certificate_coverage"] is not None and r["certificate_coverage"] >= 0.999
+    assert by_method["none"]["solve_ms_median"] is None and by_method["none"]["fallback_steps"] == 0
+    assert by_method["paper-sdp"]["solve_ms_median"] > 0
+
+
+def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
+    from mjadapt.recording import inspect_recording, read_scalar_series
+
+    info = inspect_recording(car_run / "recording.rrd")
+    assert set(info["methods"]) == {"none", "paper-sdp"} and info["steps"] == 51
+    assert info.get("blueprints", 1) == 1
+    ents = info["entities"]
+    assert any(p.startswith("world/reference") for p in ents)
+    assert any("Ellipsoids3D" in " ".join(v) for p, v in ents.items() if p.startswith("world/paper-sdp"))
+    assert any("Scalars" in " ".join(v) for p, v in ents.items() if p.startswith("series/state/0/"))
+    assert info["metrics"]["runs"][0]["method"] in ("none", "paper-sdp")
+    steps, values = read_scalar_series(car_run / "recording.rrd", "series/error/none")
+    metrics = json.loads((car_run / "metrics.json").read_text())
+    none = next(r for r in metrics["runs"] if r["method"] == "none")
+    assert values[1:].max() == pytest.approx(none["tracking_error_max"])
+
+
+def test_same_seed_same_metrics(tmp_path):
+    """Methods without a wall-time cap are bit-for-bit repeatable (PSO is, unless its cap binds)."""
+    kw = dict(methods=["none", "grid", "lifted-sdp"], seed=3, steps=20, record=False, progress=False)
+    _, a = execute("linear-car", out=tmp_path / "a", **kw)
+    _, b = execute("linear-car", out=tmp_path / "b", **kw)
+    for ra, rb in zip(a["runs"], b["runs"]):
+        for key in ("tracking_error_mean", "tracking_error_max", "fallback_steps", "certificate_coverage"):
+            assert ra[key] == rb[key], (ra["method"], key)
+
+
+def test_solver_failure_falls_back_to_pi_star_and_the_episode_goes_on(tmp_path, monkeypatch):
+    from mjadapt.sdp import theorem1
+    from mjadapt.sdp.solve import SdpResult
+
+    def failing(self, *args, **kwargs):
+        return SdpResult(None, None, "solver_error", False, 1.0, 1.0, "forced failure")
+
+    monkeypatch.setattr(theorem1.PaperSDP, "solve", failing)
+    _, result = execute("linear-car", methods=["none", "paper-sdp"], steps=15, record=False,
+                        progress=False, out=tmp_path)
+    none, paper = (next(r for r in result["runs"] if r["method"] == m) for m in ("none", "paper-sdp"))
+    assert paper["fallback_steps"] == 15
+    assert paper["tracking_error_mean"] == pytest.approx(none["tracking_error_mean"])   # it is pi*
+    assert "solver: solver_error" in paper["fallback_reasons"]
+
+
+def test_training_env_runs_none_only(tmp_path):
+    from mjadapt.schema import TaskError
+
+    _, result = execute("linear-car", env="training", methods=["none"], record=False,
+                        progress=False, out=tmp_path)
+    assert result["runs"][0]["certificate_coverage"] is None
+    with pytest.raises(TaskError, match="--env deployment"):
+        execute("linear-car", env="training", methods=["grid"], record=False, progress=False,
+                out=tmp_path)
+
+
+def test_steps_beyond_the_horizon_is_a_clear_error(tmp_path):
+    from mjadapt.schema import TaskError
+
+    with pytest.raises(TaskError, match="horizon"):
+        execute("linear-car", methods=["none"], steps=10_000, record=False, progress=False, out=tmp_path)
