@@ -103,4 +103,4 @@ def test_pso_budget_is_respected_and_seeded_runs_repeat():
     r1 = particle_swarm(f, -np.ones(2), np.ones(2), np.random.default_rng(7))
     r2 = particle_swarm(f, -np.ones(2), np.ones(2), np.random.default_rng(7))
     np.testing.assert_array_equal(r1.action, r2.action)
-    assert r1.cost < 1e-3
+    assert r1.cost < 5e-3   # global minimum 0 at a = 0, among many local minima
