@@ -67,6 +67,21 @@ class TrainingModel(abc.ABC):
         return torch.randn(batch, self.noise_dim, generator=generator, dtype=torch.float64)
 
 
+def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order hold of [x, v, a] with x' = v, v' = a, a' = (u - a)/lag over ``dt``.
+
+    The paper's linear car and each ACC car are this system (a first-order
+    acceleration lag followed by two integrators)."""
+    import math
+
+    e = math.exp(-dt / lag)
+    a13 = lag * (dt - lag * (1 - e))
+    a23 = lag * (1 - e)
+    A = np.array([[1, dt, a13], [0, 1, a23], [0, 0, e]])
+    B = np.array([dt * dt / 2 - a13, dt - a23, 1 - e])
+    return A, B
+
+
 def clip_action(task: Any, action: np.ndarray) -> np.ndarray:
     low = np.asarray(task.episode.action_low)
     high = np.asarray(task.episode.action_high)

@@ -39,6 +39,7 @@ from dm_control import mjcf
 from dm_control import mujoco as dm_mujoco
 
 from mjadapt.scenarios import base
+from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.schema import require
 
 STATE_NAMES = ("int_v_err", "v_err", "v_ego", "a_ego", "d_rel", "v_rel")
@@ -164,14 +165,6 @@ def lead_command(t, p):
     return u
 
 
-def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order hold of [x, v, a] with x' = v, v' = a, a' = (u - a)/lag over ``dt``."""
-    e = math.exp(-dt / lag)
-    a13 = lag * (dt - lag * (1 - e))
-    a23 = lag * (1 - e)
-    A = np.array([[1, dt, a13], [0, 1, a23], [0, 0, e]])
-    B = np.array([dt * dt / 2 - a13, dt - a23, 1 - e])
-    return A, B
 
 
 class TrainingModel(base.TrainingModel):

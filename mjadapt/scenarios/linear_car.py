@@ -19,6 +19,7 @@ from dm_control import mjcf
 from dm_control import mujoco as dm_mujoco
 
 from mjadapt.scenarios import base
+from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.schema import require
 
 STATE_NAMES = ("position", "velocity", "acceleration")
@@ -67,14 +68,6 @@ class ObjectiveParams:
     terminal_weight: float = 20.0
 
 
-def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order hold of x'' = a, a' = (u - a)/lag over ``dt``."""
-    e = math.exp(-dt / lag)
-    a13 = lag * (dt - lag * (1 - e))
-    a23 = lag * (1 - e)
-    A = np.array([[1, dt, a13], [0, 1, a23], [0, 0, e]])
-    B = np.array([dt * dt / 2 - a13, dt - a23, 1 - e])
-    return A, B
 
 
 class TrainingModel(base.TrainingModel):
