@@ -66,7 +66,8 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
     for k in bar:
         pa = np.asarray(context.policy(s), dtype=np.float64)
-        step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None)
+        step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
+                         future=tau[k + 1: k + 1 + task.adapter.lookahead_steps])
         try:
             decision = adapter.act(step)
         except Exception as err:  # a method bug must not end the episode: count it, use pi*

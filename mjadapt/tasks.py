@@ -126,6 +126,7 @@ class AdapterSpec:
     trust_weight: float = 0.0
     coverage_samples: int = 256
     certify_every: int = 1
+    lookahead_steps: int = 10
 
     def check(self) -> None:
         require(0 < self.probability < 1, "probability", self.probability, "must be in (0, 1)")
@@ -136,6 +137,7 @@ class AdapterSpec:
                 "must be 'observed' or 'set'")
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require(self.certify_every >= 1, "certify_every", self.certify_every, "must be >= 1")
+        require(self.lookahead_steps >= 1, "lookahead_steps", self.lookahead_steps, "must be >= 1")
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,8 @@ METHODS = {
     "pso-p95": "pso:PsoMeasuredBudgetAdapter",
     "grid": "grid:GridAdapter",
     "sim-oracle": "sim_oracle:SimOracleAdapter",
+    "grid-lookahead": "grid:GridLookaheadAdapter",
+    "sim-oracle-lookahead": "sim_oracle:SimOracleLookaheadAdapter",
 }
 
 

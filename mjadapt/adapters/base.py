@@ -58,6 +58,7 @@ class StepInput:
     target: np.ndarray                     # tau_opt(t+1)
     state_set: tuple[np.ndarray, np.ndarray] | None   # (mean, covariance) of s_t (Algorithm 1)
     env: Any = None                        # the live environment (oracles only read a snapshot)
+    future: np.ndarray | None = None       # tau_opt(t+1 .. t+H), for lookahead methods
 
 
 @dataclass
@@ -88,9 +89,30 @@ class Adapter(abc.ABC):
 
 def residual_norm(predict, state: np.ndarray, actions: np.ndarray, target: np.ndarray) -> np.ndarray:
     """||tau_opt(t+1) - f(s_t, a)|| for a batch of candidate actions (eq. mainopt)."""
+    return held_action_residual(predict, state, actions, target, 1)
+
+
+def held_action_residual(predict, state: np.ndarray, actions: np.ndarray, target: np.ndarray,
+                         steps: int) -> np.ndarray:
+    """||tau_opt(t+H) - f^H(s_t, a)||: each candidate held for H steps through the model f.
+
+    With H = 1 this is eq. (mainopt). H > 1 is our extension: for the car a
+    steering command moves the position only after several 0.01 s steps, so a
+    one-step residual cannot see lateral error at all.
+    """
     actions = np.atleast_2d(actions)
-    states = np.broadcast_to(state, (actions.shape[0], state.shape[-1]))
-    return np.linalg.norm(predict(states, actions) - target, axis=1)
+    s = np.broadcast_to(state, (actions.shape[0], state.shape[-1]))
+    for _ in range(steps):
+        s = predict(s, actions)
+    return np.linalg.norm(s - target, axis=1)
+
+
+def lookahead_target(step: "StepInput", steps: int) -> tuple[np.ndarray, int]:
+    """The target tau_opt(t+H) and the H actually available before the horizon ends."""
+    if step.future is None or steps <= 1:
+        return step.target, 1
+    h = min(steps, len(step.future))
+    return step.future[h - 1], h
 
 
 def compare_with_policy(context: Context, step: StepInput, candidate: np.ndarray) -> tuple[np.ndarray, bool]:
