@@ -14,8 +14,8 @@ from pathlib import Path
 from mjadapt import cache
 from mjadapt.adapters import Context, adapter_class, available_methods
 from mjadapt.episode import metrics, run_method
-from mjadapt.scenarios import ENVIRONMENTS, make_env
-from mjadapt.schema import TaskError
+from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
+from mjadapt.schema import TaskError, as_dict
 from mjadapt.tasks import ROOT, load_task
 
 RUNS_DIR = ROOT / "runs"
@@ -45,7 +45,15 @@ def resolve_methods(methods: list[str] | None) -> list[str]:
 
 def execute(task_id: str, variant: str | None = None, env: str = "deployment",
             methods: list[str] | None = None, seed: int = 0, steps: int | None = None,
-            out: Path | None = None, record: bool = True, progress: bool = True) -> tuple[Path, dict]:
+            out: Path | None = None, record: bool = True, progress: bool = True,
+            params=None, on_trace=None) -> tuple[Path, dict]:
+    """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
+
+    params: explicit deployment parameters (e.g. ``task.sweep_variant(p, v).deployment``)
+    replacing the variant's in the MuJoCo environment; the variant still names the
+    surrogates (trained on its own parameters). on_trace: called with each method's
+    :class:`mjadapt.episode.Trace` (states, actions, errors, solve times) as it finishes.
+    """
     from mjadapt import policy as policy_mod
 
     task = load_task(task_id)
@@ -61,6 +69,8 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     if env == "training" and needs:
         raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "
                         f"use --env deployment (the training env runs only 'none')")
+    if params is not None and env != "deployment":
+        raise TaskError("explicit deployment params need env='deployment'")
 
     pi = policy_mod.load_or_train(task, progress=progress)
     sur = None
@@ -71,8 +81,12 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
 
         sur = sur_mod.load_or_train(task, v.name, pi, progress=progress)
         certifier = ReachCertifier(sur.relu_net)
-    context = Context(task=task, policy=pi, surrogates=sur, seed=seed,
-                      env_factory=lambda: make_env(task, env, v.name, seed=seed, steps=steps))
+    def new_env():
+        if params is not None:
+            return make_deployment_env(task, seed=seed, steps=steps, params=params)
+        return make_env(task, env, v.name, seed=seed, steps=steps)
+
+    context = Context(task=task, policy=pi, surrogates=sur, seed=seed, env_factory=new_env)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -85,8 +99,9 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     runs = []
     try:
         for m in methods:
-            environment = make_env(task, env, v.name, seed=seed, steps=steps)
-            trace = run_method(context, m, environment, steps, recorder, certifier, progress)
+            trace = run_method(context, m, new_env(), steps, recorder, certifier, progress)
+            if on_trace is not None:
+                on_trace(trace)
             row = metrics(task, trace)
             if m == "paper-sdp" and row["solve_ms_p95"] is not None:
                 context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
@@ -97,6 +112,8 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
         result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
                   "tau_opt_source": "pi* in the training model, reference seed "
                                     f"{task.policy.reference_seed}", "runs": runs}
+        if params is not None:
+            result["deployment_params"] = as_dict(params)
         if recorder is not None:
             recorder.log_metrics(result)
     finally:

@@ -19,7 +19,7 @@ from dm_control import mjcf
 from dm_control import mujoco as dm_mujoco
 
 from mjadapt.scenarios import base
-from mjadapt.scenarios.base import zoh_matrices
+from mjadapt.scenarios.base import zoh_matrices  # noqa: F401 - re-exported for tests and users
 from mjadapt.schema import require
 
 STATE_NAMES = ("position", "velocity", "acceleration")

@@ -1,0 +1,263 @@
+"""Benchmark figures (matplotlib, Agg, PNG), in the method colours of the recordings.
+
+Every function takes an output path and data read back from a run folder
+(:func:`mjadapt.bench.read_trajectories`, CSV rows, scaling rows), writes one PNG and
+returns its path. Nothing here runs an episode.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402,F401
+import numpy as np  # noqa: E402
+
+from mjadapt.recording import method_color  # noqa: E402
+
+REFERENCE_STYLE = dict(color="black", linestyle="--", linewidth=1.6, label="τ_opt")
+DPI = 110
+
+
+#: Programs of the scaling table that are not adapter methods.
+EXTRA_COLORS = {"certificate": (0.35, 0.35, 0.35)}
+
+
+def color(method: str) -> tuple[float, float, float]:
+    """The recording colour of a method, as matplotlib RGB in [0, 1]."""
+    if method in EXTRA_COLORS:
+        return EXTRA_COLORS[method]
+    return tuple(c / 255.0 for c in method_color(method))
+
+
+def _widths(methods) -> dict[str, float]:
+    """Thicker lines first, so methods that overlap (e.g. an adapter equal to none) stay visible."""
+    methods = list(methods)
+    return {m: 2.8 - 1.8 * i / max(1, len(methods) - 1) for i, m in enumerate(methods)}
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _clip_view(ax, reference: list[np.ndarray], series: dict[str, np.ndarray], room: float = 1.5) -> None:
+    """Keep the y-range near the reference (τ_opt, D_safe, ...) so one diverging method
+    does not flatten the others; methods leaving the view are named on the axis."""
+    ref = np.concatenate([np.ravel(r) for r in reference if r is not None and np.size(r)])
+    ref = ref[np.isfinite(ref)]
+    data = {m: np.asarray(v)[np.isfinite(v)] for m, v in series.items()}
+    allv = np.concatenate([ref] + [v for v in data.values() if v.size])
+    if not ref.size or not allv.size:
+        return
+    lo, hi = float(ref.min()), float(ref.max())
+    span = max(hi - lo, 1e-3 * max(1.0, abs(hi)), 1e-9)
+    band = (lo - room * span, hi + room * span)
+    view = (max(float(allv.min()), band[0]), min(float(allv.max()), band[1]))
+    off = [m for m, v in data.items() if v.size and (v.min() < view[0] - 1e-9 or v.max() > view[1] + 1e-9)]
+    if not off:
+        return
+    pad = 0.05 * (view[1] - view[0] or 1.0)
+    ax.set_ylim(view[0] - pad, view[1] + pad)
+    ax.set_title("off scale: " + ", ".join(off), fontsize=8, loc="right", color="dimgray")
+
+
+def _time(n: int, dt: float) -> np.ndarray:
+    return np.arange(n) * dt
+
+
+def _legend(fig, axes) -> None:
+    handles, labels = {}, []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in handles:
+                handles[lab] = h
+                labels.append(lab)
+    fig.legend([handles[lab] for lab in labels], labels, loc="lower center", ncol=min(len(labels), 5),
+               bbox_to_anchor=(0.5, -0.02), frameon=False)
+
+
+def trajectories(path: Path, task, traj: dict) -> Path:
+    """The paper-style figure: τ_opt and each method's state, one panel per component
+    (plus the x–y plane for the car)."""
+    names = traj["state_names"]
+    dt = traj["dt"]
+    tau = traj["tau_opt"]
+    planar = task.scenario == "car"
+    n = len(names) + (1 if planar else 0)
+    cols = 2 if n > 1 else 1
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 2.6 * rows), squeeze=False)
+    axes = axes.ravel()
+    lw = _widths(traj["methods"])
+    for i, name in enumerate(names):
+        ax = axes[i]
+        for m, d in traj["methods"].items():
+            s = d["states"]
+            ax.plot(_time(len(s), dt), s[:, i], color=color(m), linewidth=lw[m], label=m)
+        ax.plot(_time(len(tau), dt), tau[:, i], **REFERENCE_STYLE)
+        _clip_view(ax, [tau[:, i]] + [d["states"][:, i] for m, d in traj["methods"].items() if m == "none"],
+                   {m: d["states"][:, i] for m, d in traj["methods"].items()})
+        ax.set_ylabel(name)
+        ax.set_xlabel("t (s)")
+        ax.grid(alpha=0.3)
+    if planar:
+        ax = axes[len(names)]
+        for m, d in traj["methods"].items():
+            ax.plot(d["states"][:, 0], d["states"][:, 1], color=color(m), linewidth=lw[m], label=m)
+        ax.plot(tau[:, 0], tau[:, 1], **REFERENCE_STYLE)
+        ax.set_xlabel(f"{names[0]} (m)")
+        ax.set_ylabel(f"{names[1]} (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    fig.suptitle(f"{task.id}: τ_opt and the deployment trajectories")
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    _legend(fig, axes[:n])
+    return _save(fig, path)
+
+
+def cruise_gap(path: Path, task, traj: dict) -> Path:
+    """Cruise: d_rel with each method's D_safe = D_default + t_gap v_ego (dashed), and v_rel."""
+    names = traj["state_names"]
+    dt = traj["dt"]
+    tau = traj["tau_opt"]
+    i_d, i_v = names.index("d_rel"), names.index("v_rel")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    lw = _widths(traj["methods"])
+    for m, d in traj["methods"].items():
+        s = d["states"]
+        t = _time(len(s), dt)
+        a1.plot(t, s[:, i_d], color=color(m), linewidth=lw[m], label=m)
+        safe = d["extras"].get("safe_gap")
+        if safe is not None:
+            a1.plot(_time(len(safe), dt), safe, color=color(m), linewidth=0.9, linestyle=":")
+        a2.plot(t, s[:, i_v], color=color(m), linewidth=lw[m], label=m)
+    a1.plot(_time(len(tau), dt), tau[:, i_d], **REFERENCE_STYLE)
+    a2.plot(_time(len(tau), dt), tau[:, i_v], **REFERENCE_STYLE)
+    none = traj["methods"].get("none")
+    _clip_view(a1, [tau[:, i_d], np.zeros(1)] + ([none["states"][:, i_d]] if none else []),
+               {m: d["states"][:, i_d] for m, d in traj["methods"].items()})
+    _clip_view(a2, [tau[:, i_v]] + ([none["states"][:, i_v]] if none else []),
+               {m: d["states"][:, i_v] for m, d in traj["methods"].items()})
+    a1.axhline(0.0, color="grey", linewidth=0.8)
+    a1.plot([], [], color="grey", linestyle=":", label="D_safe (per method)")
+    a1.set_ylabel("d_rel (m)")
+    a2.set_ylabel("v_rel (m/s)")
+    a2.set_xlabel("t (s)")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{task.id}: gap to the lead car and relative speed")
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    _legend(fig, [a1, a2])
+    return _save(fig, path)
+
+
+def tracking_error(path: Path, task, trajs: dict[int, dict]) -> Path:
+    """‖τ_opt(t) − s_t‖ over time per method: mean over seeds, shaded min–max."""
+    fig, ax = plt.subplots(figsize=(9, 4))
+    first = next(iter(trajs.values()))
+    lw = _widths(first["methods"])
+    means = {}
+    for m in first["methods"]:
+        errs = [tr["methods"][m]["errors"] for tr in trajs.values() if m in tr["methods"]]
+        n = min(len(e) for e in errs)
+        E = np.stack([e[:n] for e in errs])
+        t = _time(n, first["dt"])
+        means[m] = E.mean(0)
+        ax.plot(t, means[m], color=color(m), linewidth=lw[m], label=m)
+        if len(E) > 1:
+            ax.fill_between(t, E.min(0), E.max(0), color=color(m), alpha=0.15, linewidth=0)
+    if "none" in means:  # the view follows the unadapted policy's error
+        _clip_view(ax, [means["none"], np.zeros(1)], means, room=2.0)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("‖τ_opt(t) − s_t‖")
+    seeds = len(trajs)
+    ax.set_title(f"{task.id}: tracking error" + (f" (mean over {seeds} seeds, min–max shaded)" if seeds > 1 else ""))
+    ax.grid(alpha=0.3)
+    ax.legend(ncol=2, fontsize=8)
+    return _save(fig, path)
+
+
+def solve_times(path: Path, task, trajs: dict[int, dict]) -> Path | None:
+    """Per-step decision time per method (all seeds pooled), box plot on a log axis."""
+    first = next(iter(trajs.values()))
+    data, labels = [], []
+    for m in first["methods"]:
+        v = np.concatenate([tr["methods"][m]["solve_ms"] for tr in trajs.values() if m in tr["methods"]])
+        v = v[np.isfinite(v) & (v > 0)]
+        if len(v):
+            data.append(v)
+            labels.append(m)
+    if not data:
+        return None
+    fig, ax = plt.subplots(figsize=(1.3 * len(data) + 3, 4))
+    box = ax.boxplot(data, patch_artist=True, showfliers=True, whis=(5, 95),
+                     flierprops=dict(markersize=2, alpha=0.4))
+    for patch, m in zip(box["boxes"], labels):
+        patch.set_facecolor(color(m))
+        patch.set_alpha(0.7)
+    ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20)
+    ax.set_yscale("log")
+    ax.set_ylabel("decision time per step (ms)")
+    ax.set_title(f"{task.id}: per-step solve time (whiskers 5–95 %)")
+    ax.grid(alpha=0.3, axis="y", which="both")
+    return _save(fig, path)
+
+
+def sweep(path: Path, task, param: str, rows: list[dict], deploy_value: float | None = None) -> Path:
+    """Mean tracking error versus the swept deployment parameter, per method."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for m in dict.fromkeys(r["method"] for r in rows):
+        pts = sorted((r["value"], r["tracking_error_mean"]) for r in rows if r["method"] == m)
+        x, y = zip(*pts)
+        ax.plot(x, y, marker="o", color=color(m), label=m)
+    if deploy_value is not None:
+        ax.axvline(deploy_value, color="grey", linestyle=":", label="deploy (surrogates trained here)")
+    ax.set_xlabel(param)
+    ax.set_ylabel("mean tracking error")
+    ax.set_title(f"{task.id}: shift sweep of {param} (surrogates of the deploy variant)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def scaling(path: Path, rows: list[dict]) -> Path:
+    """Median solve time (p95 as the bar) versus hidden width (depth 1) and depth (width 8)."""
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    min_width = min(r["width"] for r in rows)
+    for m in methods:
+        for ax, sel, key in ((a1, lambda r: r["depth"] == 1, "width"),
+                             (a2, lambda r: r["width"] == min_width, "depth")):
+            pts = sorted((r[key], r["median_ms"], r["p95_ms"]) for r in rows if r["method"] == m and sel(r))
+            if not pts:
+                continue
+            x, med, p95 = map(np.asarray, zip(*pts))
+            ax.errorbar(x, med, yerr=[np.zeros_like(med), np.maximum(p95 - med, 0)], marker="o",
+                        capsize=3, color=color(m), label=m)
+    a1.set_xscale("log", base=2)
+    a1.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    a1.set_xticks(sorted({r["width"] for r in rows if r["depth"] == 1}))
+    a2.set_xticks(sorted({r["depth"] for r in rows if r["width"] == min_width}))
+    a1.set_xlabel("hidden width (one layer)")
+    a2.set_xlabel(f"depth (width {min_width})")
+    a1.set_ylabel("solve time per call (ms): median, bar to p95")
+    for ax in (a1, a2):
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    a1.legend(fontsize=8)
+    fig.suptitle("SDP solve time versus network size")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+__all__ = ["color", "trajectories", "cruise_gap", "tracking_error", "solve_times", "sweep", "scaling"]
