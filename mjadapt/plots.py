@@ -261,3 +261,37 @@ def scaling(path: Path, rows: list[dict]) -> Path:
 
 
 __all__ = ["color", "trajectories", "cruise_gap", "tracking_error", "solve_times", "sweep", "scaling"]
+
+
+def recording_preview(rrd: Path, out: Path) -> Path:
+    """The default blueprint's time-series and plane views, drawn from a recording's own data.
+
+    Everything plotted is read back from the ``.rrd`` (not from metrics), so the
+    picture shows what a user sees in the Rerun viewer, for READMEs and CI where
+    the viewer cannot run.
+    """
+    from mjadapt.recording import inspect_recording, read_scalar_series
+
+    info = inspect_recording(rrd)
+    methods = info["methods"]
+    states = sorted({int(p.split("/")[2]) for p in info["entities"] if p.startswith("series/state/")})
+    names = info.get("meta", {}).get("state_names") or [f"s{i}" for i in states]
+    panels = [("series/state/%d" % i, names[i] if i < len(names) else f"s{i}") for i in states]
+    panels += [("series/error", "tracking error"), ("series/action", "action")]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 1.9 * len(panels)), sharex=True)
+    for ax, (prefix, label) in zip(axes, panels):
+        for who in ["reference", *methods]:
+            entity = f"{prefix}/{who}"
+            if entity not in info["entities"]:
+                continue
+            steps, values = read_scalar_series(rrd, entity)
+            values = values if values.ndim == 1 else values[:, 0]
+            ref = who == "reference"
+            ax.plot(steps, values, color=(0.15, 0.15, 0.15) if ref else color(who), lw=2.0 if ref else 1.2,
+                    ls="--" if ref else "-", label=who)
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("step")
+    axes[0].legend(fontsize=7, ncol=min(5, len(methods) + 1), loc="upper left")
+    fig.suptitle(f"{rrd.name}: {info['recording_id']} ({info['steps']} steps)", fontsize=10)
+    return _save(fig, out)

@@ -276,7 +276,7 @@ def collect(task, variant: str | Variant | None = None, policy=None, seed: int =
 # networks
 # ------------------------------------------------------------------------------------------
 def _t(x) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(x, dtype=np.float64))
+    return torch.as_tensor(np.array(x, dtype=np.float64))  # a copy: inputs may be read-only views
 
 
 class Embedder(nn.Module):

@@ -100,3 +100,10 @@ def test_steps_beyond_the_horizon_is_a_clear_error(tmp_path):
 
     with pytest.raises(TaskError, match="horizon"):
         execute("linear-car", methods=["none"], steps=10_000, record=False, progress=False, out=tmp_path)
+
+
+def test_recording_preview_draws_the_recordings_own_series(car_run, tmp_path):
+    from mjadapt.plots import recording_preview
+
+    png = recording_preview(car_run / "recording.rrd", tmp_path / "preview.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
