@@ -11,6 +11,7 @@ id in ``mjadapt/adapters/__init__.py``.
 from __future__ import annotations
 
 import abc
+import functools
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -38,9 +39,9 @@ class Context:
     def high(self) -> np.ndarray:
         return np.asarray(self.task.episode.action_high, dtype=np.float64)
 
-    @property
+    @functools.cached_property
     def rho(self) -> float:
-        """Chi-square radius of the p-confidence ellipsoid in the SDP's state space."""
+        """Chi-square radius of the p-confidence ellipsoid in the SDP's state space (once per run)."""
         n = self.surrogates.relu_net.n_state
         return float(stats.chi2.ppf(self.task.adapter.probability, n))
 
