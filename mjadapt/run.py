@@ -86,7 +86,7 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
             return make_deployment_env(task, seed=seed, steps=steps, params=params)
         return make_env(task, env, v.name, seed=seed, steps=steps)
 
-    context = Context(task=task, policy=pi, surrogates=sur, seed=seed, env_factory=new_env)
+    context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
 

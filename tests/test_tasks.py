@@ -3,7 +3,6 @@ and the loader rejects each kind of bad field with one line naming it."""
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjadapt.scenarios import make_env, scenario_module
+from mjadapt.scenarios import make_env
 from mjadapt.schema import TaskError
 from mjadapt.tasks import TASKS_DIR, load_task, load_task_file, task_ids
 

@@ -28,7 +28,6 @@ class Context:
     policy: Any                # mjadapt.policy.Policy: pi* and tau_opt
     surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
     seed: int = 0
-    env_factory: Any = None    # () -> a fresh environment of the run (for oracles)
     measured: dict = field(default_factory=dict)   # e.g. paper-sdp solve-time p95, for budgets
 
     @property
