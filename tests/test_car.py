@@ -194,24 +194,6 @@ def test_steering_servo_follows_within_a_few_steps(task):
     np.testing.assert_allclose(env.physics.steering_angles(), [left, right], rtol=0.1)
 
 
-def test_snapshot_restore_reproduces_steps(task):
-    env = make_deployment_env(task, "deploy", seed=3)
-    env.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(60):
-        env.step([rng.uniform(-0.5, 0.5)])
-    for _ in range(20):                         # noise on: the RNG is part of the snapshot
-        a = [rng.uniform(-0.5, 0.5)]
-        snap = env.snapshot()
-        first = env.step(a).observation
-        s1 = env.physics.get_state().copy()
-        env.restore(snap)
-        again = env.step(a).observation
-        np.testing.assert_array_equal(first["state"], again["state"])
-        np.testing.assert_array_equal(first["body_pose"], again["body_pose"])
-        np.testing.assert_array_equal(s1, env.physics.get_state())
-
-
 def test_noise_and_extras(task):
     env = make_deployment_env(task, "deploy", seed=1, steps=50)
     ts = env.reset()

@@ -237,24 +237,6 @@ def test_nominal_agrees_with_training_open_loop(task):
     assert err[4] < 0.05, err
 
 
-def test_snapshot_restore_reproduces_steps(task):
-    env = make_deployment_env(task, "deploy", seed=3)
-    env.reset()
-    rng = np.random.RandomState(1)
-    for _ in range(20):
-        env.step([rng.uniform(-3, 2)])
-    snap = env.snapshot()
-    actions = rng.uniform(-3, 2, size=30)
-    first = [env.step([a]).observation for a in actions]
-    env.restore(snap)
-    again = [env.step([a]).observation for a in actions]
-    for o1, o2 in zip(first, again):
-        assert set(o1) == {"state"} | EXTRA_KEYS
-        for key in o1:
-            assert np.array_equal(o1[key], o2[key]), key
-    assert first[-1]["state"][0] != first[0]["state"][0]   # the integrator moved (and was restored)
-
-
 def test_collision_is_visible_in_both_environments(task):
     """Full throttle: the ego runs into the lead; the gap goes <= 0 (cars pass through, contype 0)."""
     for env_name in ("training", "deployment"):

@@ -40,6 +40,28 @@ def test_both_environments_step_with_the_same_observation_layout(task_id):
 
 
 @pytest.mark.parametrize("task_id", TASK_IDS)
+def test_snapshot_restore_reproduces_noisy_steps_exactly(task_id):
+    """The oracle's contract: restore + step == step, bit for bit, noise and task state included."""
+    task = load_task(task_id)
+    low, high = np.asarray(task.episode.action_low), np.asarray(task.episode.action_high)
+    rng = np.random.default_rng(0)
+    for env_kind in ("deployment", "training"):
+        env = make_env(task, env_kind, seed=3)
+        env.reset()
+        for _ in range(30):
+            env.step(rng.uniform(low, high))
+        snap = env.snapshot()
+        actions = rng.uniform(low, high, size=(20, len(low)))
+        first = [env.step(a).observation for a in actions]
+        env.restore(snap)
+        again = [env.step(a).observation for a in actions]
+        for o1, o2 in zip(first, again):
+            assert set(o1) == set(o2)
+            for key in o1:
+                np.testing.assert_array_equal(o1[key], o2[key], err_msg=f"{env_kind} {key}")
+
+
+@pytest.mark.parametrize("task_id", TASK_IDS)
 def test_variants_really_differ(task_id):
     task = load_task(task_id)
     assert {"deploy", "nominal"} <= set(task.variant_names)
