@@ -65,8 +65,10 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
     for k in bar:
         pa = np.asarray(context.policy(s), dtype=np.float64)
+        sdp_set = None if sur is None else sur.embedded_state_set(*state_set)
         step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
-                         future=tau[k + 1: k + 1 + task.adapter.lookahead_steps])
+                         future=tau[k + 1: k + 1 + task.adapter.lookahead_steps],
+                         sdp_state_set=sdp_set)
         try:
             decision = adapter.act(step)
         except Exception as err:  # a method bug must not end the episode: count it, use pi*
@@ -85,8 +87,8 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
             budget_hits = (budget_hits or 0) + bool(decision.info["budget_hit"])
 
         reach = None
-        if certifier is not None and state_set is not None and k % task.adapter.certify_every == 0:
-            reach, cov = _certify(context, certifier, state_set, a, tau[k + 1], rng)
+        if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
+            reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
             if cov is not None:
                 coverage.append(cov)
 
@@ -128,12 +130,12 @@ def _scalars(obs: dict) -> dict[str, float] | None:
     return out or None
 
 
-def _certify(context: Context, certifier, state_set, action, target, rng):
+def _certify(context: Context, certifier, sdp_set, action, target, rng):
     """Lemma 2 for the applied action: residual ellipsoid, and its Monte-Carlo coverage."""
     from mjadapt.sdp.certificate import coverage as mc_coverage
 
     sur = context.surrogates
-    mean, cov = sur.embedded_state_set(*state_set)
+    mean, cov = sdp_set
     res = certifier.certify(mean, cov, context.rho, action, target)
     if not res.ok:
         return None, None

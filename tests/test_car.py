@@ -176,6 +176,8 @@ def test_speed_and_turning_radius(task, variant):
         assert abs(speeds[settled].mean() - p.speed) < 0.05 * p.speed
         radius, _ = fit_circle(states[settled, :2])
         expected = p.wheelbase / math.tan(abs(phi))
+        print(f"{variant} phi={phi:+.1f}: speed {speeds[settled].mean():.3f} m/s (target {p.speed}), "
+              f"radius {radius:.3f} m vs l/tan(phi) {expected:.3f} m")   # shown with pytest -s
         assert abs(radius / expected - 1) < 0.15, (variant, phi, radius, expected)
         # turning direction: left for phi > 0 (heading increases)
         dtheta = np.unwrap(np.arctan2(states[:, 2], states[:, 3]))

@@ -44,10 +44,6 @@ class Context:
         n = self.surrogates.relu_net.n_state
         return float(stats.chi2.ppf(self.task.adapter.probability, n))
 
-    def sdp_state_set(self, step: "StepInput") -> tuple[np.ndarray, np.ndarray]:
-        """The step's state set mapped into mu_NN's input space (embedded for the car)."""
-        mean, cov = step.state_set
-        return self.surrogates.embedded_state_set(mean, cov)
 
 
 @dataclass
@@ -59,6 +55,8 @@ class StepInput:
     state_set: tuple[np.ndarray, np.ndarray] | None   # (mean, covariance) of s_t (Algorithm 1)
     env: Any = None                        # the live environment (oracles only read a snapshot)
     future: np.ndarray | None = None       # tau_opt(t+1 .. t+H), for lookahead methods
+    sdp_state_set: tuple[np.ndarray, np.ndarray] | None = None   # state_set in mu_NN's input
+    #   space (embedded for the car), fitted once per step and shared by adapter and certificate
 
 
 @dataclass

@@ -30,7 +30,7 @@ class LiftedSdpAdapter(Adapter):
         if spec.lifted_state == "observed":
             mean, cov = sur.embed(step.state[None])[0], None
         else:
-            mean, cov = self.context.sdp_state_set(step)
+            mean, cov = step.sdp_state_set
         res = self.program.solve(mean, cov, self.context.rho, step.target,
                                  anchor=step.policy_action, trust_weight=spec.trust_weight)
         return finish(self.context, step, res)

@@ -27,7 +27,7 @@ class PaperSdpAdapter(Adapter):
     def act(self, step: StepInput) -> Decision:
         if step.k == 0:
             return Decision(step.policy_action, fallback=True, reason="Algorithm 1: step 1 uses pi*")
-        mean, cov = self.context.sdp_state_set(step)
+        mean, cov = step.sdp_state_set
         res = self.program.solve(mean, cov, self.context.rho, step.target)
         return finish(self.context, step, res)
 

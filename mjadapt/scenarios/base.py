@@ -25,6 +25,7 @@ from typing import Any
 import dm_env
 import numpy as np
 import torch
+from dm_control import mujoco as dm_mujoco
 from dm_control.rl import control
 from dm_env import specs
 
@@ -168,6 +169,21 @@ class AnalyticEnvironment(dm_env.Environment):
             yield self
         finally:
             self.noise_enabled = old
+
+
+class Physics(dm_mujoco.Physics):
+    """dm_control Physics whose reset leaves every derived quantity current.
+
+    dm_control's ``after_reset`` runs ``mj_forward`` with actuation disabled,
+    which leaves ``actuator_velocity`` at 0; the legacy step then starts with
+    ``mj_step2`` on that stale value, so on the first substep after a reset or a
+    ``restore`` velocity-dependent actuators (the car's wheel servos: an 8.5 kN m
+    kick, a 0.08 m/s bump) see a body at rest and a restored step differs from
+    the original. Every scenario's Physics derives from this one.
+    """
+
+    def after_reset(self):
+        self.forward()
 
 
 class DeploymentTask(control.Task):

@@ -30,7 +30,6 @@ import mujoco
 import numpy as np
 import torch
 from dm_control import mjcf
-from dm_control import mujoco as dm_mujoco
 
 from mjadapt.scenarios import base
 from mjadapt.schema import require
@@ -235,19 +234,8 @@ def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     return root
 
 
-class Physics(dm_mujoco.Physics):
+class Physics(base.Physics):
     """Named accessors of the car's state."""
-
-    def after_reset(self):
-        """A full ``mj_forward`` (dm_control's own disables actuation here).
-
-        dm_control's ``after_reset`` runs ``mj_forward`` with actuation disabled,
-        which leaves ``actuator_velocity`` at 0; the legacy step then starts with
-        ``mj_step2`` on that stale value, so on the first substep after a reset or
-        a ``restore`` the velocity servos see a wheel at rest (a 8.5 kN m kick on the
-        rear wheels, a bump of 0.08 m/s) and a restored step is not the original one.
-        """
-        self.forward()
 
     def rear_axle_xy(self) -> np.ndarray:
         return self.named.data.site_xpos["rear_axle"][:2].copy()

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from dm_control import mjcf
-from dm_control import mujoco as dm_mujoco
 
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices
@@ -270,7 +269,7 @@ def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     return root
 
 
-class Physics(dm_mujoco.Physics):
+class Physics(base.Physics):
     """Named accessors for the two cars (position, speed, acceleration = actuator activation)."""
 
     def _act(self, car: str) -> float:

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from dm_control import mjcf
-from dm_control import mujoco as dm_mujoco
 
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices  # noqa: F401 - re-exported for tests and users
@@ -118,7 +117,7 @@ def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     return root
 
 
-class Physics(dm_mujoco.Physics):
+class Physics(base.Physics):
     def position(self) -> float:
         return float(self.named.data.qpos["slide"][0])
 
