@@ -51,10 +51,10 @@ def test_certificate_contains_sampled_residuals(hidden, seed):
     res = cert.certify(mean, cov, RHO, action, target)
     assert res.ok, res.reason
     assert cert.problem.is_dpp()
-    assert coverage(net, mean, cov, RHO, action, target, res.omega, 3000, rng) == 1.0
+    assert coverage(net, mean, cov, RHO, action, target, res.omega, 3000, rng, centre=res.centre) == 1.0
     # not vacuous: some sampled residual uses a fair part of the certified set
     s = sample_ellipsoid(mean, cov, RHO, 3000, rng)
-    r = target - net.forward(s, np.broadcast_to(action, (3000, 1)))
+    r = target - net.forward(s, np.broadcast_to(action, (3000, 1))) - res.centre
     assert np.einsum("bi,ij,bj->b", r, res.omega, r).max() > 0.05
     assert res.solve_ms >= res.solver_ms > 0
 
@@ -68,7 +68,8 @@ def test_certificate_reuses_compiled_program_and_handles_singular_cov():
     singular = np.diag([1e-4, 1e-4, 1e-4, 0.0])  # regularised before inverting
     res = cert.certify(mean, singular, RHO, action, target)
     assert res.ok, res.reason
-    assert coverage(net, mean, singular, RHO, action, target, res.omega, 2000, rng) == 1.0
+    assert coverage(net, mean, singular, RHO, action, target, res.omega, 2000, rng,
+                    centre=res.centre) == 1.0
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
