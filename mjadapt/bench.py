@@ -669,7 +669,11 @@ def aggregate(rows: list[dict]) -> list[dict]:
         pick = {
             "tracking_error_max": max, "min_gap_m": min, "safe_gap_violation_s": np.mean,
             "solve_ms_median": np.median, "solve_ms_p95": max, "fallback_steps": np.mean,
-            "certificate_coverage": np.mean, "certificate_coverage_min": min,
+            "certificate_self_check": np.mean, "certificate_self_check_min": min,
+            "tracking_error_normalized": np.mean, "state_set_coverage": np.mean,
+            "state_set_coverage_uncalibrated": np.mean, "reach_coverage": np.mean,
+            "certificate_failures": sum, "certificate_volume_ratio": np.median,
+            "certificate_volume_ratio_max": max, "certificate_soundness_outside": sum,
         }
         agg = {"method": m, "seeds": len(rs), "steps": rs[0]["steps"],
                "tracking_error_mean": float(np.mean(err)) if err else None,
@@ -724,7 +728,13 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
                  ("gap < D_safe (s)", "safe_gap_violation_s", LOWER)]
     cols += [("solve ms median", "solve_ms_median", LOWER), ("solve ms p95", "solve_ms_p95", LOWER),
              (f"fallbacks (of {steps} steps)", "fallback_steps", LOWER),
-             ("certificate coverage", "certificate_coverage", NEAR_ONE)]
+             ("normalized error", "tracking_error_normalized", LOWER),
+             ("state-set coverage (calibrated / paper)", "state_set_coverage", NEAR_ONE),
+             ("reach coverage (real)", "reach_coverage", NEAR_ONE),
+             ("certificate failures", "certificate_failures", LOWER),
+             ("volume ratio median (max)", "certificate_volume_ratio", LOWER),
+             ("true-set samples outside", "certificate_soundness_outside", LOWER),
+             ("certificate self-check", "certificate_self_check", NEAR_ONE)]
     return cols
 
 
@@ -735,9 +745,13 @@ def _cell(a: dict, key: str) -> str:
         return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
     if key == "collisions" and a[key] is not None:
         return f"{a[key]}/{a['seeds']}"
-    if key == "certificate_coverage" and a[key] is not None and a["certificate_coverage_min"] is not None \
-            and fmt(a["certificate_coverage_min"]) != fmt(a[key]):
-        return f"{fmt(a[key])} (min {fmt(a['certificate_coverage_min'])})"
+    if key == "state_set_coverage" and a[key] is not None and a.get("state_set_coverage_uncalibrated") is not None:
+        return f"{fmt(a[key])} / {fmt(a['state_set_coverage_uncalibrated'])}"
+    if key == "certificate_volume_ratio" and a[key] is not None and a.get("certificate_volume_ratio_max") is not None:
+        return f"{fmt(a[key])} ({fmt(a['certificate_volume_ratio_max'])})"
+    if key == "certificate_self_check" and a[key] is not None and a["certificate_self_check_min"] is not None \
+            and fmt(a["certificate_self_check_min"]) != fmt(a[key]):
+        return f"{fmt(a[key])} (min {fmt(a['certificate_self_check_min'])})"
     return fmt(a[key])
 
 
@@ -845,7 +859,7 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
                        f"without adaptation (t = {paper_t:g} s), so collisions cannot be compared with it here.")
         elif paper_t is not None:
             out.append(f"(The paper reports a collision without adaptation at t = {paper_t:g} s.)")
-    cov = [(a["certificate_coverage_min"], a["method"]) for a in agg if a["certificate_coverage_min"] is not None]
+    cov = [(a["certificate_self_check_min"], a["method"]) for a in agg if a["certificate_self_check_min"] is not None]
     if cov:
         low, m = min(cov)
         if low >= 1.0:

@@ -43,7 +43,7 @@ def _cmd_run(args) -> None:
     print(f"{'method':>12} {'err mean':>10} {'err max':>10} {'solve ms':>9} {'fallback':>8} {'cover':>6}")
     for r in result["runs"]:
         solve = "-" if r["solve_ms_median"] is None else f"{r['solve_ms_median']:.2f}"
-        cover = "-" if r["certificate_coverage"] is None else f"{r['certificate_coverage']:.3f}"
+        cover = "-" if r["certificate_self_check"] is None else f"{r['certificate_self_check']:.3f}"
         extra = ""
         if r["min_gap_m"] is not None:
             extra = f"  min gap {r['min_gap_m']:.2f} m, collided {r['collided']}, " \

@@ -4,7 +4,29 @@ Every method of a run shares the task, variant, seed and tau_opt. At each
 step the loop asks the adapter for an action, applies it in the environment,
 certifies the residual reach set of the applied action (Lemma 2) where
 surrogates exist, and propagates the state set of Algorithm 1 with the deep
-surrogate and Sigma_NN.
+surrogate and Sigma_NN (calibrated by default, see ``[adapter] state_set``).
+
+Truth is measured against the real MuJoCo state, per step (Trace) and per run
+(metrics):
+
+* state set: E(mu*_NN(s_t, a_t), rho Sigma(s_t, a_t)), rho = chi2.ppf(p, n), is the
+  set Algorithm 1 predicts for s_{t+1}; ``state_set_coverage`` is the fraction of
+  steps whose real s_{t+1} lies in it (nominal p), for the set in use and, beside
+  it, for the other kind (calibrated / the paper's Sigma_NN).
+* reach set: the certificate of step t bounds r = tau_opt(t+1) - mu_NN(s, a_t) for
+  every s in the state set of s_t: (r - c)'Omega(r - c) <= 1. Its real counterpart
+  is the real residual r_real = tau_opt(t+1) - s_{t+1}, i.e. the check is whether
+  the real next state lies in the reach set as displayed, {tau_opt(t+1) - r}
+  (centre tau_opt(t+1) - c). The certificate bounds the surrogate's prediction,
+  not the process noise or the surrogate's error, so this can be below 1: it is
+  the honest figure. ``reach_coverage`` is the fraction of certified steps inside.
+* ``certificate_self_check``: Monte-Carlo samples of the SDP's own input set
+  through the same folded net (a solver check, 1.0 up to tolerance);
+  ``certificate_soundness_outside``: samples of the TRUE state set pushed through
+  the full pipeline (embedder, mu_NN) that fall outside Omega (0 if sound end to end);
+  ``certificate_volume_ratio``: certified volume over the minimum-volume ellipsoid
+  of those residuals (1 is perfectly tight); ``certificate_failures``: certified
+  steps whose SDP failed, by reason (never dropped; per-step flags in the Trace).
 """
 
 from __future__ import annotations
@@ -20,6 +42,9 @@ from mjadapt.adapters import Context, Decision, StepInput, adapter_class
 from mjadapt.scenarios.base import clip_action
 
 
+CERT_OK = "ok"   # Trace.cert_status of a step whose certificate succeeded
+
+
 @dataclass
 class Trace:
     """Everything one method's episode produced (arrays over steps)."""
@@ -32,10 +57,32 @@ class Trace:
     solver_ms: list[float | None]
     fallbacks: int
     fallback_reasons: dict[str, int]
-    coverage: list[float]
+    self_check: list[float]            # per certified ok step: MC fraction inside (solver check)
     extras: dict[str, np.ndarray]      # (T+1,) per scenario extra (gap, safe_gap, ...)
     wall_s: float
     info: dict = field(default_factory=dict)
+    # per step t (length T); None where it does not apply
+    in_state_set: list[bool | None] = field(default_factory=list)        # s_{t+1} in the set in use
+    in_other_state_set: list[bool | None] = field(default_factory=list)  # ... in the other kind
+    cert_status: list[str | None] = field(default_factory=list)   # None: not certified; CERT_OK; reason
+    in_reach_set: list[bool | None] = field(default_factory=list)  # real residual inside Omega
+    soundness_outside: list[int | None] = field(default_factory=list)  # true-set samples outside
+    volume_ratio: list[float | None] = field(default_factory=list)
+    normalized_errors: np.ndarray | None = None   # (T+1,) ||(tau_opt(t) - s_t) / scale||
+    state_set_kind: str | None = None
+
+
+def error_scale(tau: np.ndarray) -> np.ndarray:
+    """Per-component scale of tracking_error_normalized: the range of tau_opt in it.
+
+    Fixed per task (tau_opt is deterministic), in the state's own units, so an
+    error of 1 means "as large as the reference's whole excursion in that
+    component"; no component (e.g. the unbounded cruise int v_err) dominates
+    the norm by its units. Components constant along tau_opt fall back to
+    1e-3 of the largest range.
+    """
+    span = np.ptp(np.asarray(tau, float), axis=0)
+    return np.maximum(span, 1e-3 * max(float(span.max()), 1e-12))
 
 
 def run_method(context: Context, method: str, env, steps: int, recorder=None,
@@ -44,20 +91,27 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     adapter = adapter_class(method)(context)
     adapter.reset()
     tau = context.policy.tau_opt
+    scale = error_scale(tau)
     sur = context.surrogates
     rng = np.random.default_rng(context.seed)
+    kind = getattr(task.adapter, "state_set", "calibrated")
+    other = "paper" if kind == "calibrated" else "calibrated"
 
     ts = env.reset()
     obs = ts.observation
     s = np.asarray(obs["state"], dtype=np.float64)
     states, actions, errors = [s], [], [float(np.linalg.norm(tau[0] - s))]
+    nerrors = [float(np.linalg.norm((tau[0] - s) / scale))]
     extras = {k: [np.asarray(v, float)] for k, v in obs.items() if k not in ("state", "body_pose")}
-    solve_ms, solver_ms, coverage = [], [], []
+    solve_ms, solver_ms, self_check = [], [], []
+    checks = {"in_state_set": [], "in_other_state_set": [], "cert_status": [], "in_reach_set": [],
+              "soundness_outside": [], "volume_ratio": []}
     fallbacks, reasons, budget_hits = 0, {}, None
     state_set = None
-    if sur is not None:
-        state_set = (s.copy(), sur.sigma(s[None], context.policy(s)[None])[0])
     rho_state = float(stats.chi2.ppf(task.adapter.probability, s.shape[0]))
+    if sur is not None:  # s_1 is observed: a set around it with the surrogate's spread
+        _, cov0 = sur.state_set(s[None], context.policy(s)[None], kind)
+        state_set = (s.copy(), cov0[0])
     if recorder is not None:
         recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
                           state_set=_confidence(state_set, rho_state))
@@ -65,7 +119,7 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
     for k in bar:
         pa = np.asarray(context.policy(s), dtype=np.float64)
-        sdp_set = None if sur is None else sur.embedded_state_set(*state_set)
+        sdp_set = None if sur is None else sur.embedded_state_set(*state_set, rho_state, context.rho)
         step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
                          future=tau[k + 1: k + 1 + task.adapter.lookahead_steps],
                          sdp_state_set=sdp_set)
@@ -86,11 +140,11 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         if "budget_hit" in decision.info:  # time-budgeted methods: how often the cap cut the search
             budget_hits = (budget_hits or 0) + bool(decision.info["budget_hit"])
 
-        reach = None
+        cert = None
         if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
-            reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
-            if cov is not None:
-                coverage.append(cov)
+            cert = _certify(context, certifier, state_set, sdp_set, rho_state, a, tau[k + 1], rng)
+            if cert["self_check"] is not None:
+                self_check.append(cert["self_check"])
 
         prev_s = s
         ts = env.step(a)
@@ -99,18 +153,50 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         states.append(s)
         actions.append(a)
         errors.append(float(np.linalg.norm(tau[k + 1] - s)))
+        nerrors.append(float(np.linalg.norm((tau[k + 1] - s) / scale)))
         for key in extras:
             extras[key].append(np.asarray(obs[key], float))
-        if sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma_NN
-            state_set = (sur.deep(prev_s[None], a[None])[0], sur.sigma(prev_s[None], a[None])[0])
+        _check_step(checks, cert, tau[k + 1], s)
+        if sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma
+            mean, cov = sur.state_set(prev_s[None], a[None], kind)
+            _, cov_other = sur.state_set(prev_s[None], a[None], other)
+            state_set = (mean[0], cov[0])
+            checks["in_state_set"][-1] = _inside(s, mean[0], rho_state * cov[0])
+            checks["in_other_state_set"][-1] = _inside(s, mean[0], rho_state * cov_other[0])
         if recorder is not None:
             recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
-                              state_set=_confidence(state_set, rho_state), reach_set=reach,
+                              state_set=_confidence(state_set, rho_state),
+                              reach_set=None if cert is None else cert["reach"],
                               body_pose=_pose(obs),
                               extras=_scalars(obs))
     return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
-                 fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
-                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits})
+                 fallbacks, reasons, self_check, {k: np.array(v) for k, v in extras.items()},
+                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits},
+                 normalized_errors=np.array(nerrors), state_set_kind=kind if sur is not None else None,
+                 **checks)
+
+
+def _inside(x, mean, shape) -> bool:
+    """x in {y : (y - mean)' shape^-1 (y - mean) <= 1}."""
+    d = np.asarray(x, float) - mean
+    return bool(d @ np.linalg.solve(shape, d) <= 1.0)
+
+
+def _check_step(checks: dict, cert: dict | None, target, s_next) -> None:
+    """Append step t's entries (the state-set ones are filled in by the caller)."""
+    from mjadapt.sdp.certificate import ellipsoid_form
+
+    checks["in_state_set"].append(None)
+    checks["in_other_state_set"].append(None)
+    checks["cert_status"].append(None if cert is None else cert["status"])
+    inside = outside = ratio = None
+    if cert is not None and cert["omega"] is not None:
+        r_real = np.asarray(target, float) - s_next
+        inside = bool(ellipsoid_form(r_real, cert["omega"], cert["centre"])[0] <= 1.0 + 1e-9)
+        outside, ratio = cert["outside"], cert["volume_ratio"]
+    checks["in_reach_set"].append(inside)
+    checks["soundness_outside"].append(outside)
+    checks["volume_ratio"].append(ratio)
 
 
 def _confidence(state_set, rho: float):
@@ -130,24 +216,77 @@ def _scalars(obs: dict) -> dict[str, float] | None:
     return out or None
 
 
-def _certify(context: Context, certifier, sdp_set, action, target, rng):
-    """Lemma 2 for the applied action: residual ellipsoid, and its Monte-Carlo coverage."""
-    from mjadapt.sdp.certificate import coverage as mc_coverage
+def _certify(context: Context, certifier, state_set, sdp_set, rho_state, action, target, rng) -> dict:
+    """Lemma 2 for the applied action, checked three ways (see the module doc).
+
+    Returns status (CERT_OK or the failure reason), omega and centre of the residual
+    set, the reach set for display (a next-state ellipsoid centred on tau_opt(t+1) - c),
+    the self-check, the end-to-end outside count and the volume ratio.
+    """
+    from mjadapt.sdp.certificate import (coverage, ellipsoid_form, sample_ellipsoid, sample_surface,
+                                         volume_ratio)
 
     sur = context.surrogates
     mean, cov = sdp_set
     res = certifier.certify(mean, cov, context.rho, action, target)
+    out = {"status": CERT_OK, "omega": None, "centre": None, "reach": None, "self_check": None,
+           "outside": None, "volume_ratio": None}
     if not res.ok:
-        return None, None
-    frac = mc_coverage(sur.relu_net, mean, cov, context.rho, action, target, res.omega,
-                       context.task.adapter.coverage_samples, rng)
-    # the reach set as a next-state ellipsoid centred on tau_opt(t+1): {x: (x-c)^T Omega (x-c) <= 1}
-    return (np.asarray(target), np.linalg.inv(res.omega)), frac
+        out["status"] = f"{res.status}: {res.reason}" if res.reason else str(res.status)
+        return out
+    centre = np.zeros_like(target) if res.centre is None else res.centre
+    n_mc = context.task.adapter.coverage_samples
+    out.update(omega=res.omega, centre=centre,
+               reach=(np.asarray(target) - centre, np.linalg.inv(res.omega)),
+               self_check=coverage(sur.relu_net, mean, cov, context.rho, action, target, res.omega,
+                                   n_mc, rng, centre=centre))
+    # the truth: the state set itself (not the SDP's input set), through embedder and mu_NN
+    s_mean, s_cov = state_set
+    pts = np.vstack([sample_surface(s_mean, s_cov, rho_state, n_mc, rng),
+                     sample_ellipsoid(s_mean, s_cov, rho_state, n_mc, rng)])
+    r = np.asarray(target, float) - sur.mu(pts, np.broadcast_to(action, (len(pts), len(action))))
+    out["outside"] = int(np.sum(ellipsoid_form(r, res.omega, centre) > 1.0 + 1e-6))
+    out["volume_ratio"] = volume_ratio(res.omega, r)
+    return out
 
 
 def _percentile(values: list[float | None], q: float) -> float | None:
     vals = [v for v in values if v is not None]
     return float(np.percentile(vals, q)) if vals else None
+
+
+def _fraction(flags) -> float | None:
+    vals = [bool(f) for f in flags if f is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def truth_metrics(trace: Trace) -> dict:
+    """State-set and certificate checks against the real state (module doc); null if n/a."""
+    status = [c for c in trace.cert_status if c is not None]
+    failures = {}
+    for c in status:
+        if c != CERT_OK:
+            key = c.split(":")[0]
+            failures[key] = failures.get(key, 0) + 1
+    ratios = [v for v in trace.volume_ratio if v is not None]
+    outside = [v for v in trace.soundness_outside if v is not None]
+    in_use, other = _fraction(trace.in_state_set), _fraction(trace.in_other_state_set)
+    calibrated = trace.state_set_kind != "paper"
+    return {
+        "state_set": trace.state_set_kind,
+        "state_set_coverage": in_use,
+        "state_set_coverage_calibrated": in_use if calibrated else other,
+        "state_set_coverage_uncalibrated": other if calibrated else in_use,
+        "reach_coverage": _fraction(trace.in_reach_set),
+        "certificate_self_check": float(np.mean(trace.self_check)) if trace.self_check else None,
+        "certificate_self_check_min": float(np.min(trace.self_check)) if trace.self_check else None,
+        "certified_steps": len(status) if status else None,
+        "certificate_failures": sum(failures.values()) if status else None,
+        "certificate_failure_reasons": failures if status else None,
+        "certificate_volume_ratio": float(np.median(ratios)) if ratios else None,
+        "certificate_volume_ratio_max": float(np.max(ratios)) if ratios else None,
+        "certificate_soundness_outside": int(np.sum(outside)) if outside else None,
+    }
 
 
 def metrics(task, trace: Trace) -> dict:
@@ -158,13 +297,14 @@ def metrics(task, trace: Trace) -> dict:
         "tracking_error_mean": float(err.mean()),
         "tracking_error_max": float(err.max()),
         "tracking_error_final": float(err[-1]),
+        "tracking_error_normalized": (float(trace.normalized_errors[1:].mean())
+                                      if trace.normalized_errors is not None else None),
         "solve_ms_median": _percentile(trace.solve_ms, 50),
         "solve_ms_p95": _percentile(trace.solve_ms, 95),
         "solver_ms_median": _percentile(trace.solver_ms, 50),
         "fallback_steps": int(trace.fallbacks),
         "fallback_reasons": trace.fallback_reasons,
-        "certificate_coverage": float(np.mean(trace.coverage)) if trace.coverage else None,
-        "certificate_coverage_min": float(np.min(trace.coverage)) if trace.coverage else None,
+        **truth_metrics(trace),
         "min_gap_m": None,
         "collided": None,
         "safe_gap_violation_s": None,

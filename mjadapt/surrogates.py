@@ -751,6 +751,29 @@ class Surrogates:
         self.relu_net = export_relu_net(self.mu_model)
 
     @property
+    def calibration(self) -> dict:
+        """Split-conformal scales of Sigma_NN (see `calibrate`); computed once, kept in the report."""
+        if "calibration" not in self.report:
+            self.report["calibration"] = calibrate(self)
+        return self.report["calibration"]
+
+    def state_set(self, s, a, kind: str = "calibrated") -> tuple[np.ndarray, np.ndarray]:
+        """Algorithm 1's set for s_{t+1}: (mu*_NN(s, a), Sigma) with Sigma_NN, or calibrated.
+
+        kind "paper": Sigma_NN as trained (the paper); "calibrated": kappa D Sigma_NN D,
+        so that E(mu*_NN, rho Sigma) holds the real next state with probability ~p.
+        """
+        mean = self.deep(s, a)
+        cov = self.sigma(s, a)
+        if kind == "paper":
+            return mean, cov
+        if kind != "calibrated":
+            raise ValueError(f"state set kind {kind!r}: must be 'calibrated' or 'paper'")
+        cal = self.calibration
+        D = np.asarray(cal["dimension_scale"])
+        return mean, cal["kappa"] * cov * D[:, None] * D[None, :]
+
+    @property
     def n_state(self) -> int:
         return self.mu_model.n
 
@@ -782,26 +805,56 @@ class Surrogates:
             out = self.mu_model.embed(_t(np.atleast_2d(s))).numpy()
         return out[0] if s.ndim == 1 else out
 
-    def embedded_state_set(self, mean, cov, rng: np.random.Generator | None = None,
-                           samples: int = 2000) -> tuple[np.ndarray, np.ndarray]:
-        """Gaussian (mean', cov') fitted to M_p(s), s ~ N(mean, cov) (paper §4.1).
+    def embedded_state_set(self, mean, cov, rho: float, rho_out: float | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """(mean', cov') with E(mean', rho_out cov') ⊇ M_p(E(mean, rho cov)), by construction.
 
-        Without an embedder this is (mean, cov) itself. ``rng`` defaults to a
-        fixed seed so that a step's set is reproducible.
+        Without an embedder this is (mean, cov) itself. With one (a single tanh
+        hidden layer, M_p(s) = P z + W2 tanh(W1 z + b1) + b2, z = (s - m)/d), the
+        image is the first-order image E(M_p(mean), rho J cov Jᵀ) plus the Lagrange
+        remainder, bounded per tanh unit j by
+            |tanh(y) - tanh(y0) - tanh'(y0)(y - y0)| <= min(c r_j², |Δtanh|_max + tanh'(y0) r_j),
+        c = max|tanh''|/2 = 2/(3√3), r_j = sqrt(rho w_jᵀ cov_z w_j) the exact half-range
+        of the unit's pre-activation y over the ellipsoid; the remainder box
+        (half-widths |W2| b) lies in the ellipsoid with semi-axes √k·h, and the
+        Minkowski sum of two ellipsoids is outer-bounded by the min-trace
+        (1 + 1/β)Q1 + (1 + β)Q2. The paper's Gaussian fit to pushed samples is not
+        a bound (up to 20 % of the true image fell outside it).
         """
         mean, cov = np.asarray(mean, dtype=np.float64), np.asarray(cov, dtype=np.float64)
-        if self.mu_model.embedder is None:
+        emb = self.mu_model.embedder
+        if emb is None:
             return mean.copy(), cov.copy()
-        rng = rng if rng is not None else np.random.default_rng(0)
-        w, V = np.linalg.eigh(0.5 * (cov + cov.T))
-        root = V * np.sqrt(np.clip(w, 0.0, None))
-        pts = mean + rng.standard_normal((samples, len(mean))) @ root.T
-        emb = self.embed(pts)
-        mu_e = emb.mean(0)
-        cov_e = np.cov(emb, rowvar=False, ddof=1).reshape(len(mu_e), len(mu_e))
-        # keep it strictly positive definite for the programs that invert it
-        cov_e = 0.5 * (cov_e + cov_e.T) + 1e-12 * max(np.trace(cov_e) / len(mu_e), 1e-12) * np.eye(len(mu_e))
-        return mu_e, cov_e
+        rho_out = rho if rho_out is None else rho_out
+        f = lambda t: t.detach().numpy().astype(np.float64)
+        lins = [l for l in emb.mlp if isinstance(l, nn.Linear)]
+        if len(lins) != 2:
+            raise ValueError("the embedder bound covers one tanh hidden layer (embed_hidden = [h])")
+        d, m0 = f(emb.s_std), f(emb.s_mean)
+        P, bP = f(emb.linear.weight), f(emb.linear.bias)
+        W1, b1, W2, b2 = f(lins[0].weight), f(lins[0].bias), f(lins[1].weight), f(lins[1].bias)
+        z0 = (mean - m0) / d
+        cov_z = 0.5 * (cov + cov.T) / np.outer(d, d)
+        y0 = W1 @ z0 + b1
+        t0 = np.tanh(y0)
+        slope = 1.0 - t0 ** 2
+        r = np.sqrt(rho * np.einsum("ij,jk,ik->i", W1, cov_z, W1).clip(0.0))
+        dt = np.maximum(np.abs(np.tanh(y0 + r) - t0), np.abs(np.tanh(y0 - r) - t0))
+        rem = np.minimum(2.0 / (3.0 * np.sqrt(3.0)) * r ** 2, dt + slope * r)
+        h = np.abs(W2) @ rem
+        J = P + W2 @ (slope[:, None] * W1)
+        centre = P @ z0 + bP + W2 @ t0 + b2
+        Q1 = rho * J @ cov_z @ J.T
+        Q1 = 0.5 * (Q1 + Q1.T)
+        k = len(centre)
+        Q2 = k * np.diag(h ** 2)
+        if np.trace(Q2) > 0:
+            beta = np.sqrt(max(np.trace(Q1), 1e-300) / np.trace(Q2))
+            Q = (1.0 + 1.0 / beta) * Q1 + (1.0 + beta) * Q2
+        else:
+            Q = Q1
+        Q = Q * (1.0 + 1e-9) + 1e-15 * max(np.trace(Q) / k, 1e-300) * np.eye(k)  # rounding margin
+        return centre, Q / rho_out
 
     # -- (de)serialisation -------------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
@@ -839,8 +892,12 @@ def _from_arrays(task, variant: str, key: str, arrays: dict, meta: dict) -> Surr
         model.load_state_dict(state, strict=True)
         model.eval()
     heldout = {k[len("heldout/"):]: v for k, v in arrays.items() if k.startswith("heldout/")}
-    return Surrogates(task.id, variant, key, *models, report={**meta["report"], "cached": True},
-                      heldout=heldout)
+    sur = Surrogates(task.id, variant, key, *models, report={**meta["report"], "cached": True},
+                     heldout=heldout)
+    p = task.adapter.probability
+    if sur.report.get("calibration", {}).get("probability") != p:   # older artifact or other p
+        sur.report["calibration"] = calibrate(sur, p)
+    return sur
 
 
 # ------------------------------------------------------------------------------------------
@@ -908,6 +965,58 @@ def evaluate(task, sur: Surrogates, samples: int = 1000, seed: int = 0) -> dict:
     return out
 
 
+CALIBRATION_PROBABILITY = 0.9   # the tasks' [adapter] probability; recomputed if a task differs
+
+
+def conformal_scales(errors: np.ndarray, covs: np.ndarray, p: float, fold: np.ndarray) -> dict:
+    """Split-conformal calibration of Gaussian sets E(0, rho_p Sigma) for the errors e.
+
+    On the calibration rows (``fold``): per state dimension D_i = RMS of e_i / sqrt(Sigma_ii)
+    (the model error is very different per component, and a single scalar would inflate
+    the well-predicted ones to cover the worst), then one scalar kappa = the
+    ceil((N+1)p)/N empirical quantile of the Mahalanobis radius e'(D Sigma D)^-1 e over rho_p.
+    Split conformal: for exchangeable data the other rows' coverage of
+    E(0, rho_p kappa D Sigma D) is >= p (and < p + 1/(N+1)). Coverage before and after
+    is measured on the rows outside ``fold``.
+    """
+    from scipy import stats as sps
+
+    e, C = np.asarray(errors, float), np.asarray(covs, float)
+    n = e.shape[1]
+    rho = float(sps.chi2.ppf(p, n))
+    cal, test = np.asarray(fold, bool), ~np.asarray(fold, bool)
+    diag = np.einsum("kii->ki", C)
+    D = np.sqrt(np.mean(e[cal] ** 2 / diag[cal], axis=0))
+    D = np.where(np.isfinite(D) & (D > 0), D, 1.0)
+    Cd = C * D[None, :, None] * D[None, None, :]
+    d2 = np.einsum("ki,ki->k", e, np.linalg.solve(Cd, e[..., None])[..., 0])
+    d2_paper = np.einsum("ki,ki->k", e, np.linalg.solve(C, e[..., None])[..., 0])
+    N = int(cal.sum())
+    level = min(1.0, np.ceil((N + 1) * p) / N)
+    kappa = float(np.quantile(d2[cal], level, method="higher") / rho)
+    return {"probability": p, "rho": rho, "dimension_scale": D.tolist(), "kappa": kappa,
+            "calibration_samples": N, "test_samples": int(test.sum()),
+            "coverage_before": float(np.mean(d2_paper[test] <= rho)) if test.any() else None,
+            "coverage_after": float(np.mean(d2[test] <= kappa * rho)) if test.any() else None,
+            "method": "split conformal on held-out deployment transitions: errors s_{t+1} - "
+                      "mu*_NN(s_t, a_t), per-dimension RMS scale D then one Mahalanobis "
+                      "quantile kappa; Sigma = kappa D Sigma_NN D"}
+
+
+def calibrate(sur: "Surrogates", p: float = CALIBRATION_PROBABILITY) -> dict:
+    """Calibrate Sigma_NN around mu*_NN on the held-out transitions (alternate 10-step chunks).
+
+    The errors are against the real next MuJoCo state, so the calibrated set covers
+    mu*_NN's own error as well as the process noise.
+    """
+    h = sur.heldout
+    S, A, S1 = h["states"], h["actions"], h["next_states"]
+    if len(S) < 20:
+        raise ValueError(f"{sur.task_id}: too few held-out transitions ({len(S)}) to calibrate Sigma_NN")
+    fold = (np.arange(len(S)) // CHUNK_STEPS) % 2 == 0
+    return conformal_scales(S1 - sur.deep(S, A), sur.sigma(S, A), p, fold)
+
+
 def surrogate_key(task, variant: str | Variant | None = None, seed: int = 0) -> str:
     from mjadapt.policy import policy_key
 
@@ -946,6 +1055,7 @@ def train(task, data: Dataset, variant: str, key: str = "", seed: int = 0, progr
     if list(sur.relu_net.hidden_sizes) != report["mu"]["exported_sizes"][1:-1]:
         raise AssertionError("exported ReluNet sizes disagree with the report")
     report["evaluation"] = evaluate(task, sur)
+    report["calibration"] = calibrate(sur, task.adapter.probability)
     report["cached"] = False
     return sur
 
@@ -990,6 +1100,7 @@ def train_report(task, variant: str | Variant | None, policy, surrogates: Surrog
         info = {k: val for k, val in rep[name].items()}
         train_n = data["covariance_train"] if name == "sigma" else data["train"]
         sur[name] = {**ev[name], **info, "train_samples": train_n}
+    sur["sigma"]["calibration"] = surrogates.calibration
     sur["mu"]["embedder"] = surrogates.embed_dim > 0
     pol = {k: (val if isinstance(val, (int, float, str, bool, type(None))) else str(val))
            for k, val in getattr(policy, "report", {}).items()}

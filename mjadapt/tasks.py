@@ -127,6 +127,7 @@ class AdapterSpec:
     coverage_samples: int = 256
     certify_every: int = 1
     lookahead_steps: int = 10
+    state_set: str = "calibrated"   # Algorithm 1's Sigma: "calibrated" (conformal) or "paper" (Sigma_NN)
 
     def check(self) -> None:
         require(0 < self.probability < 1, "probability", self.probability, "must be in (0, 1)")
@@ -138,6 +139,8 @@ class AdapterSpec:
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require(self.certify_every >= 1, "certify_every", self.certify_every, "must be >= 1")
         require(self.lookahead_steps >= 1, "lookahead_steps", self.lookahead_steps, "must be >= 1")
+        require(self.state_set in ("calibrated", "paper"), "state_set", self.state_set,
+                "must be 'calibrated' or 'paper'")
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ class SyntheticSurrogates:
     def embed(self, s):
         return np.asarray(s, float)
 
-    def embedded_state_set(self, mean, cov):
+    def embedded_state_set(self, mean, cov, rho=None, rho_out=None):
         return mean, cov
 
     def sigma(self, s, a):

@@ -199,7 +199,7 @@ def _agg(method, err, collisions=None, gap=None, fallbacks=0, solve=None):
             "tracking_error_std": 0.01, "tracking_error_max": 2 * err, "min_gap_m": gap,
             "collisions": collisions, "safe_gap_violation_s": None if gap is None else 1.0,
             "solve_ms_median": solve, "solve_ms_p95": solve, "fallback_steps": fallbacks,
-            "certificate_coverage": 1.0, "certificate_coverage_min": 1.0}
+            "certificate_self_check": 1.0, "certificate_self_check_min": 1.0}
 
 
 def test_reading_states_facts_from_the_numbers():

@@ -75,7 +75,7 @@ def test_metrics_on_a_hand_checkable_trajectory():
     assert m["tracking_error_mean"] == pytest.approx(2.0)
     assert m["tracking_error_max"] == 3.0 and m["tracking_error_final"] == 3.0
     assert m["solve_ms_median"] is None and m["fallback_steps"] == 1
-    assert m["certificate_coverage"] == pytest.approx(0.75)
+    assert m["certificate_self_check"] == pytest.approx(0.75)
     assert m["min_gap_m"] == -1.0 and m["collided"] is True
     assert m["safe_gap_violation_s"] == pytest.approx(2 * task.episode.dt)   # steps 1 and 2
 

@@ -107,9 +107,9 @@ def recorded(tmp_path_factory):
     ref, runs = _synthetic()
     path = tmp_path_factory.mktemp("rec") / "recording.rrd"
     metrics = {"task": "car", "variant": "deploy", "env": "deployment", "seed": 0, "steps": 30,
-               "runs": [{"method": "none", "tracking_error_mean": np.float64(0.25), "certificate_coverage": None,
+               "runs": [{"method": "none", "tracking_error_mean": np.float64(0.25), "certificate_self_check": None,
                          "collided": False},
-                        {"method": "paper-sdp", "tracking_error_mean": 0.125, "certificate_coverage": 1.0,
+                        {"method": "paper-sdp", "tracking_error_mean": 0.125, "certificate_self_check": 1.0,
                          "collided": False}]}
     rec = _record(path, ref, runs, metrics=metrics)
     return path, ref, runs, metrics, rec
@@ -217,7 +217,7 @@ def test_inspect_summary_and_metrics_round_trip(recorded):
     assert info["methods"] == ["none", "paper-sdp"]
     assert info["steps"] == 30
     assert info["metrics"] == json.loads(json.dumps(metrics, default=float))
-    assert info["metrics"]["runs"][0]["certificate_coverage"] is None
+    assert info["metrics"]["runs"][0]["certificate_self_check"] is None
     assert info["meta"]["complete"] is True and info["meta"]["steps"] == {"none": 30, "paper-sdp": 30}
     json.dumps(info)                                             # CLI can print it as JSON
 

@@ -11,7 +11,7 @@ import pytest
 from mjadapt.run import execute
 
 FIELDS = {"method", "tracking_error_mean", "tracking_error_max", "tracking_error_final",
-          "solve_ms_median", "solve_ms_p95", "fallback_steps", "certificate_coverage",
+          "solve_ms_median", "solve_ms_p95", "fallback_steps", "certificate_self_check",
           "min_gap_m", "collided", "safe_gap_violation_s"}
 
 
@@ -35,7 +35,7 @@ def test_run_writes_the_metrics_contract(car_run):
         assert FIELDS <= set(r)
         assert r["min_gap_m"] is None and r["collided"] is None   # not a cruise task
         # Lemma 2 certificate: every sampled residual lies in the certified ellipsoid
-        assert r["certificate_coverage"] is not None and r["certificate_coverage"] >= 0.999
+        assert r["certificate_self_check"] is not None and r["certificate_self_check"] >= 0.999
     assert by_method["none"]["solve_ms_median"] is None and by_method["none"]["fallback_steps"] == 0
     assert by_method["paper-sdp"]["solve_ms_median"] > 0
 
@@ -63,7 +63,7 @@ def test_same_seed_same_metrics(tmp_path):
     _, a = execute("linear-car", out=tmp_path / "a", **kw)
     _, b = execute("linear-car", out=tmp_path / "b", **kw)
     for ra, rb in zip(a["runs"], b["runs"]):
-        for key in ("tracking_error_mean", "tracking_error_max", "fallback_steps", "certificate_coverage"):
+        for key in ("tracking_error_mean", "tracking_error_max", "fallback_steps", "certificate_self_check"):
             assert ra[key] == rb[key], (ra["method"], key)
 
 
@@ -88,7 +88,7 @@ def test_training_env_runs_none_only(tmp_path):
 
     _, result = execute("linear-car", env="training", methods=["none"], record=False,
                         progress=False, out=tmp_path)
-    assert result["runs"][0]["certificate_coverage"] is None
+    assert result["runs"][0]["certificate_self_check"] is None
     with pytest.raises(TaskError, match="--env deployment"):
         execute("linear-car", env="training", methods=["grid"], record=False, progress=False,
                 out=tmp_path)

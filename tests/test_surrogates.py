@@ -117,7 +117,7 @@ def test_shapes(task, sur):
     assert sur.relu_net.n_state == 3 and sur.relu_net.n_action == 1 and sur.relu_net.n_out == 3
     exported = sur.report["mu"]["exported_sizes"]
     assert [4, *sur.relu_net.hidden_sizes, 3] == exported
-    mean, cov = sur.embedded_state_set(np.ones(3), np.eye(3) * 1e-4)
+    mean, cov = sur.embedded_state_set(np.ones(3), np.eye(3) * 1e-4, 6.25)
     assert np.array_equal(mean, np.ones(3)) and np.array_equal(cov, np.eye(3) * 1e-4)
 
 
@@ -155,18 +155,22 @@ def test_export_with_embedder(tmp_cache):
         ref = mu(torch.as_tensor(s), torch.as_tensor(a)).numpy()
         sp = mu.embed(torch.as_tensor(s)).numpy()
     assert np.max(np.abs(net.forward(sp, a) - ref)) < 1e-9
-    # the embedded state set: a Gaussian fitted to pushed-through samples
+    # the embedded state set contains the true image of the state ellipsoid (surface and interior)
     deep, _ = sur_mod.fit_deep(task, data, progress=False, epochs=1)
     sigma, _ = sur_mod.fit_sigma(task, data, progress=False, epochs=1)
     bundle = sur_mod.Surrogates(task.id, "deploy", "", mu, deep, sigma, report={})
-    mean, cov = np.array([1.0, 0.5, 0.1]), np.diag([1e-4, 4e-4, 1e-4])
-    m2, c2 = bundle.embedded_state_set(mean, cov, rng=np.random.default_rng(0), samples=4000)
-    pts = np.random.default_rng(5).multivariate_normal(mean, cov, size=4000)
-    emb = bundle.embed(pts)
-    assert m2.shape == (4,) and c2.shape == (4, 4)
-    assert np.allclose(m2, emb.mean(0), atol=5 * np.sqrt(np.diag(c2).max() / 4000) + 1e-12)
-    np.linalg.cholesky(c2)
-    assert np.array_equal(bundle.embedded_state_set(mean, cov)[0], bundle.embedded_state_set(mean, cov)[0])
+    from mjadapt.sdp.certificate import ellipsoid_form, sample_ellipsoid, sample_surface
+    rho, rho4 = 6.25, 7.78
+    for scale in (1e-4, 1e-2, 1.0):   # tiny sets (closed loop) to sets where tanh bends a lot
+        mean, cov = np.array([1.0, 0.5, 0.1]), scale * np.diag([1.0, 4.0, 1.0])
+        m2, c2 = bundle.embedded_state_set(mean, cov, rho, rho4)
+        assert m2.shape == (4,) and c2.shape == (4, 4)
+        np.linalg.cholesky(c2)
+        pts = np.vstack([sample_surface(mean, cov, rho, 20000, rng), sample_ellipsoid(mean, cov, rho, 5000, rng)])
+        q = ellipsoid_form(bundle.embed(pts), np.linalg.inv(rho4 * c2), m2)
+        assert q.max() <= 1.0, (scale, q.max())
+        if scale == 1e-4:   # and tight where the embedder is nearly linear
+            assert q.max() > 0.98
 
 
 def test_mu_beats_persistence(task, sur):
