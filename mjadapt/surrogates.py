@@ -51,12 +51,14 @@ from mjadapt.scenarios import make_deployment_env
 from mjadapt.sdp.network import ReluNet
 from mjadapt.tasks import Variant
 
-SURROGATE_CODE_VERSION = "surrogates-4"
+SURROGATE_CODE_VERSION = "surrogates-4"   # not bumped by the calibration (see calibrate: old artifacts still load)
 KIND = "surrogates"
 
-POLICY_KINDS = ("explore", "track", "epsilon", "explore")   # cycled over policy_rollouts
+POLICY_KINDS = ("explore", "track", "epsilon", "policy")    # cycled over policy_rollouts
 RANDOM_KINDS = ("random", "random-hold")                    # cycled over random_rollouts
-ALL_KINDS = ("explore", "track", "epsilon", "random", "random-hold")
+ALL_KINDS = ("explore", "track", "epsilon", "random", "random-hold", "policy")
+CALIBRATION_KINDS = ("policy",)   # held-out rollouts of pi* itself: the closed loop of Algorithm 1
+CALIBRATION_MIN = 40              # fewer held-out rows of those kinds: calibrate on all kinds
 TRACK_CANDIDATES = 9          # random candidates of the tau_opt tracker for m > 1 (plus pi*'s action)
 TRACK_FINE = 65               # m = 1: grid on the tracker's quadratic interpolant
 TRACK_NOISE = 0.5             # tracker's action noise, as a fraction of exploration_std
@@ -213,6 +215,8 @@ def collect(task, variant: str | Variant | None = None, policy=None, seed: int =
                 phase_left -= 1
             if kind == "explore":
                 a = policy(s) + rng.normal(size=m) * spec.exploration_std * span
+            elif kind == "policy":   # pi* as deployed (only the process noise varies)
+                a = policy(s)
             elif kind == "epsilon":
                 a = rng.uniform(low, high) if rng.random() < eps else policy(s)
             elif kind == "track":
@@ -1004,17 +1008,38 @@ def conformal_scales(errors: np.ndarray, covs: np.ndarray, p: float, fold: np.nd
 
 
 def calibrate(sur: "Surrogates", p: float = CALIBRATION_PROBABILITY) -> dict:
-    """Calibrate Sigma_NN around mu*_NN on the held-out transitions (alternate 10-step chunks).
+    """Calibrate Sigma_NN around mu*_NN on held-out transitions (alternate 10-step chunks).
 
     The errors are against the real next MuJoCo state, so the calibrated set covers
-    mu*_NN's own error as well as the process noise.
+    mu*_NN's own error as well as the process noise. Conformal coverage holds for
+    data like the calibration data, so it uses the held-out rollouts of pi* itself
+    (CALIBRATION_KINDS), the closed loop Algorithm 1 starts from; the coverage of the
+    other data kinds (exploration noise, tau_opt tracking, random actions) is reported
+    beside it, per kind, and it differs: the set is calibrated, not universal.
     """
     h = sur.heldout
     S, A, S1 = h["states"], h["actions"], h["next_states"]
-    if len(S) < 20:
+    kind = np.asarray(h.get("kind", np.full(len(S), -1)))
+    use = np.isin(kind, [ALL_KINDS.index(k) for k in CALIBRATION_KINDS])
+    on = list(CALIBRATION_KINDS)
+    if use.sum() < CALIBRATION_MIN:
+        use, on = np.ones(len(S), bool), "all held-out kinds"
+    if use.sum() < 20:
         raise ValueError(f"{sur.task_id}: too few held-out transitions ({len(S)}) to calibrate Sigma_NN")
-    fold = (np.arange(len(S)) // CHUNK_STEPS) % 2 == 0
-    return conformal_scales(S1 - sur.deep(S, A), sur.sigma(S, A), p, fold)
+    err, cov = S1 - sur.deep(S, A), sur.sigma(S, A)
+    idx = np.flatnonzero(use)
+    fold = (np.arange(len(idx)) // CHUNK_STEPS) % 2 == 0
+    out = conformal_scales(err[idx], cov[idx], p, fold)
+    out["calibrated_on"] = on
+    D = np.asarray(out["dimension_scale"])
+    cal = out["kappa"] * cov * D[None, :, None] * D[None, None, :]
+    d2 = np.einsum("ki,ki->k", err, np.linalg.solve(cal, err[..., None])[..., 0])
+    d2p = np.einsum("ki,ki->k", err, np.linalg.solve(cov, err[..., None])[..., 0])
+    out["coverage_by_kind"] = {
+        k: {"rows": int((kind == i).sum()), "before": float(np.mean(d2p[kind == i] <= out["rho"])),
+            "after": float(np.mean(d2[kind == i] <= out["rho"]))}
+        for i, k in enumerate(ALL_KINDS) if (kind == i).any()}
+    return out
 
 
 def surrogate_key(task, variant: str | Variant | None = None, seed: int = 0) -> str:
@@ -1034,6 +1059,7 @@ def train(task, data: Dataset, variant: str, key: str = "", seed: int = 0, progr
     sigma, sigma_info = fit_sigma(task, data, seed, progress)
     ho, cho = data.heldout, data.cov_heldout
     heldout = {"states": data.states[ho], "actions": data.actions[ho], "next_states": data.next_states[ho],
+               "kind": data.kind[ho],
                "cov_states": data.cov_states[cho], "cov_actions": data.cov_actions[cho],
                "covs": data.covs[cho], "cov_means": data.cov_means[cho],
                "cov_train_mean": data.covs[~cho].mean(0)}

@@ -37,7 +37,8 @@ def test_task_layout(task):
 
 
 def test_initial_state_is_consistent_with_the_logic(task):
-    int0, v_err0, v_ego, a_ego, d_rel, v_rel = task.episode.initial_state
+    int0, v_err0, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = task.episode.initial_state
+    assert (a_lead, j_lead) == (0.0, 0.0)          # the lead starts coasting, as in MathWorks
     p = task.training
     assert (cruise.EGO_X0, cruise.EGO_X0 + d_rel) == (10.0, 50.0)
     assert (v_ego, v_ego + v_rel, a_ego, int0) == (20.0, 25.0, 0.0, 0.0)
@@ -73,8 +74,8 @@ def test_safe_gap_and_reference_switch_at_the_boundary(task):
         assert t.tolist() == [p.v_set, min(v_lead, p.v_set)]
     # the same switch inside the training model's observation (v_err = v_ref - v_ego)
     m = training_model(task)
-    full = torch.tensor([[10.0 + d_safe, 25.0, 0, 10.0, v_ego, 0, 0],
-                         [10.0 + d_safe - 1e-9, 25.0, 0, 10.0, v_ego, 0, 0]], dtype=torch.float64)
+    full = torch.tensor([[10.0 + d_safe, 25.0, 0, 10.0, v_ego, 0, 0, 0],
+                         [10.0 + d_safe - 1e-9, 25.0, 0, 10.0, v_ego, 0, 0, 0]], dtype=torch.float64)
     assert m.observe(full)[:, 1].tolist() == pytest.approx([10.0, 5.0])
 
 
@@ -91,14 +92,14 @@ def test_zoh_is_exact():
 def test_gap_constant_when_ego_matches_the_lead(task):
     # (a) lead profile off, both cars at 25 m/s with zero acceleration, ego command 0
     m = _model_with(task, lead_amplitude=0.0)
-    s0 = torch.tensor([[0.0, 0.0, 25.0, 0.0, 40.0, 0.0]], dtype=torch.float64)
-    full = m.initial(1, s0)
+    s0 = torch.tensor([[0.0, 0.0, 25.0, 0.0, 40.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    full = m.initial(1, m.full_from_state(s0))
     for k in range(2000):
         full = m.step(full, torch.zeros(1, 1, dtype=torch.float64), k, None)
     assert abs(float(m.extras(full, 2000)["gap"][0]) - 40.0) < 1e-9
     # (b) lead profile on, equal lags: the ego commanded with the lead's own command
     m = training_model(task)
-    full = m.initial(1, s0)
+    full = m.initial(1, m.full_from_state(s0))
     for k in range(2000):
         u = cruise.lead_command(torch.tensor(k * m.dt, dtype=torch.float64), m.params)
         full = m.step(full, u.reshape(1, 1), k, None)
@@ -148,7 +149,7 @@ def _rollout_cost(m, task, actions):
 
 def test_policy_cost_penalises_unsafe_gaps(task):
     T = 5
-    base = torch.tensor(task.episode.initial_state, dtype=torch.float64).expand(1, T + 1, 6).clone()
+    base = torch.tensor(task.episode.initial_state, dtype=torch.float64).expand(1, T + 1, 8).clone()
     base[..., 1] = 0.0                     # no speed error: only the gap terms remain
     actions = torch.zeros(1, T, 1, dtype=torch.float64)
     d_safe = 10.0 + 1.4 * 20.0
@@ -213,7 +214,7 @@ def test_variants_really_differ(task):
 def test_nominal_agrees_with_training_open_loop(task):
     """Same commands, 300 steps (30 s), no noise: MuJoCo nominal vs exact ZOH training model.
 
-    Tolerances: 2e-3 on int v_err, v_err, v_ego, a_ego, v_rel; 0.05 m on d_rel
+    Tolerances: 2e-3 on int v_err, v_err, v_ego, a_ego, v_rel, a_lead, j_lead; 0.05 m on d_rel
     (measured 5e-4 / 3.5e-4 / 3.5e-4 / 7e-4 / 3.5e-4 and 0.023 m: Euler filter and
     semi-implicit position update with 1 ms substeps).
     """
@@ -233,7 +234,7 @@ def test_nominal_agrees_with_training_open_loop(task):
                 tol = 0.05 if key in ("gap", "lead_x", "ego_x") else 2e-3
                 assert abs(float(ts.observation[key]) - float(value[0])) < tol, key
     err = np.max(err, axis=0)
-    assert np.all(err[[0, 1, 2, 3, 5]] < 2e-3), err
+    assert np.all(err[[0, 1, 2, 3, 5, 6, 7]] < 2e-3), err
     assert err[4] < 0.05, err
 
 
@@ -254,3 +255,20 @@ def test_lead_braking_event(task):
     assert float(cruise.lead_command(t0 + params.lead_brake_duration, params)) == pytest.approx(
         0.6 * math.sin(0.2 * (t0 + params.lead_brake_duration)))
     assert task.variant("deploy").deployment.lead_brake_time is None
+
+
+def test_the_lead_is_observed_like_a_radar_tracker(task):
+    """a_lead and j_lead: the lead's command is a_lead + lag * j_lead in both environments."""
+    m = training_model(task)
+    full = m.initial(1)
+    env = make_deployment_env(task, "nominal")
+    env.reset()
+    with env.noise_free():
+        for k in range(40):
+            u = float(cruise.lead_command(torch.tensor(k * m.dt, dtype=torch.float64), m.params))
+            full = m.step(full, torch.zeros(1, 1, dtype=torch.float64), k, None)
+            s_train = m.observe(full)[0].numpy()
+            s_mj = env.step([0.0]).observation["state"]
+            for s in (s_train, s_mj):
+                assert s[6] + task.training.lead_lag * s[7] == pytest.approx(u, abs=1e-9)
+    assert abs(s_train[6]) > 0.1   # the lead really accelerates

@@ -11,10 +11,17 @@ turns positions and speeds into the speed error
     v_err  = v_ref - v_ego,      d_rel = x_lead - x_ego,
 
 and pi* reads [int v_err, v_err, v_ego] (the MathWorks observation). That
-observation is not Markov (the ego acceleration and the gap are hidden), so the
-task's state vector appends them:
+observation is not Markov (the ego acceleration, the gap and the lead's motion
+are hidden), so the task's state vector, which the surrogates see, appends them:
 
-    STATE_NAMES = (int_v_err, v_err, v_ego, a_ego, d_rel, v_rel),  v_rel = v_lead - v_ego,
+    STATE_NAMES = (int_v_err, v_err, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead),
+    v_rel = v_lead - v_ego,
+
+a_lead and j_lead = d a_lead/dt being the lead's lagged acceleration and its rate
+as a radar tracker estimates them from range. With j_lead the lead's command
+u_lead = a_lead + lead_lag * j_lead is known, and it changes by at most
+A w T_s per step, so one step is predictable from the state (without them
+mu*_NN's held-out RMSE was 0.58x persistence, dominated by v_rel and v_err).
 
 with ``policy_inputs = [0, 1, 2]`` in the task file. int v_err is a forward
 Euler sum (int += v_err * T_s per control step, v_err taken before the step)
@@ -40,10 +47,10 @@ from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.schema import require
 
-STATE_NAMES = ("int_v_err", "v_err", "v_ego", "a_ego", "d_rel", "v_rel")
+STATE_NAMES = ("int_v_err", "v_err", "v_ego", "a_ego", "d_rel", "v_rel", "a_lead", "j_lead")
 ACTION_NAMES = ("ego_acceleration_command",)
 EGO_X0 = 10.0  # m; the lead starts at EGO_X0 + d_rel (50 m for the paper's d_rel = 40 m)
-FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_err")
+FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_err", "u_lead")
 
 
 def _check_common(p) -> None:
@@ -166,9 +173,12 @@ def lead_command(t, p):
 
 
 class TrainingModel(base.TrainingModel):
-    """Full state [x_lead, v_lead, a_lead, x_ego, v_ego, a_ego, int_v_err] (FULL_NAMES)."""
+    """Full state [x_lead, v_lead, a_lead, x_ego, v_ego, a_ego, int_v_err, u_lead] (FULL_NAMES).
 
-    full_dim = 7
+    u_lead is the lead's command of the latest step (it defines j_lead).
+    """
+
+    full_dim = 8
     noise_dim = 1
 
     def __init__(self, task, params: TrainingParams):
@@ -180,24 +190,25 @@ class TrainingModel(base.TrainingModel):
         self.high = float(task.episode.action_high[0])
 
     def full_from_state(self, state: torch.Tensor, x_ego: float = EGO_X0) -> torch.Tensor:
-        """Full states of task state vectors (B, 6): the ego at ``x_ego``, the lead's acceleration 0.
+        """Full states of task state vectors (B, 8) with the ego at ``x_ego``.
 
         The state's v_err is not used (it is a function of the rest).
         """
         s = state.to(torch.float64)
-        v_ego, a_ego, d_rel, v_rel = s[:, 2], s[:, 3], s[:, 4], s[:, 5]
+        v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = (s[:, i] for i in range(2, 8))
         x_e = torch.full_like(v_ego, x_ego)
-        return torch.stack([x_e + d_rel, v_ego + v_rel, torch.zeros_like(v_ego),
-                            x_e, v_ego, a_ego, s[:, 0]], dim=1)
+        u_lead = a_lead + self.params.lead_lag * j_lead
+        return torch.stack([x_e + d_rel, v_ego + v_rel, a_lead,
+                            x_e, v_ego, a_ego, s[:, 0], u_lead], dim=1)
 
     def initial(self, batch, initial_state=None):
-        """Full states; ``initial_state`` may be task states (B, 6) or full states (B, 7)."""
+        """Full states; ``initial_state`` is full states (B, 8) (policy training perturbs them).
+
+        Task states convert with ``full_from_state`` (state and full dims are both 8)."""
         if initial_state is None:
             s0 = torch.tensor(self.task.episode.initial_state, dtype=torch.float64)
             return self.full_from_state(s0.expand(batch, len(STATE_NAMES)))
-        if initial_state.shape[-1] == self.full_dim:
-            return initial_state.to(torch.float64)
-        return self.full_from_state(initial_state)
+        return initial_state.to(torch.float64)
 
     def v_err(self, full: torch.Tensor) -> torch.Tensor:
         p = self.params
@@ -212,12 +223,14 @@ class TrainingModel(base.TrainingModel):
         integ = full[:, 6:7] + self.v_err(full)[:, None] * self.dt
         if noise is not None:
             ego = ego + torch.cat([torch.zeros_like(ego[:, :2]), self.params.noise_std * noise[:, :1]], dim=1)
-        return torch.cat([lead, ego, integ], dim=1)
+        return torch.cat([lead, ego, integ, u_lead[:, None]], dim=1)
 
     def observe(self, full):
         d_rel = full[:, 0] - full[:, 3]
         v_rel = full[:, 1] - full[:, 4]
-        return torch.stack([full[:, 6], self.v_err(full), full[:, 4], full[:, 5], d_rel, v_rel], dim=1)
+        j_lead = (full[:, 7] - full[:, 2]) / self.params.lead_lag
+        return torch.stack([full[:, 6], self.v_err(full), full[:, 4], full[:, 5], d_rel, v_rel,
+                            full[:, 2], j_lead], dim=1)
 
     def extras(self, full, k):
         p = self.params
@@ -319,13 +332,14 @@ class DeploymentTask(base.DeploymentTask):
                                  p.v_set, p.d_default, p.t_gap))
 
     def reset_physics(self, physics: Physics) -> None:
-        int_v_err, _, v_ego, a_ego, d_rel, v_rel = self.task.episode.initial_state
+        int_v_err, _, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = self.task.episode.initial_state
         physics.named.data.qpos["ego_slide"] = EGO_X0
         physics.named.data.qvel["ego_slide"] = v_ego
         physics.named.data.qpos["lead_slide"] = EGO_X0 + d_rel
         physics.named.data.qvel["lead_slide"] = v_ego + v_rel
         physics.set_act("ego", a_ego)
-        physics.set_act("lead", 0.0)
+        physics.set_act("lead", a_lead)
+        physics.named.data.ctrl["lead_throttle"] = a_lead + self.params.lead_lag * j_lead
         self.int_v_err = float(int_v_err)
 
     def apply_action(self, action, physics: Physics) -> None:
@@ -337,8 +351,10 @@ class DeploymentTask(base.DeploymentTask):
         self.int_v_err += self._v_err_before * self.task.episode.dt
 
     def state(self, physics: Physics) -> np.ndarray:
+        a_lead = physics.lead_a()   # the filter actuator: d a/dt = (ctrl - a) / lag exactly
+        j_lead = (float(physics.named.data.ctrl["lead_throttle"]) - a_lead) / self.params.lead_lag
         return np.array([self.int_v_err, self.v_err(physics), physics.ego_v(), physics.ego_a(),
-                         physics.gap(), physics.lead_v() - physics.ego_v()])
+                         physics.gap(), physics.lead_v() - physics.ego_v(), a_lead, j_lead])
 
     def add_noise(self, physics: Physics) -> None:
         physics.set_act("ego", physics.ego_a() + self.params.noise_std * self.random.standard_normal())
