@@ -246,7 +246,9 @@ def _certify(context: Context, certifier, state_set, sdp_set, rho_state, action,
                      sample_ellipsoid(s_mean, s_cov, rho_state, n_mc, rng)])
     r = np.asarray(target, float) - sur.mu(pts, np.broadcast_to(action, (len(pts), len(action))))
     out["outside"] = int(np.sum(ellipsoid_form(r, res.omega, centre) > 1.0 + 1e-6))
-    out["volume_ratio"] = volume_ratio(res.omega, r)
+    # tightness from the surface images (the extreme residuals; interior points only slow
+    # Khachiyan down, they are inside the hull for the near-linear maps of a step)
+    out["volume_ratio"] = volume_ratio(res.omega, r[:n_mc])
     return out
 
 

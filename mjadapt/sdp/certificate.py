@@ -231,7 +231,7 @@ def coverage(net: ReluNet, state_mean, state_cov, rho, action, target, omega,
     return float(np.mean(ellipsoid_form(r, omega, centre) <= 1.0 + tol))
 
 
-def min_volume_ellipsoid(points: np.ndarray, tol: float = 1e-4, max_iter: int = 5000
+def min_volume_ellipsoid(points: np.ndarray, tol: float = 1e-3, max_iter: int = 5000
                          ) -> tuple[np.ndarray, np.ndarray] | None:
     """Minimum-volume enclosing ellipsoid {x : (x − c)ᵀA(x − c) ≤ 1} (Khachiyan's algorithm).
 
