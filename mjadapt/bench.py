@@ -745,21 +745,21 @@ def _cell(a: dict, key: str) -> str:
         return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
     if key == "collisions" and a[key] is not None:
         return f"{a[key]}/{a['seeds']}"
-    if key == "state_set_coverage" and a[key] is not None and a.get("state_set_coverage_uncalibrated") is not None:
+    if key == "state_set_coverage" and a.get(key) is not None and a.get("state_set_coverage_uncalibrated") is not None:
         return f"{fmt(a[key])} / {fmt(a['state_set_coverage_uncalibrated'])}"
-    if key == "certificate_volume_ratio" and a[key] is not None and a.get("certificate_volume_ratio_max") is not None:
+    if key == "certificate_volume_ratio" and a.get(key) is not None and a.get("certificate_volume_ratio_max") is not None:
         return f"{fmt(a[key])} ({fmt(a['certificate_volume_ratio_max'])})"
     if key == "certificate_self_check" and a[key] is not None and a["certificate_self_check_min"] is not None \
             and fmt(a["certificate_self_check_min"]) != fmt(a[key]):
         return f"{fmt(a[key])} (min {fmt(a['certificate_self_check_min'])})"
-    return fmt(a[key])
+    return fmt(a.get(key))
 
 
 def markdown_table(agg: list[dict]) -> str:
     cols = task_columns(agg)
     lines = ["| " + " | ".join(h for h, _, _ in cols) + " |",
              "|" + "|".join(":---" if k == "method" else "---:" for _, k, _ in cols) + "|"]
-    best = {k: _best([a[k] for a in agg], b) for _, k, b in cols if b}
+    best = {k: _best([a.get(k) for a in agg], b) for _, k, b in cols if b}
     for i, a in enumerate(agg):
         cells = []
         for _, k, b in cols:

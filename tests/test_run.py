@@ -12,7 +12,9 @@ from mjadapt.run import execute
 
 FIELDS = {"method", "tracking_error_mean", "tracking_error_max", "tracking_error_final",
           "solve_ms_median", "solve_ms_p95", "fallback_steps", "certificate_self_check",
-          "min_gap_m", "collided", "safe_gap_violation_s"}
+          "min_gap_m", "collided", "safe_gap_violation_s", "tracking_error_normalized",
+          "state_set_coverage", "state_set_coverage_uncalibrated", "reach_coverage",
+          "certificate_failures", "certificate_volume_ratio"}
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +38,8 @@ def test_run_writes_the_metrics_contract(car_run):
         assert r["min_gap_m"] is None and r["collided"] is None   # not a cruise task
         # Lemma 2 certificate: every sampled residual lies in the certified ellipsoid
         assert r["certificate_self_check"] is not None and r["certificate_self_check"] >= 0.999
+        assert r["certificate_failures"] == 0 and r["certificate_soundness_outside"] == 0
+        assert 0.0 <= r["state_set_coverage"] <= 1.0 and 0.0 <= r["reach_coverage"] <= 1.0
     assert by_method["none"]["solve_ms_median"] is None and by_method["none"]["fallback_steps"] == 0
     assert by_method["paper-sdp"]["solve_ms_median"] > 0
 
