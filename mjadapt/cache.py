@@ -9,8 +9,10 @@ place, so an interrupted run never leaves a half-written file behind.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
+import math
 import os
 import tempfile
 import warnings
@@ -47,8 +49,53 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+def finite_or_null(obj: Any) -> Any:
+    """``obj`` with every NaN/inf float (and numpy scalar or array) made JSON-ready: NaN/inf -> None."""
+    if isinstance(obj, dict):
+        return {k: finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_null(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return finite_or_null(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    """Standard JSON (``null``, never ``NaN``), written atomically."""
+    atomic_write_text(path, json.dumps(finite_or_null(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")
+
+
+def remove_stale_temporaries(folder: Path, names: tuple[str, ...]) -> list[Path]:
+    """Delete ``.NAME.*.tmp`` files a killed run left in ``folder`` (before a new run writes NAME).
+
+    A run owns its output folder, so any such file there belongs to a run that died.
+    """
+    removed = []
+    for name in names:
+        for tmp in Path(folder).glob(f".{name}.*.tmp"):
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed
+
+
+def one_line(err: BaseException) -> str:
+    """An exception as one short line (torch's load_state_dict messages span many)."""
+    text = " ".join(str(err).split()) or err.__class__.__name__
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def all_finite(arrays: dict[str, np.ndarray]) -> str | None:
+    """The name of the first array holding NaN/inf (numeric arrays only), or None."""
+    for name, value in arrays.items():
+        value = np.asarray(value)
+        if value.dtype.kind in "fc" and not np.all(np.isfinite(value)):
+            return name
+    return None
 
 
 def save(path: Path, key: str, arrays: dict[str, np.ndarray], meta: dict | None = None) -> None:

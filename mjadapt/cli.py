@@ -7,10 +7,14 @@ recordings) print one line and exit with status 2; no traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
+
+from mjadapt.schema import TaskError
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 
@@ -48,7 +52,11 @@ def _cmd_run(args) -> None:
         if r["min_gap_m"] is not None:
             extra = f"  min gap {r['min_gap_m']:.2f} m, collided {r['collided']}, " \
                     f"gap<D_safe {r['safe_gap_violation_s']:.1f} s"
-        print(f"{r['method']:>12} {r['tracking_error_mean']:>10.4g} {r['tracking_error_max']:>10.4g} "
+        if r.get("diverged_at") is not None:
+            extra += f"  diverged at step {r['diverged_at']}"
+        mean, peak = (("-" if r[k] is None else f"{r[k]:.4g}") for k in ("tracking_error_mean",
+                                                                          "tracking_error_max"))
+        print(f"{r['method']:>12} {mean:>10} {peak:>10} "
               f"{solve:>9} {r['fallback_steps']:>8} {cover:>6}{extra}")
     print(f"wrote {out / 'metrics.json'}" + ("" if args.no_record else f" and {out / 'recording.rrd'}"))
 
@@ -73,6 +81,66 @@ def _cmd_inspect(args) -> None:
     from mjadapt.recording import inspect_recording
 
     print(json.dumps(inspect_recording(Path(args.file)), indent=2, default=str))
+
+
+def _check_out(flag: str, value: str | None) -> None:
+    """``--out`` must be a folder we can create and write, checked before any model loads."""
+    if value is None:
+        return
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise TaskError(f"{flag} {value}: exists and is not a folder")
+    created = []
+    try:  # create the missing folders, then remove those we made: the only honest writability test
+        for parent in reversed([path, *path.parents]):
+            if not parent.exists():
+                parent.mkdir()
+                created.append(parent)
+        probe = path / f".mjadapt-write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as err:
+        raise TaskError(f"{flag} {value}: not a writable folder ({err.strerror or err})") from None
+    finally:
+        for folder in reversed(created):
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+
+
+def validate_cli_args(args) -> None:
+    """Reject bad names, steps, seeds and output folders before anything loads (one-line TaskError)."""
+    from mjadapt.schema import check_name
+    from mjadapt.tasks import MAX_SEED, MAX_STEPS
+
+    for attr, kind in (("task", "task"), ("variant", "variant")):
+        if getattr(args, attr, None) is not None:
+            check_name(kind, getattr(args, attr))
+    for attr, kind in (("method", "method"), ("methods", "method"), ("tasks", "task")):
+        for name in getattr(args, attr, None) or ():
+            check_name(kind, name)
+    steps = getattr(args, "steps", None)
+    if steps is not None and not 1 <= steps <= MAX_STEPS:
+        raise TaskError(f"--steps {steps}: must be between 1 and the task horizon")
+    seed = getattr(args, "seed", None)
+    if seed is not None and not 0 <= seed <= MAX_SEED:
+        raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
+    for attr, low, high in (("seeds", 1, 1000), ("jobs", 1, 1024)):
+        value = getattr(args, attr, None)
+        if value is not None and not low <= value <= high:
+            raise TaskError(f"--{attr} {value}: must be in [{low}, {high}]")
+    _check_out("--out", getattr(args, "out", None))
+
+
+def _os_error_line(err: OSError) -> str:
+    """One line naming the path an OS error is about."""
+    where = ": ".join(str(f) for f in (err.filename, err.filename2) if f is not None)
+    if not where:
+        return str(err) or err.__class__.__name__
+    return f"{where}: {err.strerror or err.__class__.__name__}"
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"mjadapt: warning: {str(message).splitlines()[0] if str(message) else category.__name__}\n"
 
 
 def parser() -> argparse.ArgumentParser:
@@ -124,19 +192,22 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mjadapt.schema import TaskError
-
     args = parser().parse_args(argv)
-    user_errors: tuple[type[BaseException], ...] = (TaskError, FileNotFoundError)
+    warnings.formatwarning = _one_line_warning
+    user_errors: tuple[type[BaseException], ...] = (TaskError,)
     try:
         from mjadapt.recording import RecordingError
         user_errors += (RecordingError,)
     except ImportError:
         pass
     try:
+        validate_cli_args(args)
         args.func(args)
     except user_errors as err:
         print(f"mjadapt: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a path at the boundary: one line naming it
+        print(f"mjadapt: error: {_os_error_line(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mjadapt: interrupted", file=sys.stderr)

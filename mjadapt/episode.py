@@ -5,6 +5,11 @@ step the loop asks the adapter for an action, applies it in the environment,
 certifies the residual reach set of the applied action (Lemma 2) where
 surrogates exist, and propagates the state set of Algorithm 1 with the deep
 surrogate and Sigma_NN.
+
+A non-finite state, action or tracking error (or a MuJoCo PhysicsError) ends
+that method's episode as *diverged* at step k: the trace keeps the finite
+steps before k, ``metrics`` reports ``diverged_at = k``, the recording marks
+the step, and the run goes on with the next method.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from dm_control.rl.control import PhysicsError
 from scipy import stats
 from tqdm.auto import tqdm
 
@@ -36,6 +42,8 @@ class Trace:
     extras: dict[str, np.ndarray]      # (T+1,) per scenario extra (gap, safe_gap, ...)
     wall_s: float
     info: dict = field(default_factory=dict)
+    diverged_at: int | None = None     # step of the first non-finite state/action/cost
+    diverged_reason: str | None = None
 
 
 def run_method(context: Context, method: str, env, steps: int, recorder=None,
@@ -62,10 +70,19 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
                           state_set=_confidence(state_set, rho_state))
     t_start = time.perf_counter()
-    bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
+    diverged = _non_finite("state", s, 0)
+    bar = tqdm(range(steps), desc=method, disable=not progress or diverged is not None, leave=False,
+               mininterval=1.0)
     for k in bar:
+        if diverged is not None:
+            break
         pa = np.asarray(context.policy(s), dtype=np.float64)
-        sdp_set = None if sur is None else sur.embedded_state_set(*state_set)
+        sdp_set = None
+        if sur is not None:
+            try:  # an ill-conditioned state set must not end the episode: no SDP input this step
+                sdp_set = sur.embedded_state_set(*state_set)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                sdp_set = None
         step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
                          future=tau[k + 1: k + 1 + task.adapter.lookahead_steps],
                          sdp_state_set=sdp_set)
@@ -76,6 +93,9 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         a = np.asarray(decision.action, dtype=np.float64).reshape(pa.shape)
         if not np.all(np.isfinite(a)):
             a, decision.fallback, decision.reason = pa, True, "non-finite action"
+        diverged = _non_finite("action (pi* as well)", a, k)
+        if diverged is not None:
+            break
         a = clip_action(task, a)
         if decision.fallback:
             fallbacks += 1
@@ -88,17 +108,28 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
 
         reach = None
         if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
-            reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
+            try:
+                reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                reach, cov = None, None
             if cov is not None:
                 coverage.append(cov)
 
         prev_s = s
-        ts = env.step(a)
+        try:
+            ts = env.step(a)
+        except PhysicsError as err:  # MuJoCo's own divergence check (bad qacc, bad ctrl)
+            diverged = (k + 1, f"PhysicsError: {str(err).splitlines()[0]}")
+            break
         obs = ts.observation
         s = np.asarray(obs["state"], dtype=np.float64)
+        error = float(np.linalg.norm(tau[k + 1] - s))
+        diverged = _non_finite("state", s, k + 1) or _non_finite("tracking error", error, k + 1)
+        if diverged is not None:
+            break
         states.append(s)
         actions.append(a)
-        errors.append(float(np.linalg.norm(tau[k + 1] - s)))
+        errors.append(error)
         for key in extras:
             extras[key].append(np.asarray(obs[key], float))
         if sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma_NN
@@ -108,9 +139,29 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
                               state_set=_confidence(state_set, rho_state), reach_set=reach,
                               body_pose=_pose(obs),
                               extras=_scalars(obs))
-    return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
-                 fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
-                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits})
+    bar.close()
+    if diverged is not None:
+        if diverged[0] == 0:  # nothing finite to keep: the initial state itself
+            states, errors = [], []
+        del solve_ms[len(actions):], solver_ms[len(actions):]
+        if recorder is not None and hasattr(recorder, "log_event"):
+            recorder.log_event(method, diverged[0], "diverged", diverged[1])
+    n_states = len(states)
+    m = len(task.episode.action_names)
+    return Trace(method, np.array(states).reshape(n_states, -1) if states else np.zeros((0, len(s))),
+                 np.array(actions).reshape(len(actions), m), np.array(errors), solve_ms, solver_ms,
+                 fallbacks, reasons, coverage,
+                 {key: np.array(v[:n_states]) for key, v in extras.items()},
+                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits},
+                 diverged_at=None if diverged is None else diverged[0],
+                 diverged_reason=None if diverged is None else diverged[1])
+
+
+def _non_finite(what: str, value, k: int) -> tuple[int, str] | None:
+    """(k, reason) if ``value`` holds NaN/inf, else None."""
+    if np.all(np.isfinite(value)):
+        return None
+    return k, f"non-finite {what} at step {k}"
 
 
 def _confidence(state_set, rho: float):
@@ -151,13 +202,17 @@ def _percentile(values: list[float | None], q: float) -> float | None:
 
 
 def metrics(task, trace: Trace) -> dict:
-    """The DESIGN §2 metrics of one method's episode (null where they do not apply)."""
+    """The DESIGN §2 metrics of one method's episode (null where they do not apply).
+
+    A diverged episode is measured over its finite steps before ``diverged_at``.
+    """
     err = trace.errors[1:]
+    some = err.size > 0
     out = {
         "method": trace.method,
-        "tracking_error_mean": float(err.mean()),
-        "tracking_error_max": float(err.max()),
-        "tracking_error_final": float(err[-1]),
+        "tracking_error_mean": float(err.mean()) if some else None,
+        "tracking_error_max": float(err.max()) if some else None,
+        "tracking_error_final": float(err[-1]) if some else None,
         "solve_ms_median": _percentile(trace.solve_ms, 50),
         "solve_ms_p95": _percentile(trace.solve_ms, 95),
         "solver_ms_median": _percentile(trace.solver_ms, 50),
@@ -170,8 +225,10 @@ def metrics(task, trace: Trace) -> dict:
         "safe_gap_violation_s": None,
         "budget_hit_steps": trace.info.get("budget_hit_steps"),
         "wall_s": trace.wall_s,
+        "diverged_at": trace.diverged_at,
+        "diverged_reason": trace.diverged_reason,
     }
-    if "gap" in trace.extras:
+    if "gap" in trace.extras and trace.extras["gap"].size:
         gap = trace.extras["gap"]
         out["min_gap_m"] = float(gap.min())
         out["collided"] = bool((gap <= 0).any())

@@ -10,6 +10,7 @@ they depend on.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,8 +19,13 @@ from tqdm.auto import tqdm
 
 from mjadapt import cache
 from mjadapt.scenarios import scenario_module, training_model
+from mjadapt.schema import TaskError
 
 POLICY_CODE_VERSION = "policy-1"
+
+
+class TrainingError(TaskError):
+    """Training produced NaN/inf (a one-line user error: the task's settings diverge)."""
 
 
 class PolicyNet(torch.nn.Module):
@@ -138,6 +144,10 @@ def _train_policy(task, seed: int, progress: bool) -> tuple[PolicyNet, dict]:
                     full = model.step(full, a, k, model.sample_noise(full.shape[0], gen))
         states, actions, extras = rollout(task, model, net, full, steps, gen, k0)
         loss = cost_fn(task, states, actions, extras).mean()
+        if not torch.isfinite(loss):
+            raise TrainingError(f"pi* {task.id}: training diverged (loss {loss.item()} at iteration "
+                                f"{len(losses)}); lower [policy] learning_rate or check the [training] "
+                                f"and [objective] tables")
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -167,11 +177,32 @@ def _to_arrays(net: PolicyNet) -> dict[str, np.ndarray]:
     return {f"policy/{k}": v.detach().numpy() for k, v in net.state_dict().items()}
 
 
-def _from_arrays(task, arrays: dict[str, np.ndarray]) -> PolicyNet:
+def _from_arrays(task, arrays: dict[str, np.ndarray]) -> tuple[PolicyNet, np.ndarray, np.ndarray]:
+    """pi*'s net, tau_opt and tau_actions from an artifact; ValueError (one line) if unusable."""
+    T, n, m = task.episode.steps, len(task.episode.state_names), len(task.episode.action_names)
+    for name, shape in (("tau_opt", (T + 1, n)), ("tau_actions", (T, m))):
+        if name not in arrays:
+            raise ValueError(f"missing {name}")
+        if arrays[name].shape != shape:
+            raise ValueError(f"{name} has shape {arrays[name].shape}, expected {shape}")
+    bad = cache.all_finite(arrays)
+    if bad is not None:
+        raise ValueError(f"non-finite values in {bad}")
     net = _make_net(task)
     state = {k[len("policy/"):]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("policy/")}
-    net.load_state_dict(state)
-    return net
+    try:
+        net.load_state_dict(state, strict=True)
+    except RuntimeError as err:  # missing/unexpected keys or wrong shapes
+        raise ValueError(str(err).replace("\n", " ").replace("\t", "")) from None
+    return net, arrays["tau_opt"], arrays["tau_actions"]
+
+
+def _check_trained(task, net: PolicyNet, tau: np.ndarray, tau_a: np.ndarray) -> None:
+    """Training that produced NaN/inf weights or a non-finite tau_opt stops here, before the cache."""
+    bad = cache.all_finite({**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a})
+    if bad is not None:
+        raise TrainingError(f"pi* {task.id}: training diverged (non-finite {bad}); lower [policy] "
+                            f"learning_rate or check the [training] and [objective] tables")
 
 
 def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
@@ -180,11 +211,14 @@ def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
     found = None if force else cache.load_any("policy", task.id, "training", key)
     if found is not None:
         arrays, meta = found
-        net = _from_arrays(task, arrays)
-        return Policy(net, task.episode.policy_indices, arrays["tau_opt"], arrays["tau_actions"],
-                      {**meta, "cached": True})
+        try:
+            net, tau, tau_a = _from_arrays(task, arrays)
+            return Policy(net, task.episode.policy_indices, tau, tau_a, {**meta, "cached": True})
+        except ValueError as err:   # unusable content under a valid header: rebuild
+            warnings.warn(f"pi* {task.id}: unusable cache ({cache.one_line(err)}); rebuilding", stacklevel=2)
     net, report = train_policy(task, progress=progress)
     tau, tau_a = optimal_trajectory(task, net)
+    _check_trained(task, net, tau, tau_a)
     cache.save(cache.artifact_path("policy", task.id, "training", key), key,
                {**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a}, report)
     return Policy(net, task.episode.policy_indices, tau, tau_a, {**report, "cached": False})

@@ -394,6 +394,20 @@ class Recorder:
         if b.pending() >= _FLUSH_ROWS:
             self._send_method(method)
 
+    def log_event(self, method: str, step: int, kind: str, text: str) -> None:
+        """Mark one step of one method (e.g. ``kind="diverged"``) as a text log at ``events/METHOD``."""
+        rr = self._rr
+        if self._closed:
+            raise RecordingError(f"{self.path}: log_event after close")
+        step = int(step)
+        self.rec.set_time("step", sequence=step)
+        self.rec.set_time("sim_time", duration=np.timedelta64(int(round(step * self.dt * 1e9)), "ns"))
+        try:
+            self.rec.log(f"events/{method}", rr.TextLog(f"{kind}: {text}", level=rr.TextLogLevel.WARN),
+                         strict=True)
+        finally:
+            self.rec.reset_time()
+
     def log_metrics(self, metrics: dict) -> None:
         """Store the whole metrics dict (metrics.json content) as static JSON at ``metrics``."""
         rr = self._rr

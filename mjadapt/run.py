@@ -62,7 +62,7 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
     methods = resolve_methods(methods)
     horizon = task.episode.steps
-    steps = steps or horizon
+    steps = horizon if steps is None else steps
     if not 1 <= steps <= horizon:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
     needs = [m for m in methods if adapter_class(m).needs_surrogates]
@@ -89,6 +89,7 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
+    cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
 
     recorder = None
     if record:
@@ -107,15 +108,18 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
                 context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
             runs.append(row)
             if progress:
-                print(f"  {task.id}/{v.name} {env} {m:>10}: tracking error mean "
-                      f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)")
+                what = (f"tracking error mean {row['tracking_error_mean']:.4g}"
+                        if row["tracking_error_mean"] is not None else "no finite step")
+                if row.get("diverged_at") is not None:
+                    what += f", diverged at step {row['diverged_at']}"
+                print(f"  {task.id}/{v.name} {env} {m:>10}: {what}  ({trace.wall_s:.1f} s)")
         result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
                   "tau_opt_source": "pi* in the training model, reference seed "
                                     f"{task.policy.reference_seed}", "runs": runs}
         if params is not None:
             result["deployment_params"] = as_dict(params)
         if recorder is not None:
-            recorder.log_metrics(result)
+            recorder.log_metrics(cache.finite_or_null(result))
     finally:
         if recorder is not None:
             recorder.close()

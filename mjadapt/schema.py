@@ -5,11 +5,17 @@ the schema (name, type, default) and its ``check()`` method rejects impossible
 values. ``build(cls, table, where)`` reports an unknown key, a missing field, a
 wrong type or an impossible value as a single :class:`TaskError` line naming the
 file, the table, the field and the value.
+
+Numbers must be finite and at most ``MAX_MAGNITUDE`` in size unless the field
+declares ``metadata={"allow_inf": True}``; names that end up in file paths
+(task, variant, method) must match :data:`NAME_PATTERN` (:func:`check_name`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import types
 import typing
 from typing import Any
@@ -19,37 +25,63 @@ class TaskError(ValueError):
     """A task file or a request for a task/variant is invalid (one-line message)."""
 
 
+# Task, variant and method names become file and folder names (runs/, .cache/, recordings),
+# so one pattern for all: lower-case letters, digits and _ . + = @ - (for derived names such
+# as ``deploy+wheelbase=1.9`` or ``grid@10+cmp``), never a path separator, never ``..``,
+# never a leading dot.
+NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_.+=@-]{0,99}")
+MAX_MAGNITUDE = 1e9   # beyond this a physical parameter is a typo, and float models overflow
+
+
+def check_name(kind: str, name: Any) -> str:
+    """``name`` if it is a valid task/variant/method name, else a one-line TaskError."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or ".." in name:
+        raise TaskError(f"{kind} {name!r}: not a valid name (lower-case letters, digits and "
+                        f"_ . + = @ -, starting with a letter or digit, no '/' or '..')")
+    return name
+
+
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _coerce(value: Any, tp: Any, where: str) -> Any:
+def _coerce(value: Any, tp: Any, where: str, allow_inf: bool = False) -> Any:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         options = typing.get_args(tp)
         if value is None and type(None) in options:
             return None
+        errors = []
         for option in options:
             if option is type(None):
                 continue
             try:
-                return _coerce(value, option, where)
-            except TaskError:
-                continue
+                return _coerce(value, option, where, allow_inf)
+            except TaskError as err:
+                errors.append(err)
+        if len(errors) == 1:  # `float | None`: the float's own message says more
+            raise errors[0]
         raise TaskError(f"{where} = {value!r}: expected {tp}")
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
             raise TaskError(f"{where} = {value!r}: expected a list")
         inner = args[0]
-        return tuple(_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value))
+        return tuple(_coerce(v, inner, f"{where}[{i}]", allow_inf) for i, v in enumerate(value))
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise TaskError(f"{where} = {value!r}: expected a number")
-        return float(value)
+        x = float(value)
+        if math.isnan(x) or (math.isinf(x) and not allow_inf):
+            raise TaskError(f"{where} = {value!r}: must be a finite number")
+        if math.isfinite(x) and abs(x) > MAX_MAGNITUDE:
+            raise TaskError(f"{where} = {value!r}: magnitude must be <= {MAX_MAGNITUDE:g}")
+        return x
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise TaskError(f"{where} = {value!r}: expected an integer")
+        if abs(value) > 2 ** 32 - 1:
+            raise TaskError(f"{where} = {value!r}: magnitude must be < 2**32")
         return value
     if tp is bool:
         if not isinstance(value, bool):
@@ -74,7 +106,8 @@ def build(cls: type, table: Any, where: str) -> Any:
     values = {}
     for name, f in fields.items():
         if name in table:
-            values[name] = _coerce(table[name], hints[name], f"{where} {name}")
+            values[name] = _coerce(table[name], hints[name], f"{where} {name}",
+                                   bool(f.metadata.get("allow_inf")))
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise TaskError(f"{where}: missing field {name!r}")
     obj = cls(**values)
@@ -91,6 +124,18 @@ def require(condition: bool, field: str, value: Any, why: str) -> None:
     """Raise the ``field = value: why`` error used by ``check()`` methods."""
     if not condition:
         raise ValueError(f"{field} = {value!r}: {why}")
+
+
+def require_layers(field: str, sizes: tuple[int, ...], max_width: int = 4096, max_layers: int = 16) -> None:
+    """Hidden layer sizes of a network: at least one layer, each 1..max_width units."""
+    require(0 < len(sizes) <= max_layers, field, sizes, f"needs 1 to {max_layers} hidden layers")
+    require(all(0 < h <= max_width for h in sizes), field, sizes, f"sizes must be in [1, {max_width}]")
+
+
+def require_range(obj: Any, field: str, low: float, high: float) -> None:
+    """``low <= obj.field <= high`` (inclusive), with the standard message."""
+    value = getattr(obj, field)
+    require(low <= value <= high, field, value, f"must be in [{low:g}, {high:g}]")
 
 
 def as_dict(obj: Any) -> dict:

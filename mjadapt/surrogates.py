@@ -829,6 +829,9 @@ def _build_models(arch: dict) -> tuple[MuNet, DeepNet, SigmaNet]:
 
 
 def _from_arrays(task, variant: str, key: str, arrays: dict, meta: dict) -> Surrogates:
+    bad = cache.all_finite({k: v for k, v in arrays.items() if not k.startswith("heldout/")})
+    if bad is not None:
+        raise ValueError(f"non-finite values in {bad}")
     arch = meta["arch"]
     if arch != _architecture(task, arch["n"], arch["m"], arch["skip"]):
         raise ValueError("architecture differs from the task's surrogate spec")
@@ -961,7 +964,8 @@ def load_or_train(task, variant: str | Variant | None = None, policy=None, progr
         try:
             return _from_arrays(task, v.name, key, arrays, meta)
         except Exception as err:   # unreadable content under a valid header: rebuild
-            warnings.warn(f"surrogates {task.id}/{v.name}: unusable cache ({err}); rebuilding", stacklevel=2)
+            warnings.warn(f"surrogates {task.id}/{v.name}: unusable cache ({cache.one_line(err)}); rebuilding",
+                          stacklevel=2)
     if policy is None:
         from mjadapt import policy as policy_mod
         policy = policy_mod.load_or_train(task, progress=progress)
@@ -969,6 +973,11 @@ def load_or_train(task, variant: str | Variant | None = None, policy=None, progr
     data = collect(task, v, policy, seed=seed, progress=progress)
     sur = train(task, data, v.name, key, seed=seed, progress=progress)
     sur.report["total_seconds"] = time.perf_counter() - t0
+    bad = cache.all_finite({k: val for k, val in sur.to_arrays().items() if not k.startswith("heldout/")})
+    if bad is not None:
+        from mjadapt.policy import TrainingError
+        raise TrainingError(f"surrogates {task.id}/{v.name}: training diverged (non-finite {bad}); "
+                            f"lower [surrogate] learning_rate or check the [deployment] table")
     meta = {"report": {k: val for k, val in sur.report.items() if k != "cached"},
             "arch": sur.report["arch"]}
     cache.save(cache.artifact_path(KIND, task.id, v.name, key), key, sur.to_arrays(), meta)

@@ -19,12 +19,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mjadapt.schema import TaskError, as_dict, build, require
+from mjadapt.schema import (TaskError, as_dict, build, check_name, require, require_layers,
+                            require_range)
 
 ROOT = Path(os.environ.get("MJADAPT_ROOT", Path(__file__).resolve().parents[1]))
 TASKS_DIR = ROOT / "tasks"
 MJCF_DIR = ROOT / "mjcf"
 DEFAULT_VARIANT = "deploy"
+MAX_STEPS = 100_000   # horizon cap: every run keeps (steps+1) x n states per method in memory
+MAX_SEED = 2 ** 32 - 1   # numpy and MuJoCo seeds
 
 
 @dataclass(frozen=True)
@@ -48,8 +51,8 @@ class EpisodeSpec:
     def check(self) -> None:
         require(all(0 <= i < len(self.state_names) for i in self.policy_inputs),
                 "policy_inputs", self.policy_inputs, "indices must name state components")
-        require(self.dt > 0, "dt", self.dt, "must be positive")
-        require(self.steps > 0, "steps", self.steps, "must be positive")
+        require(0 < self.dt <= 10, "dt", self.dt, "must be in (0, 10] s")
+        require(0 < self.steps <= MAX_STEPS, "steps", self.steps, f"must be in [1, {MAX_STEPS}]")
         n = len(self.state_names)
         require(n > 0, "state_names", self.state_names, "must not be empty")
         require(len(self.initial_state) == n, "initial_state", self.initial_state,
@@ -76,12 +79,16 @@ class PolicySpec:
     reference_seed: int = 0
 
     def check(self) -> None:
-        require(all(h > 0 for h in self.hidden), "hidden", self.hidden, "sizes must be positive")
+        require_layers("hidden", self.hidden)
         require(self.activation in ("tanh", "relu"), "activation", self.activation, "tanh or relu")
-        require(self.iterations > 0, "iterations", self.iterations, "must be positive")
-        require(self.batch > 0, "batch", self.batch, "must be positive")
-        require(self.learning_rate > 0, "learning_rate", self.learning_rate, "must be positive")
-        require(self.train_steps >= 0, "train_steps", self.train_steps, "must be >= 0 (0 = the task horizon)")
+        require_range(self, "iterations", 1, 1_000_000)
+        require_range(self, "batch", 1, 100_000)
+        require(0 < self.learning_rate <= 1, "learning_rate", self.learning_rate, "must be in (0, 1]")
+        require(all(s >= 0 for s in self.initial_spread), "initial_spread", self.initial_spread,
+                "standard deviations must be >= 0")
+        require(0 <= self.train_steps <= MAX_STEPS, "train_steps", self.train_steps,
+                f"must be in [0, {MAX_STEPS}] (0 = the task horizon)")
+        require_range(self, "reference_seed", 0, MAX_SEED)
 
 
 @dataclass(frozen=True)
@@ -104,10 +111,20 @@ class SurrogateSpec:
     heldout_fraction: float = 0.2
 
     def check(self) -> None:
-        require(len(self.mu_hidden) > 0, "mu_hidden", self.mu_hidden, "needs a hidden layer")
-        require(self.embed_dim >= 0, "embed_dim", self.embed_dim, "must be >= 0")
-        require(self.covariance_samples >= 2, "covariance_samples", self.covariance_samples,
-                "needs at least 2 samples for a covariance")
+        for name in ("mu_hidden", "embed_hidden", "deep_hidden", "sigma_hidden"):
+            require_layers(name, getattr(self, name))
+        require_range(self, "embed_dim", 0, 256)
+        require_range(self, "policy_rollouts", 0, 100_000)
+        require_range(self, "random_rollouts", 0, 100_000)
+        require(self.policy_rollouts + self.random_rollouts > 0, "random_rollouts", self.random_rollouts,
+                "policy_rollouts + random_rollouts must be positive (no data otherwise)")
+        require_range(self, "exploration_std", 0, 10)
+        require_range(self, "covariance_states", 1, 1_000_000)
+        require(2 <= self.covariance_samples <= 10_000, "covariance_samples", self.covariance_samples,
+                "needs 2 to 10000 samples for a covariance")
+        require_range(self, "epochs", 1, 1_000_000)
+        require_range(self, "deep_epochs", 1, 1_000_000)
+        require(0 < self.learning_rate <= 1, "learning_rate", self.learning_rate, "must be in (0, 1]")
         require(0 < self.heldout_fraction < 1, "heldout_fraction", self.heldout_fraction,
                 "must be in (0, 1)")
 
@@ -130,14 +147,17 @@ class AdapterSpec:
 
     def check(self) -> None:
         require(0 < self.probability < 1, "probability", self.probability, "must be in (0, 1)")
-        require(self.delta > 0, "delta", self.delta, "must be positive")
-        require(self.pso_budget_s > 0, "pso_budget_s", self.pso_budget_s, "must be positive")
-        require(self.grid_points >= 3, "grid_points", self.grid_points, "must be >= 3")
+        require(0 < self.delta < 1, "delta", self.delta, "must be in (0, 1)")
+        require(0 < self.pso_budget_s <= 60, "pso_budget_s", self.pso_budget_s, "must be in (0, 60] s")
+        require_range(self, "pso_particles", 1, 100_000)
+        require_range(self, "pso_iterations", 0, 100_000)
+        require_range(self, "grid_points", 3, 100_001)
+        require_range(self, "coverage_samples", 1, 1_000_000)
         require(self.lifted_state in ("observed", "set"), "lifted_state", self.lifted_state,
                 "must be 'observed' or 'set'")
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
-        require(self.certify_every >= 1, "certify_every", self.certify_every, "must be >= 1")
-        require(self.lookahead_steps >= 1, "lookahead_steps", self.lookahead_steps, "must be >= 1")
+        require_range(self, "certify_every", 1, MAX_STEPS)
+        require_range(self, "lookahead_steps", 1, MAX_STEPS)
 
 
 @dataclass(frozen=True)
@@ -216,10 +236,23 @@ def task_ids() -> list[str]:
 
 
 def load_task(task_id: str) -> Task:
+    check_name("task", task_id)
     path = TASKS_DIR / f"{task_id}.toml"
     if not path.is_file():
         raise TaskError(f"unknown task {task_id!r} (known: {', '.join(task_ids())})")
     return load_task_file(path)
+
+
+def _check_mjcf(value: str, where: str) -> Path:
+    """The model file, which must resolve to a file inside ``MJCF_DIR`` (no absolute paths, no ``..``)."""
+    rel = Path(value)
+    inside = (not rel.is_absolute() and ".." not in rel.parts and value.strip() != ""
+              and (MJCF_DIR / rel).resolve().is_relative_to(MJCF_DIR.resolve()))
+    if not inside:
+        raise TaskError(f"{where} = {value!r}: must name a file inside {MJCF_DIR} (relative, no '..')")
+    if not (MJCF_DIR / rel).is_file():
+        raise TaskError(f"{where} = {value!r}: no such file in {MJCF_DIR}")
+    return MJCF_DIR / rel
 
 
 def load_task_file(path: Path) -> Task:
@@ -243,6 +276,11 @@ def load_task_file(path: Path) -> Task:
         if key not in data:
             raise TaskError(f"{name}: missing field {key!r}")
     task_id = data["id"]
+    if isinstance(task_id, str):
+        try:
+            check_name("id", task_id)
+        except TaskError as err:
+            raise TaskError(f"{name}: {err}") from None
     if task_id != path.stem:
         raise TaskError(f"{name}: id = {task_id!r}: must equal the file name {path.stem!r}")
     try:
@@ -256,8 +294,10 @@ def load_task_file(path: Path) -> Task:
                         f"scenario {data['scenario']!r} observes {list(scenario.STATE_NAMES)!r}")
     training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
     deployment = build(scenario.DeploymentParams, data["deployment"], f"{name}: [deployment]")
-    if not (MJCF_DIR / deployment.mjcf).is_file():
-        raise TaskError(f"{name}: [deployment] mjcf = {deployment.mjcf!r}: no such file in {MJCF_DIR}")
+    _check_mjcf(deployment.mjcf, f"{name}: [deployment] mjcf")
+    if getattr(deployment, "physics_timestep", 0) > episode.dt:
+        raise TaskError(f"{name}: [deployment] physics_timestep = {deployment.physics_timestep!r}: "
+                        f"must be <= the control step [episode] dt = {episode.dt!r}")
     objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
     policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
@@ -273,6 +313,10 @@ def load_task_file(path: Path) -> Task:
     variants = []
     for vname, overrides in raw_variants.items():
         where = f"{name}: [variants.{vname}]"
+        try:
+            check_name("variant", vname)
+        except TaskError as err:
+            raise TaskError(f"{name}: [variants]: {err}") from None
         if not isinstance(overrides, dict):
             raise TaskError(f"{where} = {overrides!r}: expected a table")
         if "mjcf" in overrides:

@@ -35,7 +35,8 @@ class PaperSdpAdapter(Adapter):
 def finish(context, step: StepInput, res) -> Decision:
     """Shared tail of the SDP adapters: failure -> pi*, else the comparison step (eq. 12)."""
     if not res.ok or res.action is None or not np.all(np.isfinite(res.action)):
-        return Decision(step.policy_action, fallback=True, reason=f"solver: {res.status}",
+        reason = f"solver: {res.status}" if not res.ok or res.action is None else "non-finite action"
+        return Decision(step.policy_action, fallback=True, reason=reason,
                         solve_ms=res.solve_ms, solver_ms=res.solver_ms)
     candidate = np.clip(np.asarray(res.action, float), context.low, context.high)
     action, used = compare_with_policy(context, step, candidate)

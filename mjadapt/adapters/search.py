@@ -26,6 +26,17 @@ class SearchResult:
     budget_hit: bool = False
 
 
+def _finite(cost: np.ndarray) -> np.ndarray:
+    """NaN/inf costs rank last, so argmin never picks them over a finite one."""
+    cost = np.asarray(cost, dtype=np.float64)
+    return np.where(np.isfinite(cost), cost, np.inf)
+
+
+def _none_finite(m: int, evaluations: int) -> SearchResult:
+    """No finite cost anywhere: a NaN action, which the episode loop replaces by pi*'s."""
+    return SearchResult(np.full(m, np.nan), float("inf"), evaluations)
+
+
 def _mesh(low: np.ndarray, high: np.ndarray, points: int) -> np.ndarray:
     axes = [np.linspace(lo, hi, points) for lo, hi in zip(low, high)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(low))
@@ -38,14 +49,16 @@ def grid_search(f: Objective, low: np.ndarray, high: np.ndarray, points: int,
     m = len(low)
     per_dim = max(3, min(points, int(max_points ** (1.0 / m))))
     cand = _mesh(low, high, per_dim)
-    cost = f(cand)
+    cost = _finite(f(cand))
     best = int(np.argmin(cost))
+    if not np.isfinite(cost[best]):
+        return _none_finite(m, len(cand))
     a, c, evals = cand[best], float(cost[best]), len(cand)
     half = (high - low) / (per_dim - 1)
     for _ in range(refine_rounds):
         lo, hi = np.maximum(low, a - half), np.minimum(high, a + half)
         cand = _mesh(lo, hi, refine_points)
-        cost = f(cand)
+        cost = _finite(f(cand))
         evals += len(cand)
         i = int(np.argmin(cost))
         if cost[i] < c:
@@ -66,7 +79,7 @@ def particle_swarm(f: Objective, low: np.ndarray, high: np.ndarray, rng: np.rand
         seeds = np.atleast_2d(seed_points)[:particles]
         x[: len(seeds)] = np.clip(seeds, low, high)
     v = rng.uniform(-(high - low), high - low, size=x.shape) * 0.1
-    cost = f(x)
+    cost = _finite(f(x))
     pbest, pcost = x.copy(), cost.copy()
     g = int(np.argmin(pcost))
     evals, it, hit = particles, 0, False
@@ -77,9 +90,11 @@ def particle_swarm(f: Objective, low: np.ndarray, high: np.ndarray, rng: np.rand
         r1, r2 = rng.random(x.shape), rng.random(x.shape)
         v = inertia * v + cognitive * r1 * (pbest - x) + social * r2 * (pbest[g] - x)
         x = np.clip(x + v, low, high)
-        cost = f(x)
+        cost = _finite(f(x))
         evals += particles
         better = cost < pcost
         pbest[better], pcost[better] = x[better], cost[better]
         g = int(np.argmin(pcost))
+    if not np.isfinite(pcost[g]):
+        return SearchResult(np.full(len(low), np.nan), float("inf"), evals, it, hit)
     return SearchResult(pbest[g].copy(), float(pcost[g]), evals, it, hit)

@@ -55,7 +55,7 @@ class TrainingParams:
         require(self.speed > 0, "speed", self.speed, "must be positive (m/s)")
         require(len(self.noise_std) == 3, "noise_std", self.noise_std,
                 "needs 3 entries (x, y, heading)")
-        require(all(s >= 0 for s in self.noise_std), "noise_std", self.noise_std, "must be >= 0")
+        require(all(0 <= s <= 10 for s in self.noise_std), "noise_std", self.noise_std, "must be in [0, 10]")
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class DeploymentParams:
         for name in ("wheelbase", "speed", "wheel_radius", "track", "chassis_mass", "wheel_mass",
                      "friction", "steer_kp", "steer_dampratio", "drive_kv", "physics_timestep"):
             require(getattr(self, name) > 0, name, getattr(self, name), "must be positive")
-        require(self.noise_std >= 0, "noise_std", self.noise_std, "must be >= 0")
+        require(0 <= self.noise_std <= 10, "noise_std", self.noise_std, "must be in [0, 10]")
         require(self.physics_timestep <= 0.005, "physics_timestep", self.physics_timestep,
                 "must be <= 0.005 s (stiff tyre contact and steering servo)")
         require(self.track < 2 * self.wheelbase, "track", self.track, "must be < 2 * wheelbase")

@@ -48,9 +48,9 @@ FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_er
 
 def _check_common(p) -> None:
     require(p.v_set > 0, "v_set", p.v_set, "must be positive (m/s)")
-    require(p.lead_lag > 0, "lead_lag", p.lead_lag, "must be positive (a time constant in s)")
-    require(p.ego_lag > 0, "ego_lag", p.ego_lag, "must be positive (a time constant in s)")
-    require(p.noise_std >= 0, "noise_std", p.noise_std, "must be >= 0")
+    require(0 < p.lead_lag <= 100, "lead_lag", p.lead_lag, "must be in (0, 100] (a time constant in s)")
+    require(0 < p.ego_lag <= 100, "ego_lag", p.ego_lag, "must be in (0, 100] (a time constant in s)")
+    require(0 <= p.noise_std <= 100, "noise_std", p.noise_std, "must be in [0, 100]")
     require(p.d_default >= 0, "d_default", p.d_default, "must be >= 0 (m)")
     require(p.t_gap >= 0, "t_gap", p.t_gap, "must be >= 0 (s)")
     require(p.lead_frequency >= 0, "lead_frequency", p.lead_frequency, "must be >= 0 (rad/s)")

@@ -38,7 +38,7 @@ class TrainingParams:
         require(len(self.a_matrix) == 9, "a_matrix", self.a_matrix, "needs 9 entries (3x3, row-major)")
         require(len(self.b_vector) == 3, "b_vector", self.b_vector, "needs 3 entries")
         require(len(self.noise_mean) == 3, "noise_mean", self.noise_mean, "needs 3 entries")
-        require(self.noise_std >= 0, "noise_std", self.noise_std, "must be >= 0")
+        require(0 <= self.noise_std <= 100, "noise_std", self.noise_std, "must be in [0, 100]")
 
 
 @dataclass(frozen=True)
@@ -50,9 +50,9 @@ class DeploymentParams:
     physics_timestep: float = 0.001
 
     def check(self) -> None:
-        require(self.lag > 0, "lag", self.lag, "must be positive (a time constant in s)")
+        require(0 < self.lag <= 100, "lag", self.lag, "must be in (0, 100] (a time constant in s)")
         require(self.mass > 0, "mass", self.mass, "must be positive")
-        require(self.noise_std >= 0, "noise_std", self.noise_std, "must be >= 0")
+        require(0 <= self.noise_std <= 100, "noise_std", self.noise_std, "must be in [0, 100]")
         require(self.physics_timestep > 0, "physics_timestep", self.physics_timestep, "must be positive")
 
 
@@ -66,7 +66,9 @@ class ObjectiveParams:
     action_weight: float = 0.01
     terminal_weight: float = 20.0
 
-
+    def check(self) -> None:
+        for name in ("position_weight", "velocity_weight", "action_weight", "terminal_weight"):
+            require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
 
 
 class TrainingModel(base.TrainingModel):
