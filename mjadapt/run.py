@@ -16,7 +16,7 @@ from mjadapt.adapters import Context, adapter_class, available_methods
 from mjadapt.episode import metrics, run_method
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import ROOT, load_task
+from mjadapt.tasks import MAX_SEED, ROOT, load_task
 
 RUNS_DIR = ROOT / "runs"
 
@@ -65,6 +65,8 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     steps = horizon if steps is None else steps
     if not 1 <= steps <= horizon:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
+    if not 0 <= seed <= MAX_SEED:
+        raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
     needs = [m for m in methods if adapter_class(m).needs_surrogates]
     if env == "training" and needs:
         raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "

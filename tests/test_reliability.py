@@ -26,7 +26,8 @@ from hypothesis import strategies as st
 from mjadapt import cli, tasks
 from mjadapt.scenarios import scenario_module
 
-SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = dict(deadline=None, derandomize=True, database=None,  # deterministic, writes nothing
+                suppress_health_check=[HealthCheck.too_slow])
 
 
 def _call(argv: list[str]) -> tuple[int, str]:
@@ -463,3 +464,17 @@ def test_names_admit_derived_variants_and_method_specs_but_never_paths():
     for bad in ("../x", "a/b", ".hidden", "a..b", "", "Deploy", "/abs", "x" * 101):
         with pytest.raises(TaskError):
             check_name("variant", bad)
+
+
+def test_infinity_only_where_a_field_declares_it():
+    from mjadapt.schema import TaskError, build
+
+    @dataclasses.dataclass(frozen=True)
+    class Limits:
+        gain: float = 1.0
+        ceiling: float = dataclasses.field(default=float("inf"), metadata={"allow_inf": True})
+
+    assert build(Limits, {"ceiling": float("inf")}, "t").ceiling == float("inf")
+    for table in ({"gain": float("inf")}, {"ceiling": float("nan")}, {"gain": 1e300}):
+        with pytest.raises(TaskError, match="gain|ceiling"):
+            build(Limits, table, "t")
