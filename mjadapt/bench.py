@@ -63,9 +63,9 @@ DEFAULT_SEEDS = 3
 QUICK_STEPS = {"car": 150, "linear-car": 60, "cruise": 400}
 QUICK_STEPS_DEFAULT = 60
 #: Methods of the shift sweep (those available and requested).
-SWEEP_METHODS = ("none", "grid", "lifted-sdp", "grid-lookahead")
+SWEEP_METHODS = ("none", "grid", "lifted-sdp", "grid@10")
 #: Methods that read the real deployment model: physical limits, not adapters.
-ORACLES = ("sim-oracle", "sim-oracle-lookahead")
+ORACLES = ("sim-oracle", "sim-oracle+cmp", "sim-oracle@10", "sim-oracle@10+cmp")
 #: The paper's collision time without adaptation (s), for the reading of the tables.
 PAPER_COLLISION_S = {"cruise": 183.0}
 SCALING_QUICK = dict(repeats=3, widths=(8, 16, 32), depths=(1, 2), seed=0)

@@ -16,7 +16,8 @@ import numpy as np
 from scipy import stats
 from tqdm.auto import tqdm
 
-from mjadapt.adapters import Context, Decision, StepInput, adapter_class
+from mjadapt.adapters import Context, Decision, StepInput
+from mjadapt.methods import MethodSpec, build
 from mjadapt.scenarios.base import clip_action
 
 
@@ -24,24 +25,28 @@ from mjadapt.scenarios.base import clip_action
 class Trace:
     """Everything one method's episode produced (arrays over steps)."""
 
-    method: str
+    method: str                        # the resolved spec
     states: np.ndarray                 # (T+1, n)
     actions: np.ndarray                # (T, m)
     errors: np.ndarray                 # (T+1,) ||tau_opt(t) - s_t||
     solve_ms: list[float | None]
     solver_ms: list[float | None]
-    fallbacks: int
+    fallbacks: int                     # failures only (solver, exception, non-finite action)
     fallback_reasons: dict[str, int]
     coverage: list[float]
     extras: dict[str, np.ndarray]      # (T+1,) per scenario extra (gap, safe_gap, ...)
     wall_s: float
     info: dict = field(default_factory=dict)
+    components: dict = field(default_factory=dict)
+    kept_policy: int | None = None     # +cmp: steps where eq. (12) chose pi* (None without +cmp)
 
 
-def run_method(context: Context, method: str, env, steps: int, recorder=None,
+def run_method(context: Context, method: str | MethodSpec, env, steps: int, recorder=None,
                certifier=None, progress: bool = False) -> Trace:
     task = context.task
-    adapter = adapter_class(method)(context)
+    adapter = build(context, method)
+    spec = adapter.spec
+    method = spec.text
     adapter.reset()
     tau = context.policy.tau_opt
     sur = context.surrogates
@@ -54,6 +59,7 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     extras = {k: [np.asarray(v, float)] for k, v in obs.items() if k not in ("state", "body_pose")}
     solve_ms, solver_ms, coverage = [], [], []
     fallbacks, reasons, budget_hits = 0, {}, None
+    kept = 0 if spec.compare else None
     state_set = None
     if sur is not None:
         state_set = (s.copy(), sur.sigma(s[None], context.policy(s)[None])[0])
@@ -67,8 +73,8 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         pa = np.asarray(context.policy(s), dtype=np.float64)
         sdp_set = None if sur is None else sur.embedded_state_set(*state_set)
         step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
-                         future=tau[k + 1: k + 1 + task.adapter.lookahead_steps],
-                         sdp_state_set=sdp_set)
+                         future=tau[k + 1: k + 1 + spec.horizon], sdp_state_set=sdp_set,
+                         prev_action=actions[-1] if actions else None)
         try:
             decision = adapter.act(step)
         except Exception as err:  # a method bug must not end the episode: count it, use pi*
@@ -79,8 +85,10 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         a = clip_action(task, a)
         if decision.fallback:
             fallbacks += 1
-            key = decision.reason or "pi* chosen"
+            key = decision.reason or "unspecified failure"
             reasons[key] = reasons.get(key, 0) + 1
+        elif decision.kept_policy:
+            kept += 1
         solve_ms.append(decision.solve_ms)
         solver_ms.append(decision.solver_ms)
         if "budget_hit" in decision.info:  # time-budgeted methods: how often the cap cut the search
@@ -110,7 +118,9 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
                               extras=_scalars(obs))
     return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
                  fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
-                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits})
+                 time.perf_counter() - t_start,
+                 {"budget_hit_steps": budget_hits, "action_rate_weight": adapter.rate_weight},
+                 components=spec.components, kept_policy=kept)
 
 
 def _confidence(state_set, rho: float):
@@ -150,11 +160,16 @@ def _percentile(values: list[float | None], q: float) -> float | None:
     return float(np.percentile(vals, q)) if vals else None
 
 
-def metrics(task, trace: Trace) -> dict:
-    """The DESIGN §2 metrics of one method's episode (null where they do not apply)."""
+def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
+    """The DESIGN §2 metrics of one method's episode (null where they do not apply).
+
+    ``tau_opt`` (the reference the run tracked) gives ``path_error_mean`` on
+    path-following tasks; without it that field is null.
+    """
     err = trace.errors[1:]
     out = {
         "method": trace.method,
+        "components": dict(trace.components),
         "tracking_error_mean": float(err.mean()),
         "tracking_error_max": float(err.max()),
         "tracking_error_final": float(err[-1]),
@@ -163,6 +178,9 @@ def metrics(task, trace: Trace) -> dict:
         "solver_ms_median": _percentile(trace.solver_ms, 50),
         "fallback_steps": int(trace.fallbacks),
         "fallback_reasons": trace.fallback_reasons,
+        "compare_kept_policy_steps": trace.kept_policy,
+        **smoothness(task, trace.actions, trace.states, tau_opt),
+        "action_rate_weight": trace.info.get("action_rate_weight"),
         "certificate_coverage": float(np.mean(trace.coverage)) if trace.coverage else None,
         "certificate_coverage_min": float(np.min(trace.coverage)) if trace.coverage else None,
         "min_gap_m": None,
@@ -178,3 +196,40 @@ def metrics(task, trace: Trace) -> dict:
         if "safe_gap" in trace.extras:
             out["safe_gap_violation_s"] = float((gap < trace.extras["safe_gap"]).sum() * task.episode.dt)
     return out
+
+
+#: Fraction of the action range within which a component counts as at its bound.
+SATURATION_TOLERANCE = 1e-3
+
+
+def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarray | None) -> dict:
+    """Would a driver accept it? Time-indexed tracking can be won by chattering, so report
+    ``action_total_variation`` (sum_t ||a_t - a_{t-1}||), ``action_saturation`` (fraction of
+    steps with some component at a bound) and, for tasks that follow a path,
+    ``path_error_mean`` (distance of the position to tau_opt's path, not its time-indexed point)."""
+    from mjadapt.scenarios import scenario_module
+
+    a = np.asarray(actions, float).reshape(len(actions), -1)
+    low, high = np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float)
+    tol = SATURATION_TOLERANCE * (high - low)
+    at_bound = ((a <= low + tol) | (a >= high - tol)).any(1)
+    out = {"action_total_variation": float(np.linalg.norm(np.diff(a, axis=0), axis=1).sum()),
+           "action_saturation": float(at_bound.mean()) if len(a) else None,
+           "path_error_mean": None}
+    idx = getattr(scenario_module(task.scenario), "PATH_INDICES", None)
+    if idx is not None and tau_opt is not None:
+        pts = np.asarray(states, float)[1:, list(idx)]
+        out["path_error_mean"] = float(distance_to_polyline(pts, np.asarray(tau_opt)[:, list(idx)]).mean())
+    return out
+
+
+def distance_to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each point (N, d) to the polyline through ``vertices`` (K, d)."""
+    if len(vertices) == 1:
+        return np.linalg.norm(points - vertices[0], axis=1)
+    a, b = vertices[:-1], vertices[1:]
+    ab = b - a
+    den = np.maximum((ab ** 2).sum(1), 1e-300)
+    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(2) / den[None], 0.0, 1.0)
+    nearest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(1)

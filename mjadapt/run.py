@@ -1,8 +1,10 @@
 """One benchmark run: a task variant, an environment, several methods, one seed.
 
 All methods share tau_opt and the seed and go into one metrics file and one
-recording. ``paper-sdp`` runs first so that budgets derived from its measured
-solve time (``pso`` in measured-budget mode) are available to later methods.
+recording. Methods are specs ``OPTIMISER[@H][+cmp]`` (mjadapt.methods); none
+given means the factorial default roster. ``paper-sdp`` specs run first so that
+budgets derived from its measured solve time (``pso-p95``) are available to
+later methods.
 """
 
 from __future__ import annotations
@@ -12,8 +14,9 @@ import time
 from pathlib import Path
 
 from mjadapt import cache
-from mjadapt.adapters import Context, adapter_class, available_methods
+from mjadapt.adapters import Context
 from mjadapt.episode import metrics, run_method
+from mjadapt.methods import parse_spec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.tasks import ROOT, load_task
@@ -30,17 +33,13 @@ def default_out(task_id: str, variant: str, env: str, seed: int) -> Path:
     return out
 
 
-def resolve_methods(methods: list[str] | None) -> list[str]:
-    methods = list(dict.fromkeys(methods or available_methods()))
-    for m in methods:
-        try:
-            adapter_class(m)
-        except KeyError as err:
-            raise TaskError(err.args[0]) from None
-        except ImportError as err:
-            raise TaskError(f"method {m!r} is not available in this build ({err})") from None
-    # paper-sdp first: its measured p95 feeds the measured-budget PSO
-    return sorted(methods, key=lambda m: m != "paper-sdp")
+def resolve_methods(methods: list[str] | None, task=None) -> list[str]:
+    """Resolved specs of ``methods`` (or the default roster), paper-sdp first; bad specs
+    raise a one-line TaskError."""
+    try:
+        return [s.text for s in resolve(methods, task)]
+    except ImportError as err:
+        raise TaskError(f"methods {methods!r}: not available in this build ({err})") from None
 
 
 def execute(task_id: str, variant: str | None = None, env: str = "deployment",
@@ -60,12 +59,12 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     v = task.variant(variant)
     if env not in ENVIRONMENTS:
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
-    methods = resolve_methods(methods)
+    methods = resolve_methods(methods, task)
     horizon = task.episode.steps
     steps = steps or horizon
     if not 1 <= steps <= horizon:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
-    needs = [m for m in methods if adapter_class(m).needs_surrogates]
+    needs = [m for m in methods if parse_spec(m).needs_surrogates]
     if env == "training" and needs:
         raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "
                         f"use --env deployment (the training env runs only 'none')")
@@ -102,12 +101,13 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
             trace = run_method(context, m, new_env(), steps, recorder, certifier, progress)
             if on_trace is not None:
                 on_trace(trace)
-            row = metrics(task, trace)
-            if m == "paper-sdp" and row["solve_ms_p95"] is not None:
+            row = metrics(task, trace, pi.tau_opt[: steps + 1])
+            if (row["components"]["optimiser"] == "paper-sdp" and row["solve_ms_p95"] is not None
+                    and "paper-sdp_p95_ms" not in context.measured):
                 context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
             runs.append(row)
             if progress:
-                print(f"  {task.id}/{v.name} {env} {m:>10}: tracking error mean "
+                print(f"  {task.id}/{v.name} {env} {m:>14}: tracking error mean "
                       f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)")
         result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
                   "tau_opt_source": "pi* in the training model, reference seed "

@@ -126,7 +126,17 @@ class AdapterSpec:
     trust_weight: float = 0.0
     coverage_samples: int = 256
     certify_every: int = 1
-    lookahead_steps: int = 10
+    lookahead_steps: int = 10      # H of the default roster's lookahead combinations (@H)
+    action_rate_weight: float = 0.0   # w in every optimiser's w ||a_t - a_{t-1}||^2 (Objective)
+    cem_population: int = 64       # CEM: sequences per iteration
+    cem_elites: int = 8
+    cem_iterations: int = 4
+    cem_init_std: float = 0.25     # x the action box width (PETS: width / 4)
+    cem_smoothing: float = 0.1     # new = a * old + (1 - a) * elite fit
+    mppi_samples: int = 64
+    mppi_iterations: int = 4
+    mppi_noise_std: float = 0.1    # x the action box width
+    mppi_temperature: float = 0.5  # x the batch's cost spread (median - min)
 
     def check(self) -> None:
         require(0 < self.probability < 1, "probability", self.probability, "must be in (0, 1)")
@@ -138,6 +148,19 @@ class AdapterSpec:
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require(self.certify_every >= 1, "certify_every", self.certify_every, "must be >= 1")
         require(self.lookahead_steps >= 1, "lookahead_steps", self.lookahead_steps, "must be >= 1")
+        require(self.action_rate_weight >= 0, "action_rate_weight", self.action_rate_weight,
+                "must be >= 0")
+        require(self.cem_population >= 2, "cem_population", self.cem_population, "must be >= 2")
+        require(1 <= self.cem_elites <= self.cem_population, "cem_elites", self.cem_elites,
+                "must be between 1 and cem_population")
+        require(self.cem_iterations >= 1, "cem_iterations", self.cem_iterations, "must be >= 1")
+        require(self.cem_init_std > 0, "cem_init_std", self.cem_init_std, "must be positive")
+        require(0 <= self.cem_smoothing < 1, "cem_smoothing", self.cem_smoothing, "must be in [0, 1)")
+        require(self.mppi_samples >= 2, "mppi_samples", self.mppi_samples, "must be >= 2")
+        require(self.mppi_iterations >= 1, "mppi_iterations", self.mppi_iterations, "must be >= 1")
+        require(self.mppi_noise_std > 0, "mppi_noise_std", self.mppi_noise_std, "must be positive")
+        require(self.mppi_temperature > 0, "mppi_temperature", self.mppi_temperature,
+                "must be positive")
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from mjadapt.adapters import Context, StepInput, adapter_class
+from mjadapt.adapters import Context, StepInput
+from mjadapt.methods import build
 from mjadapt.adapters.search import grid_search, particle_swarm
 from mjadapt.sdp.network import random_relu_net
 from mjadapt.tasks import load_task
@@ -63,7 +64,7 @@ def test_methods_find_the_known_minimiser(method, m):
     hits = 0
     for seed in range(3):
         ctx, step, a_star = synthetic_context(m, seed)
-        adapter = adapter_class(method)(ctx)
+        adapter = build(ctx, method)
         decision = adapter.act(step)
         a = np.asarray(decision.action)
         assert a.shape == (m,) and np.all(np.abs(a) <= 1 + 1e-9)

@@ -1,14 +1,17 @@
-"""Adapter registry: method id -> class (one file per method)."""
+"""Optimiser registry: id -> class (one file per optimiser).
+
+A *method* is a spec ``OPTIMISER[@H][+cmp]`` composed in ``mjadapt.methods``;
+this table lists only the optimisers. Adding one is one file plus one line here.
+"""
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
 
-from mjadapt.adapters.base import Adapter, Context, Decision, StepInput
+from mjadapt.adapters.base import Adapter, Context, Decision, Objective, Optimiser, StepInput
 
-# id -> "module:Class"; adding a method is one file plus one line here.
-METHODS = {
+# id -> "module:Class", in table order.
+OPTIMISERS = {
     "none": "none:NoAdaptation",
     "paper-sdp": "paper_sdp:PaperSdpAdapter",
     "lifted-sdp": "lifted_sdp:LiftedSdpAdapter",
@@ -16,27 +19,35 @@ METHODS = {
     "pso-deep": "pso:PsoDeepAdapter",
     "pso-p95": "pso:PsoMeasuredBudgetAdapter",
     "grid": "grid:GridAdapter",
+    "cem": "planners:CemPlanner",
+    "cem-deep": "planners:CemDeepPlanner",
+    "mppi": "planners:MppiPlanner",
+    "mppi-deep": "planners:MppiDeepPlanner",
     "sim-oracle": "sim_oracle:SimOracleAdapter",
-    "grid-lookahead": "grid:GridLookaheadAdapter",
-    "sim-oracle-lookahead": "sim_oracle:SimOracleLookaheadAdapter",
 }
+METHODS = OPTIMISERS   # the old name (registry order is the tables' order)
 
 
-def available_methods() -> list[str]:
-    """Registered methods whose module exists in this checkout."""
-    out = []
-    for mid, target in METHODS.items():
-        module = target.split(":")[0]
-        if importlib.util.find_spec(f"mjadapt.adapters.{module}") is not None:
-            out.append(mid)
-    return out
-
-
-def adapter_class(method: str) -> type[Adapter]:
-    if method not in METHODS:
-        raise KeyError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
-    module, cls = METHODS[method].split(":")
+def optimiser_class(name: str) -> type[Optimiser]:
+    if name not in OPTIMISERS:
+        raise KeyError(f"unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)})")
+    module, cls = OPTIMISERS[name].split(":")
     return getattr(importlib.import_module(f"mjadapt.adapters.{module}"), cls)
 
 
-__all__ = ["Adapter", "Context", "Decision", "StepInput", "METHODS", "adapter_class", "available_methods"]
+def adapter_class(spec: str) -> type[Optimiser]:
+    """The optimiser class of a method spec (raises TaskError for a bad spec)."""
+    from mjadapt.methods import parse_spec
+
+    return optimiser_class(parse_spec(spec).optimiser)
+
+
+def available_methods(task=None) -> list[str]:
+    """The default (factorial) roster of method specs."""
+    from mjadapt.methods import default_roster
+
+    return default_roster(task)
+
+
+__all__ = ["Adapter", "Optimiser", "Objective", "Context", "Decision", "StepInput", "OPTIMISERS",
+           "METHODS", "optimiser_class", "adapter_class", "available_methods"]

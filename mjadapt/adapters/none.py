@@ -1,13 +1,17 @@
-"""``none``: pi* unchanged, the unadapted baseline."""
+"""``none``: pi* unchanged, the unadapted baseline (no horizon, nothing to compare)."""
 
 from __future__ import annotations
 
-from mjadapt.adapters.base import Adapter, Decision, StepInput
+from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 
 
-class NoAdaptation(Adapter):
+class NoAdaptation(Optimiser):
     id = "none"
+    model = None
+    max_horizon = 1
+    comparable = False
+    rate_penalty = False
     needs_surrogates = False
 
-    def act(self, step: StepInput) -> Decision:
+    def propose(self, step: StepInput, objective: Objective) -> Decision:
         return Decision(step.policy_action)

@@ -1,44 +1,45 @@
-"""``paper-sdp``: Theorem 1 of the paper, exactly as written, inside Algorithm 1.
+"""``paper-sdp``: Theorem 1 of the paper, exactly as written. Algorithm 1 is ``paper-sdp+cmp``.
 
-Step 1 uses pi* (Algorithm 1). Afterwards the convex program of Theorem 1 is
-solved over the predicted state set, a^c = U^-1 V, and the comparison step
-(eq. 12) keeps a^c only if the deep surrogate predicts it tracks tau_opt
-better than pi*. Known property (DESIGN §3, README): the relaxed action
-constraint always admits a = 0, so a^c collapses towards 0; the benchmark
-reports what the method does, it is not tuned.
+Step 1 uses pi* (Algorithm 1's rule, part of this optimiser; it is not a
+proposal, so ``+cmp`` leaves it alone). Afterwards the convex program of
+Theorem 1 is solved over the predicted state set and a^c = U^-1 V is the
+candidate. Known property (DESIGN §3, README): the relaxed action constraint
+always admits a = 0, so a^c collapses towards 0; the benchmark reports what
+the method does, it is not tuned. The program maximises log det Omega of the
+certified residual ellipsoid, with no action objective: it cannot take the
+action-rate penalty (``rate_penalty = False``), nor a horizon yet.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mjadapt.adapters.base import Adapter, Decision, StepInput, compare_with_policy
+from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.sdp.theorem1 import PaperSDP
 
 
-class PaperSdpAdapter(Adapter):
+class PaperSdpAdapter(Optimiser):
     id = "paper-sdp"
+    max_horizon = 1
+    rate_penalty = False
 
-    def __init__(self, context):
-        super().__init__(context)
+    def __init__(self, context, horizon: int = 1):
+        super().__init__(context, horizon)
         self.program = PaperSDP(context.surrogates.relu_net, context.low, context.high,
                                 delta=context.task.adapter.delta)
 
-    def act(self, step: StepInput) -> Decision:
+    def propose(self, step: StepInput, objective: Objective) -> Decision:
         if step.k == 0:
-            return Decision(step.policy_action, fallback=True, reason="Algorithm 1: step 1 uses pi*")
+            return Decision(step.policy_action, rule="Algorithm 1: step 1 uses pi*")
         mean, cov = step.sdp_state_set
-        res = self.program.solve(mean, cov, self.context.rho, step.target)
-        return finish(self.context, step, res)
+        return sdp_decision(self.context, step, self.program.solve(mean, cov, self.context.rho,
+                                                                   objective.target))
 
 
-def finish(context, step: StepInput, res) -> Decision:
-    """Shared tail of the SDP adapters: failure -> pi*, else the comparison step (eq. 12)."""
+def sdp_decision(context, step: StepInput, res) -> Decision:
+    """Shared tail of the SDP optimisers: failure -> pi* (counted), else the clipped candidate."""
     if not res.ok or res.action is None or not np.all(np.isfinite(res.action)):
         return Decision(step.policy_action, fallback=True, reason=f"solver: {res.status}",
-                        solve_ms=res.solve_ms, solver_ms=res.solver_ms)
-    candidate = np.clip(np.asarray(res.action, float), context.low, context.high)
-    action, used = compare_with_policy(context, step, candidate)
-    return Decision(action, fallback=not used, reason=None if used else "comparison chose pi*",
-                    solve_ms=res.solve_ms, solver_ms=res.solver_ms,
-                    info={"candidate": candidate})
+                        solver_ms=res.solver_ms)
+    return Decision(np.clip(np.asarray(res.action, float), context.low, context.high),
+                    solver_ms=res.solver_ms)

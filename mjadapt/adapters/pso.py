@@ -1,4 +1,4 @@
-"""``pso`` / ``pso-deep`` / ``pso-p95``: particle swarm on eq. (mainopt).
+"""``pso`` / ``pso-deep`` / ``pso-p95``: particle swarm on the objective (eq. mainopt at @1).
 
 ``pso`` searches over mu_NN (the surrogate the SDPs use), ``pso-deep`` over the
 deep surrogate mu*_NN. The per-step wall-time cap is the paper's 0.027 s
@@ -6,40 +6,38 @@ deep surrogate mu*_NN. The per-step wall-time cap is the paper's 0.027 s
 ``paper-sdp`` in the same run. A fixed iteration count keeps runs
 deterministic; steps that hit the cap are counted in the method's info.
 pi*(s_t) is one of the initial particles, so PSO never does worse than pi* on
-its own objective.
+its own objective. ``@H`` holds each particle H steps through the model.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mjadapt.adapters.base import Adapter, Decision, StepInput, Timer, residual_norm
+from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.adapters.search import particle_swarm
 
 
-class PsoAdapter(Adapter):
+class PsoAdapter(Optimiser):
     id = "pso"
-    surrogate = "mu"
+    model = "mu"
 
     def budget_s(self) -> float:
         return self.context.task.adapter.pso_budget_s
 
-    def act(self, step: StepInput) -> Decision:
+    def propose(self, step: StepInput, objective: Objective) -> Decision:
         spec = self.context.task.adapter
-        predict = getattr(self.context.surrogates, self.surrogate)
+        predict = self.predictor()
         rng = np.random.default_rng([self.context.seed, step.k])
-        with Timer() as t:
-            res = particle_swarm(lambda a: residual_norm(predict, step.state, a, step.target),
-                                 self.context.low, self.context.high, rng,
-                                 particles=spec.pso_particles, iterations=spec.pso_iterations,
-                                 budget_s=self.budget_s(), seed_points=step.policy_action)
-        return Decision(res.action, solve_ms=t.ms,
-                        info={"iterations": res.iterations, "budget_hit": res.budget_hit})
+        res = particle_swarm(lambda a: objective.held(predict, a),
+                             self.context.low, self.context.high, rng,
+                             particles=spec.pso_particles, iterations=spec.pso_iterations,
+                             budget_s=self.budget_s(), seed_points=step.policy_action)
+        return Decision(res.action, info={"iterations": res.iterations, "budget_hit": res.budget_hit})
 
 
 class PsoDeepAdapter(PsoAdapter):
     id = "pso-deep"
-    surrogate = "deep"
+    model = "deep"
 
 
 class PsoMeasuredBudgetAdapter(PsoAdapter):

@@ -35,6 +35,8 @@ from mjadapt.scenarios import base
 from mjadapt.schema import require
 
 STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
+#: State components of the position, for path_error_mean (distance to tau_opt's path).
+PATH_INDICES = (0, 1)
 ACTION_NAMES = ("steering",)
 
 SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")

@@ -1,0 +1,197 @@
+"""Method specs ``OPTIMISER[@H][+cmp]`` and the one path that composes them.
+
+A method is a composition, not a class: an optimiser (one file in
+``mjadapt/adapters/``, one registry line) proposes a candidate for an
+:class:`~mjadapt.adapters.base.Objective` whose horizon H is a parameter, and
+``+cmp`` wraps any optimiser in Algorithm 1's comparison step, eq. (12):
+keep the candidate only if mu*_NN predicts it tracks tau_opt(t+1) better than
+pi*. ``@1`` (the default) is the paper's eq. (mainopt); the paper's Algorithm 1
+is ``paper-sdp+cmp``. Every component applies to every optimiser that can
+honour it; the parser rejects what an optimiser cannot honour in one line,
+so that any difference in a table is the effect of one named component.
+
+Metrics and recordings name a method by its resolved spec (:attr:`MethodSpec.text`)
+and its :attr:`MethodSpec.components`.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mjadapt.adapters import OPTIMISERS, optimiser_class
+from mjadapt.adapters.base import Context, Decision, Objective, StepInput, compare_with_policy
+from mjadapt.schema import TaskError
+
+#: Preset names -> specs (the only table of them). Metrics show the resolved spec.
+ALIASES = {
+    "grid-lookahead": "grid@10",
+    "sim-oracle-lookahead": "sim-oracle@10",
+}
+
+#: H of the default roster's lookahead combinations when no task is given
+#: (a task's own is its ``[adapter] lookahead_steps``).
+ROSTER_HORIZON = 10
+
+_SUFFIX = re.compile(r"([@+])([^@+]*)")
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A parsed, validated method spec."""
+
+    optimiser: str
+    horizon: int = 1
+    compare: bool = False
+    model: str | None = "mu"            # what the optimiser's objective rolls through
+    given: str = field(default="", compare=False)   # as typed (may be an alias)
+
+    @property
+    def text(self) -> str:
+        """The canonical spec: ``OPTIMISER[@H][+cmp]`` with @1 omitted."""
+        return self.optimiser + (f"@{self.horizon}" if self.horizon != 1 else "") + \
+            ("+cmp" if self.compare else "")
+
+    @property
+    def components(self) -> dict:
+        return {"optimiser": self.optimiser, "model": self.model, "horizon": self.horizon,
+                "compare": self.compare}
+
+    @property
+    def needs_surrogates(self) -> bool:
+        """Its optimiser reads a surrogate, or +cmp reads mu*_NN."""
+        return optimiser_class(self.optimiser).needs_surrogates or self.compare
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
+    """``OPTIMISER[@H][+cmp]`` -> MethodSpec; a bad spec raises a one-line TaskError."""
+    if isinstance(text, MethodSpec):
+        return text
+    given = _given or str(text).strip()
+    where = f"method {given!r}"
+    m = re.match(r"[^@+]*", str(text).strip())
+    name, rest = m.group(0), str(text).strip()[m.end():]
+    if name in ALIASES and _given is None:
+        return parse_spec(ALIASES[name] + rest, given)
+    if not name:
+        raise TaskError(f"{where}: no optimiser (expected OPTIMISER[@H][+cmp], e.g. grid@10+cmp)")
+    if name not in OPTIMISERS:
+        raise TaskError(f"{where}: unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)}; "
+                        f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")
+    horizon, compare, pos = None, False, 0
+    for sm in _SUFFIX.finditer(rest):
+        if sm.start() != pos:
+            break
+        pos = sm.end()
+        sign, word = sm.groups()
+        if sign == "@":
+            if horizon is not None:
+                raise TaskError(f"{where}: duplicate horizon suffix '@{word}' (one @H at most)")
+            if not re.fullmatch(r"[0-9]+", word) or int(word) < 1:
+                raise TaskError(f"{where}: horizon '@{word}' must be an integer >= 1")
+            horizon = int(word)
+        elif word == "cmp":
+            if compare:
+                raise TaskError(f"{where}: duplicate suffix '+cmp'")
+            compare = True
+        else:
+            raise TaskError(f"{where}: unknown suffix '+{word}' (known: @H, +cmp)")
+    if pos != len(rest):
+        raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][+cmp])")
+    horizon = 1 if horizon is None else horizon
+    cls = optimiser_class(name)
+    if cls.max_horizon is not None and horizon > cls.max_horizon:
+        raise TaskError(f"{where}: horizon > {cls.max_horizon} not supported by {name}")
+    if compare and not cls.comparable:
+        raise TaskError(f"{where}: +cmp does not apply to {name} (it proposes pi* itself)")
+    return MethodSpec(name, horizon, compare, cls.model, given)
+
+
+def default_roster(task=None) -> list[str]:
+    """The factorial roster: every optimiser with and without +cmp at H = 1, and every
+    optimiser that honours a horizon at H = the task's ``lookahead_steps`` (with and without)."""
+    h = task.adapter.lookahead_steps if task is not None else ROSTER_HORIZON
+    out = []
+    for name in OPTIMISERS:
+        cls = optimiser_class(name)
+        horizons = [1] + ([h] if h > 1 and (cls.max_horizon is None or cls.max_horizon >= h) else [])
+        for hh in horizons:
+            for cmp in ([False, True] if cls.comparable else [False]):
+                out.append(MethodSpec(name, hh, cmp, cls.model).text)
+    return out
+
+
+def sort_key(spec: str | MethodSpec) -> tuple:
+    """Registry order of the optimiser, then H, then without/with +cmp (for tables)."""
+    try:
+        s = parse_spec(spec)
+    except TaskError:
+        return (len(OPTIMISERS), 0, 0, str(spec))
+    return (list(OPTIMISERS).index(s.optimiser), s.horizon, s.compare, s.text)
+
+
+class Method:
+    """One spec made runnable: the optimiser, its objective at horizon H, and +cmp around it."""
+
+    def __init__(self, context: Context, spec: str | MethodSpec):
+        self.spec = parse_spec(spec)
+        self.context = context
+        self.optimiser = optimiser_class(self.spec.optimiser)(context, self.spec.horizon)
+        self.needs_env = self.optimiser.needs_env
+        self.needs_surrogates = self.spec.needs_surrogates
+
+    @property
+    def rate_weight(self) -> float | None:
+        """The action-rate weight in this method's objective (None: it cannot take one)."""
+        if not self.optimiser.rate_penalty:
+            return None
+        return float(self.context.task.adapter.action_rate_weight)
+
+    def reset(self) -> None:
+        self.optimiser.reset()
+
+    def objective(self, step: StepInput) -> Objective:
+        h = self.spec.horizon
+        if h > 1 and step.future is not None and len(step.future):
+            targets = np.asarray(step.future[:h], float)
+        else:
+            targets = np.asarray(step.target, float)[None]
+        return Objective(np.asarray(step.state, float), targets,
+                         None if step.prev_action is None else np.asarray(step.prev_action, float),
+                         self.rate_weight or 0.0)
+
+    def act(self, step: StepInput) -> Decision:
+        start = time.perf_counter()
+        d = self.optimiser.propose(step, self.objective(step))
+        if d.fallback:
+            d.action = np.asarray(step.policy_action, float)
+        elif self.spec.compare and d.rule is None:
+            candidate = np.clip(np.asarray(d.action, float).reshape(-1), self.context.low,
+                                self.context.high)
+            d.action, used = compare_with_policy(self.context, step, candidate)
+            d.kept_policy = not used
+            d.info["candidate"] = candidate
+        d.solve_ms = (time.perf_counter() - start) * 1e3
+        return d
+
+
+def build(context: Context, spec: str | MethodSpec) -> Method:
+    return Method(context, spec)
+
+
+def resolve(specs: list[str] | None, task=None) -> list[MethodSpec]:
+    """Parse requested specs (or the default roster), drop repeats, paper-sdp first
+    (its measured solve-time p95 sets ``pso-p95``'s budget)."""
+    parsed = [parse_spec(s) for s in (specs or default_roster(task))]
+    unique = list({p.text: p for p in parsed}.values())
+    return sorted(unique, key=lambda p: p.optimiser != "paper-sdp")
+
+
+__all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "build",
+           "resolve"]
