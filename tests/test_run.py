@@ -78,7 +78,7 @@ def test_solver_failure_falls_back_to_pi_star_and_the_episode_goes_on(tmp_path, 
     _, result = execute("linear-car", methods=["none", "paper-sdp"], steps=15, record=False,
                         progress=False, out=tmp_path)
     none, paper = (next(r for r in result["runs"] if r["method"] == m) for m in ("none", "paper-sdp"))
-    assert paper["fallback_steps"] == 15
+    assert paper["fallback_steps"] == 14   # step 1 is Algorithm 1's rule (pi*), not a failure
     assert paper["tracking_error_mean"] == pytest.approx(none["tracking_error_mean"])   # it is pi*
     assert "solver: solver_error" in paper["fallback_reasons"]
 
