@@ -177,7 +177,7 @@ class Method:
             d.action, used = compare_with_policy(self.context, step, candidate)
             d.kept_policy = not used
             d.info["candidate"] = candidate
-        d.solve_ms = (time.perf_counter() - start) * 1e3
+        d.solve_ms = (time.perf_counter() - start) * 1e3 if self.optimiser.timed else None
         return d
 
 

@@ -157,6 +157,7 @@ class Optimiser(abc.ABC):
     sequence: bool = False
     comparable: bool = True
     rate_penalty: bool = True
+    timed: bool = True                 # its decision time is reported (``none`` decides nothing)
     needs_surrogates: bool = True
     needs_env: bool = False
 

@@ -11,6 +11,7 @@ class NoAdaptation(Optimiser):
     max_horizon = 1
     comparable = False
     rate_penalty = False
+    timed = False
     needs_surrogates = False
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
