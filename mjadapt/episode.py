@@ -209,7 +209,7 @@ def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarra
     ``path_error_mean`` (distance of the position to tau_opt's path, not its time-indexed point)."""
     from mjadapt.scenarios import scenario_module
 
-    a = np.asarray(actions, float).reshape(len(actions), -1)
+    a = np.asarray(actions, float).reshape(len(actions), len(task.episode.action_names))
     low, high = np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float)
     tol = SATURATION_TOLERANCE * (high - low)
     at_bound = ((a <= low + tol) | (a >= high - tol)).any(1)
@@ -217,7 +217,7 @@ def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarra
            "action_saturation": float(at_bound.mean()) if len(a) else None,
            "path_error_mean": None}
     idx = getattr(scenario_module(task.scenario), "PATH_INDICES", None)
-    if idx is not None and tau_opt is not None:
+    if idx is not None and tau_opt is not None and len(states) > 1:
         pts = np.asarray(states, float)[1:, list(idx)]
         out["path_error_mean"] = float(distance_to_polyline(pts, np.asarray(tau_opt)[:, list(idx)]).mean())
     return out

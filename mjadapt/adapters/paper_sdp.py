@@ -39,7 +39,7 @@ class PaperSdpAdapter(Optimiser):
 def sdp_decision(context, step: StepInput, res) -> Decision:
     """Shared tail of the SDP optimisers: failure -> pi* (counted), else the clipped candidate."""
     if not res.ok or res.action is None or not np.all(np.isfinite(res.action)):
-        return Decision(step.policy_action, fallback=True, reason=f"solver: {res.status}",
-                        solver_ms=res.solver_ms)
+        reason = f"solver: {res.status}" if not res.ok or res.action is None else "non-finite action"
+        return Decision(step.policy_action, fallback=True, reason=reason, solver_ms=res.solver_ms)
     return Decision(np.clip(np.asarray(res.action, float), context.low, context.high),
                     solver_ms=res.solver_ms)
