@@ -275,25 +275,26 @@ def _strict_json(text: str) -> dict:
     return json.loads(text, parse_constant=reject)
 
 
-def _methods():
-    from mjadapt.adapters import available_methods
-    return available_methods()
-
-
-@pytest.mark.parametrize("method", _methods())
-def test_a_nan_state_mid_episode_ends_the_episode_as_diverged(method, tmp_path, monkeypatch):
+def test_a_nan_state_mid_episode_ends_every_method_as_diverged(tmp_path, monkeypatch):
+    """Every spec of the default roster (each optimiser, +cmp, @H) in one run: diverged at k = 2."""
     from mjadapt import run as run_mod
+    from mjadapt.adapters import available_methods
 
+    task = tasks.load_task("linear-car")
+    methods = available_methods(task)
     real = run_mod.make_env
     monkeypatch.setattr(run_mod, "make_env", lambda *a, **kw: NanStateAt(real(*a, **kw), 2))
     out = tmp_path / "run"
-    code, stderr = _call(["run", "linear-car", "--method", method, "--steps", "5", "--quiet",
-                          "--no-record", "--out", str(out)])
+    argv = ["run", "linear-car", "--steps", "5", "--quiet", "--no-record", "--out", str(out)]
+    code, stderr = _call(argv + [x for m in methods for x in ("--method", m)])
     assert code == 0, stderr
-    row = _strict_json((out / "metrics.json").read_text())["runs"][0]
-    assert row["diverged_at"] == 2
-    assert "non-finite state" in row["diverged_reason"]
-    assert np.isfinite(row["tracking_error_mean"])   # measured over the finite steps 1 .. k-1
+    rows = _strict_json((out / "metrics.json").read_text())["runs"]
+    assert sorted(r["method"] for r in rows) == sorted(methods)
+    wrong = {r["method"]: r["diverged_at"] for r in rows if r["diverged_at"] != 2}
+    assert not wrong, wrong
+    for r in rows:
+        assert "non-finite state" in r["diverged_reason"]
+        assert np.isfinite(r["tracking_error_mean"])   # measured over the finite steps 1 .. k-1
 
 
 def test_the_other_methods_still_run_and_the_recording_marks_the_step(tmp_path, monkeypatch):
@@ -325,11 +326,11 @@ def test_a_nan_action_falls_back_and_a_nan_pi_star_diverges(tmp_path):
     from mjadapt.adapters import Decision
     from mjadapt.adapters.none import NoAdaptation
 
-    def nan_act(self, step):
+    def nan_act(self, step, objective=None):
         if step.k == 1:
             return Decision(np.array([np.nan]))                 # a solver's NaN: pi* instead
         return Decision(step.policy_action)
-    with mock.patch.object(NoAdaptation, "act", nan_act):
+    with mock.patch.object(NoAdaptation, "propose", nan_act):
         _, result = run_mod.execute("linear-car", methods=["none"], steps=4, out=tmp_path / "a",
                                     record=False, progress=False)
     row = result["runs"][0]
@@ -340,10 +341,10 @@ def test_a_nan_action_falls_back_and_a_nan_pi_star_diverges(tmp_path):
     real_policy = Policy.__call__
     def nan_policy(self, state):
         return np.full(1, np.nan) if broken["on"] else real_policy(self, state)
-    def nan_act_then_nan_policy(self, step):
+    def nan_act_then_nan_policy(self, step, objective=None):
         broken["on"] = True              # pi*(s_1) and the method's action at step 1 are both NaN
         return nan_act(self, step)
-    with mock.patch.object(NoAdaptation, "act", nan_act_then_nan_policy), \
+    with mock.patch.object(NoAdaptation, "propose", nan_act_then_nan_policy), \
             mock.patch.object(Policy, "__call__", nan_policy):
         _, result = run_mod.execute("linear-car", methods=["none"], steps=4, out=tmp_path / "b",
                                     record=False, progress=False)
@@ -360,7 +361,7 @@ def test_solver_nan_action_is_not_reported_as_optimal():
 
     step = StepInput(1, np.zeros(3), np.zeros(1), np.zeros(3), None)
     res = SimpleNamespace(ok=True, action=np.array([np.nan]), status="optimal", solve_ms=1.0, solver_ms=1.0)
-    d = paper_sdp.finish(None, step, res)
+    d = paper_sdp.sdp_decision(None, step, res)
     assert d.fallback and d.reason == "non-finite action"
     nan_cost = lambda a: np.full(len(a), np.nan)  # noqa: E731
     assert np.isnan(grid_search(nan_cost, np.array([-1.0]), np.array([1.0]), 11).action).all()
