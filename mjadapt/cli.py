@@ -70,9 +70,14 @@ def _cmd_bench(args) -> None:
 
 
 def _cmd_inspect(args) -> None:
-    from mjadapt.recording import inspect_recording
+    from mjadapt import recording
 
-    print(json.dumps(inspect_recording(Path(args.file)), indent=2, default=str))
+    if args.compare:
+        cmp = recording.compare_recordings(Path(args.file), Path(args.compare))
+        print(json.dumps(cmp, indent=2, default=str) if args.json else recording.compare_text(cmp, args.file, args.compare))
+        return
+    info = recording.inspect_recording(Path(args.file))
+    print(json.dumps(info, indent=2, default=str) if args.json else recording.summary_text(info, args.file))
 
 
 def parser() -> argparse.ArgumentParser:
@@ -119,6 +124,8 @@ def parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("inspect", help="summary of a recording")
     i.add_argument("file")
+    i.add_argument("--compare", metavar="B.rrd", help="metrics side by side with another recording (same task and variant)")
+    i.add_argument("--json", action="store_true", help="everything, as JSON")
     i.set_defaults(func=_cmd_inspect)
     return p
 

@@ -77,6 +77,9 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         if not np.all(np.isfinite(a)):
             a, decision.fallback, decision.reason = pa, True, "non-finite action"
         a = clip_action(task, a)
+        if recorder is not None and decision.fallback:  # k + 1: the row that shows this action
+            kept = (decision.reason or "").startswith(("comparison chose pi*", "Algorithm 1"))  # decisions
+            recorder.log_event(method, k + 1, "kept_policy" if kept else "fallback", decision.reason or "")
         if decision.fallback:
             fallbacks += 1
             key = decision.reason or "pi* chosen"
@@ -89,6 +92,8 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         reach = None
         if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
             reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
+            if reach is None and recorder is not None:
+                recorder.log_event(method, k + 1, "certificate_failure", "reach SDP (Lemma 2) failed")
             if cov is not None:
                 coverage.append(cov)
 
@@ -106,8 +111,7 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         if recorder is not None:
             recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
                               state_set=_confidence(state_set, rho_state), reach_set=reach,
-                              body_pose=_pose(obs),
-                              extras=_scalars(obs))
+                              body_pose=_pose(obs), extras=_scalars(obs), policy_action=pa)
     return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
                  fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
                  time.perf_counter() - t_start, {"budget_hit_steps": budget_hits})

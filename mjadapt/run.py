@@ -123,17 +123,21 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     return out, result
 
 
-def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str]) -> dict:
+def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str],
+                    components: dict[str, dict] | None = None) -> dict:
+    """Recorder arguments of a run: names, the state-space projection, the car's size."""
     names = list(task.episode.state_names)
-    planar = {"car": (0, 1)}.get(task.scenario)
-    ellipsoid = tuple(range(3)) if len(names) >= 3 else None
-    if task.scenario == "cruise":
-        ellipsoid = (names.index("v_ego"), names.index("d_rel"), names.index("v_rel"))
-        planar = (names.index("d_rel"), names.index("v_rel"))
+    planar = {"cruise": ("d_rel", "v_rel"), "linear-car": ("position", "velocity")}.get(task.scenario)
+    planar = tuple(names.index(n) for n in planar) if planar and set(planar) <= set(names) else (0, 1)
+    try:
+        dep = task.variant(variant).deployment
+    except TaskError:  # a derived variant: draw the default car
+        dep = None
+    geometry = {k: getattr(dep, k) for k in ("wheelbase", "track", "wheel_radius") if hasattr(dep, k)}
     return dict(task=task.id, variant=variant, env=env, seed=seed, methods=methods,
                 state_names=names, action_names=list(task.episode.action_names),
                 dt=task.episode.dt, scene=task.scenario, planar_indices=planar,
-                ellipsoid_indices=ellipsoid)
+                components=components, geometry=geometry)
 
 
 def load_metrics(path: Path) -> dict:

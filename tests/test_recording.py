@@ -13,9 +13,13 @@ from mjadapt.recording import (
     METHOD_COLORS,
     Recorder,
     RecordingError,
+    compare_recordings,
     inspect_recording,
     method_color,
+    method_entity,
+    read_events,
     read_scalar_series,
+    summary_text,
 )
 
 DT = 0.01
@@ -55,9 +59,10 @@ def _synthetic(T=30, methods=("none", "paper-sdp"), seed=0):
         for t in range(T):
             s = ref[t] + 0.05 * (k + 1) * rng.normal(size=4)
             row = dict(step=t, state=s, action=np.array([0.1 * np.sin(t + k)]),
+                       policy_action=np.array([0.2 * np.cos(t)]),
                        error=float(np.linalg.norm(ref[t] - s)), solve_ms=None if m == "none" else 1.0 + 0.01 * t)
             if m != "none":
-                row["state_set"] = None if t % 7 == 0 else (s, _spd(rng, 4))
+                row["state_set"] = None if t % 7 == 0 else (s + (0.0 if t != 20 else 10.0), _spd(rng, 4))
                 row["reach_set"] = (ref[t + 1], _spd(rng, 4, 0.01))
             row["body_pose"] = (np.array([s[0], s[1], 0.3]), np.array([np.cos(t / 20), 0, 0, np.sin(t / 20)]))
             rows.append(row)
@@ -65,11 +70,11 @@ def _synthetic(T=30, methods=("none", "paper-sdp"), seed=0):
     return ref, runs
 
 
-def _record(path, ref, runs, *, raise_after=None, exc=None, metrics=None):
+def _record(path, ref, runs, *, raise_after=None, exc=None, metrics=None, components=None, events=()):
     methods = list(runs)
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=methods,
                   state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
-                  planar_indices=(0, 1), ellipsoid_indices=(0, 1, 2)) as rec:
+                  planar_indices=(0, 1), components=components) as rec:
         rec.log_reference(ref)
         T = len(next(iter(runs.values())))
         for t in range(T):
@@ -77,6 +82,8 @@ def _record(path, ref, runs, *, raise_after=None, exc=None, metrics=None):
                 raise exc
             for m in methods:
                 rec.log_step(m, **runs[m][t])
+        for ev in events:
+            rec.log_event(*ev)
         if metrics is not None:
             rec.log_metrics(metrics)
     return rec
@@ -111,8 +118,13 @@ def recorded(tmp_path_factory):
                          "collided": False},
                         {"method": "paper-sdp", "tracking_error_mean": 0.125, "certificate_coverage": 1.0,
                          "collided": False}]}
-    rec = _record(path, ref, runs, metrics=metrics)
+    rec = _record(path, ref, runs, metrics=metrics, components=COMPONENTS,
+                  events=[("paper-sdp", 5, "kept_policy", "comparison chose pi*"),
+                          ("paper-sdp", 9, "fallback", "solver: infeasible")])
     return path, ref, runs, metrics, rec
+
+
+COMPONENTS = {"paper-sdp": {"optimiser": "paper-sdp", "model": "mu", "horizon": 1, "compare": True}}
 
 
 def test_series_read_back_equal_logged_values(recorded):
@@ -153,40 +165,81 @@ def _quat_to_mat(q):
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
-def test_ellipsoid_entities_and_geometry(recorded):
-    path, _, runs, _, _ = recorded
-    ents = inspect_recording(path)["entities"]
+def test_one_frame_per_view_entity_layout(recorded):
+    """world/ holds only the physical scene, state_space/ only the planar state projection."""
+    ents = inspect_recording(recorded[0])["entities"]
+    world = {p for p in ents if p.startswith("world/")}
+    assert world == {"world/road", "world/reference", "world/none/chassis", "world/none/wheels", "world/none/path",
+                     "world/paper-sdp/chassis", "world/paper-sdp/wheels", "world/paper-sdp/path"}
+    assert not any("Ellipsoids3D" in " ".join(ents[p]) or "Points3D" in " ".join(ents[p]) for p in world)
     for kind in ("state_set", "reach_set"):
-        assert "Ellipsoids3D:half_sizes" in ents[f"world/paper-sdp/{kind}"]
-        assert "LineStrips2D:strips" in ents[f"plane/paper-sdp/{kind}"]
-        assert f"world/none/{kind}" not in ents                 # never given for `none`
-    assert "Boxes3D:centers" in ents["world/none/car"]
-    assert "LineStrips3D:strips" in ents["world/reference"]
-    assert "LineStrips2D:strips" in ents["plane/reference"]
-    assert "LineStrips2D:strips" in ents["plane/none/path"]
+        assert "LineStrips2D:strips" in ents[f"state_space/paper-sdp/{kind}"]
+        assert f"state_space/none/{kind}" not in ents                 # never given for `none`
+    for p in ("state_space/reference", "state_space/none/path"):
+        assert "LineStrips2D:strips" in ents[p]
+    assert "Points2D:positions" in ents["state_space/reference/now"]
+    assert "Points2D:positions" in ents["state_space/paper-sdp/state"]
+    for m in ("none", "paper-sdp"):
+        for p in (f"series/action/{m}", f"series/action/{m}/pi_star", f"series/error/{m}", f"series/path_error/{m}"):
+            assert "Scalars:scalars" in ents[p], p
 
-    I, P = [0, 1, 2], [0, 1]
+
+def test_planar_ellipses_are_exact_projections(recorded):
+    path, _, runs, _, _ = recorded
+    P = [0, 1]
     for kind in ("state_set", "reach_set"):
-        half = _column_rows(path, "/world/paper-sdp/" + kind, "Ellipsoids3D:half_sizes")
-        quat = _column_rows(path, "/world/paper-sdp/" + kind, "Ellipsoids3D:quaternions")
-        cent = _column_rows(path, "/world/paper-sdp/" + kind, "Ellipsoids3D:centers")
-        strips = _column_rows(path, "/plane/paper-sdp/" + kind, "LineStrips2D:strips")
+        strips = _column_rows(path, "/state_space/paper-sdp/" + kind, "LineStrips2D:strips")
         for t in (3, 15, 29):
             c, S = runs["paper-sdp"][t][kind]
-            R = _quat_to_mat(quat[t][0])
-            h = np.asarray(half[t][0])
-            np.testing.assert_allclose(R @ np.diag(h**2) @ R.T, S[np.ix_(I, I)], atol=1e-5)
-            np.testing.assert_allclose(cent[t][0], c[I], rtol=1e-6)
-            # planar ellipse = boundary of the projection (2x2 sub-block), y stored negated
             pts = np.asarray(strips[t][0], dtype=float)
-            pts[:, 1] *= -1
+            pts[:, 1] *= -1                                            # y stored negated (y up)
             d = pts - c[P]
             q = np.einsum("pi,ij,pj->p", d, np.linalg.inv(S[np.ix_(P, P)]), d)
-            np.testing.assert_allclose(q, 1.0, atol=1e-4)
-    # steps without a state set (t % 7 == 0, after one with a set) log an empty batch: no stale ellipsoid
-    half = _column_rows(path, "/world/paper-sdp/state_set", "Ellipsoids3D:half_sizes")
-    assert half[7] == [] and half[14] == [] and len(half[8]) == 1
-    assert 0 not in half                                         # nothing before the first set
+            np.testing.assert_allclose(q, 1.0, atol=1e-4)            # boundary of the 2x2 marginal
+    # steps without a state set (t % 7 == 0, after one with a set) log an empty batch: no stale ellipse
+    strips = _column_rows(path, "/state_space/paper-sdp/state_set", "LineStrips2D:strips")
+    assert strips[7] == [] and strips[14] == [] and len(strips[8]) == 1
+    assert 0 not in strips                                         # nothing before the first set
+
+
+def test_pi_star_action_and_path_error_read_back(recorded):
+    path, ref, runs, _, _ = recorded
+    from mjadapt.recording import path_distance
+
+    for m, rows in runs.items():
+        _, pi = read_scalar_series(path, f"series/action/{m}/pi_star")
+        np.testing.assert_array_equal(pi, [r["policy_action"][0] for r in rows])
+        _, pe = read_scalar_series(path, f"series/path_error/{m}")
+        S = np.array([r["state"] for r in rows])
+        np.testing.assert_allclose(pe, path_distance(S[:, :2], ref[:, :2]))
+    np.testing.assert_allclose(path_distance(np.array([[0.5, 1.0]]), np.array([[0.0, 0.0], [1.0, 0.0]])), [1.0])
+
+
+def test_decision_events_are_marked(recorded):
+    path = recorded[0]
+    ev = read_events(path)
+    kept = [e for e in ev if e["kind"] == "kept_policy"]
+    assert [(e["method"], e["step"], e["level"]) for e in kept] == [("paper-sdp", 5, "INFO")]
+    assert "comparison chose pi*" in kept[0]["text"]
+    fb = [e for e in ev if e["kind"] == "fallback"]
+    assert [(e["step"], e["level"]) for e in fb] == [(9, "WARN")] and "infeasible" in fb[0]["text"]
+    # the recorder checks the real state against the set predicted for it: at t = 20 it is 10 away
+    out = {(e["method"], e["step"]) for e in ev if e["kind"] == "outside_state_set"}
+    assert out == {("paper-sdp", 20)}
+    info = inspect_recording(path)
+    assert info["events"]["paper-sdp"] == {"fallback": 1, "kept_policy": 1, "outside_state_set": 1}
+    assert "TextLog:text" in info["entities"]["events/paper-sdp"]
+
+
+def test_log_event_rejects_unknown_kind_and_dedups(tmp_path):
+    rec = Recorder(tmp_path / "e.rrd", task="linear-car", variant="deploy", env="deployment", seed=0,
+                   methods=["none"], state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car")
+    with pytest.raises(ValueError, match="unknown event kind"):
+        rec.log_event("none", 1, "oops", "")
+    rec.log_event("none", 1, "diverged", "state not finite")
+    rec.log_event("none", 1, "diverged", "again")
+    rec.close()
+    assert [(e["kind"], e["level"]) for e in read_events(tmp_path / "e.rrd")] == [("diverged", "CRITICAL")]
 
 
 def test_exactly_one_blueprint_with_series_views(recorded):
@@ -202,18 +255,22 @@ def test_exactly_one_blueprint_with_series_views(recorded):
         if "ViewBlueprint:space_origin" in rb.schema.names:
             origins += [v[0] for v in rb.column("ViewBlueprint:space_origin").to_pylist() if v]
             classes += [v[0] for v in rb.column("ViewBlueprint:class_identifier").to_pylist() if v]
-    for o in [f"series/state/{i}" for i in range(4)] + ["series/action", "series/error", "series/solve_ms",
-                                                        "plane", "world"]:
+    for o in [f"series/state/{i}" for i in range(4)] + ["series/action", "series/error", "series/path_error",
+                                                        "series/solve_ms", "state_space", "world", "events"]:
         assert o in origins, (o, origins)
-    assert "2D" in classes and "3D" in classes and "TimeSeries" in classes
+    assert {"2D", "3D", "TimeSeries", "TextLog"} <= set(classes)
+    by_origin = dict(zip(origins, classes))
+    assert by_origin["world"] == "3D" and by_origin["state_space"] == "2D"
     assert inspect_recording(path)["blueprints"] == 1
 
 
 def test_inspect_summary_and_metrics_round_trip(recorded):
     path, ref, runs, metrics, rec = recorded
     info = inspect_recording(path)
-    assert info["application_id"] == "mjadapt"
+    assert info["application_id"] == "mjadapt-car" == rec.application_id
     assert info["recording_id"] == rec.recording_id
+    assert (info["task"], info["variant"], info["complete"]) == ("car", "deploy", True)
+    assert info["components"]["paper-sdp"] == COMPONENTS["paper-sdp"] and info["components"]["none"] == {}
     assert info["methods"] == ["none", "paper-sdp"]
     assert info["steps"] == 30
     assert info["metrics"] == json.loads(json.dumps(metrics, default=float))
@@ -264,10 +321,12 @@ def test_exception_inside_with_leaves_complete_file_and_no_temp(tmp_path, exc):
     assert [q.name for q in path.parent.iterdir()] == ["recording.rrd"]   # temp file moved, nothing left
     info = inspect_recording(path)                                          # complete: footer + manifest
     assert info["steps"] == 12 and info["metrics"] is None
+    assert info["complete"] is False                                        # the run was interrupted
+    assert "NO" in summary_text(info)
     steps, vals = read_scalar_series(path, "series/state/0/paper-sdp")
     np.testing.assert_array_equal(steps, np.arange(12))
     np.testing.assert_array_equal(vals, [r["state"][0] for r in runs["paper-sdp"][:12]])
-    assert "plane/paper-sdp/path" in info["entities"]
+    assert "state_space/paper-sdp/path" in info["entities"]
 
 
 def test_close_is_idempotent_and_log_after_close_fails(tmp_path):
@@ -287,7 +346,7 @@ def test_cruise_extras_and_multi_action(tmp_path):
     T = 25
     with Recorder(path, task="cruise", variant="deploy", env="deployment", seed=1, methods=["none", "grid"],
                   state_names=["int_verr", "verr", "v_ego"], action_names=["a_cmd", "dummy"], dt=0.1,
-                  scene="cruise", ellipsoid_indices=(0, 1, 2)) as rec:
+                  scene="cruise") as rec:
         rec.log_reference(np.zeros((T + 1, 3)))
         for t in range(T):
             for k, m in enumerate(["none", "grid"]):
@@ -299,7 +358,8 @@ def test_cruise_extras_and_multi_action(tmp_path):
     ents = info["entities"]
     for m in ("none", "grid"):
         assert {f"series/gap/{m}", f"series/gap/safe/{m}", f"series/extra/v_lead/{m}",
-                f"road/{m}/ego", f"road/{m}/lead", f"road/{m}/safe"} <= set(ents)
+                f"world/{m}/ego", f"world/{m}/lead", f"world/{m}/safe"} <= set(ents)
+    assert info["application_id"] == "mjadapt-cruise"
     steps, gap = read_scalar_series(path, "series/gap/grid")
     np.testing.assert_allclose(gap, 40 + 0.5 * steps - 1)
     _, act = read_scalar_series(path, "series/action/grid")
@@ -326,13 +386,14 @@ def test_logging_500_steps_7_methods_is_fast(tmp_path):
     t0 = time.perf_counter()
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=methods,
                   state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
-                  planar_indices=(0, 1), ellipsoid_indices=(0, 1, 2)) as rec:
+                  planar_indices=(0, 1)) as rec:
         rec.log_reference(ref)
         for t in range(T):
             for k, m in enumerate(methods):
                 s = states[t, k]
                 rec.log_step(m, t, s, np.array([0.1]), 0.5, solve_ms=2.0, state_set=(s, S),
-                             reach_set=(ref[t + 1], S), body_pose=(np.r_[s[:2], 0.3], quat))
+                             reach_set=(ref[t + 1], S), body_pose=(np.r_[s[:2], 0.3], quat),
+                             policy_action=np.array([0.0]))
     elapsed = time.perf_counter() - t0
     print(f"logging {T} steps x {len(methods)} methods: {elapsed:.2f} s, {path.stat().st_size / 1e6:.1f} MB")
     assert elapsed < 5.0
@@ -347,7 +408,7 @@ def test_long_episode_spans_several_send_blocks(tmp_path):
     path = tmp_path / "long.rrd"
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=["lifted-sdp"],
                   state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
-                  planar_indices=(0, 1), ellipsoid_indices=(0, 1, 2)) as rec:
+                  planar_indices=(0, 1)) as rec:
         for t in range(T):
             s = np.full(n, 0.001 * t)
             gap = 505 <= t < 530
@@ -357,7 +418,7 @@ def test_long_episode_spans_several_send_blocks(tmp_path):
     np.testing.assert_array_equal(steps, np.arange(T))
     np.testing.assert_allclose(vals, 0.001 * np.arange(T))
     assert len(read_scalar_series(path, "series/action/lifted-sdp")[0]) == T - 1
-    half = _column_rows(path, "/world/lifted-sdp/state_set", "Ellipsoids3D:half_sizes")
+    half = _column_rows(path, "/state_space/lifted-sdp/state_set", "LineStrips2D:strips")
     assert half[505] == [] and 506 not in half and len(half[530]) == 1 and len(half[504]) == 1
     assert len(half) == T - 25 + 1
 
@@ -367,10 +428,91 @@ def test_chassis_box_follows_body_pose(recorded):
     from mjadapt.recording import CAR_BOX_OFFSET
 
     path, _, runs, _, _ = recorded
-    cent = _column_rows(path, "/world/none/car", "Boxes3D:centers")
-    quat = _column_rows(path, "/world/none/car", "Boxes3D:quaternions")
+    cent = _column_rows(path, "/world/none/chassis", "Boxes3D:centers")
+    quat = _column_rows(path, "/world/none/chassis", "Boxes3D:quaternions")
+    wheels = _column_rows(path, "/world/none/wheels", "Boxes3D:centers")
     for t in (0, 10, 29):
         pos, (w, x, y, z) = runs["none"][t]["body_pose"]
         np.testing.assert_allclose(quat[t][0], [x, y, z, w], atol=1e-6)
         R = _quat_to_mat([x, y, z, w])
         np.testing.assert_allclose(cent[t][0], pos + R @ np.asarray(CAR_BOX_OFFSET), atol=1e-5)
+        # rear-left wheel at the rear axle, track/2 to the left; front-left a wheelbase ahead of it
+        np.testing.assert_allclose(wheels[t][0], pos + R @ [0, 0.75, 0], atol=1e-5)
+        np.testing.assert_allclose(wheels[t][2], pos + R @ [2.1, 0.75, 0], atol=1e-5)
+
+
+def test_method_specs_are_escaped_and_carry_properties(tmp_path):
+    """A spec like grid@10+cmp is one entity path part; its components are properties of methods/<m>."""
+    from rerun.chunk import RrdReader
+
+    spec = "grid@10+cmp"
+    comp = {"optimiser": "grid", "model": "mu", "horizon": 10, "compare": True}
+    path = tmp_path / "spec.rrd"
+    with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=[spec],
+                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
+                  components={spec: comp}) as rec:
+        rec.log_step(spec, 0, np.zeros(4), None, 0.0)
+        rec.log_step(spec, 1, np.ones(4), np.array([0.1]), 1.0)
+        rec.log_metrics({"task": "car", "variant": "deploy", "runs": [{"method": spec, "tracking_error_mean": 0.5}]})
+    _, err = read_scalar_series(path, f"series/error/{method_entity(spec)}")
+    np.testing.assert_array_equal(err, [0.0, 1.0])
+    reader = RrdReader(path)
+    store = reader.store(store=reader.recordings()[0])
+    props = {}
+    for c in store.stream().filter(content=f"/methods/{method_entity(spec)}").to_chunks():
+        props.update({k: v[0][0] for k, v in c.to_record_batch().to_pydict().items() if not k.startswith("rerun.")})
+    assert props == {"spec": spec, **comp, "tracking_error_mean": 0.5}
+    run_props = [c.to_record_batch().to_pydict() for c in store.stream().filter(content="/__properties/run").to_chunks()]
+    assert run_props and run_props[0]["task"] == [["car"]] and run_props[0]["seed"] == [[0]]
+
+
+def test_compare_side_by_side_and_refuses_other_tasks(recorded, tmp_path):
+    from mjadapt.recording import compare_text
+
+    path, ref, runs, metrics, _ = recorded
+    other = tmp_path / "b.rrd"
+    m2 = json.loads(json.dumps(metrics, default=float))
+    m2["runs"][1]["tracking_error_mean"] = 0.1
+    _record(other, ref, runs, metrics=m2)
+    cmp = compare_recordings(path, other)
+    assert cmp["methods"]["paper-sdp"]["tracking_error_mean"] == [0.125, 0.1]
+    assert "-0.025" in compare_text(cmp)
+    cruise = tmp_path / "cruise.rrd"
+    with Recorder(cruise, task="cruise", variant="deploy", env="deployment", seed=0, methods=["none"],
+                  state_names=["a", "b", "c"], action_names=["u"], dt=0.1, scene="cruise") as rec:
+        rec.log_step("none", 0, np.zeros(3), None, 0.0)
+    with pytest.raises(RecordingError, match="cannot compare") as ei:
+        compare_recordings(path, cruise)
+    assert "\n" not in str(ei.value)
+
+
+def test_cli_inspect_summary_json_and_compare_refusal(recorded, tmp_path, capsys):
+    from mjadapt.cli import main
+
+    path = recorded[0]
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "task car, variant deploy" in out and "complete: yes" in out and "tracking_error_mean" in out
+    assert "kept_policy 1" in out
+    assert main(["inspect", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["application_id"] == "mjadapt-car"
+    lin = tmp_path / "lin.rrd"
+    with Recorder(lin, task="linear-car", variant="deploy", env="deployment", seed=0, methods=["none"],
+                  state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car") as rec:
+        rec.log_step("none", 0, np.zeros(3), None, 0.0)
+    assert main(["inspect", str(path), "--compare", str(lin)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot compare" in err and len(err.strip().splitlines()) == 1
+
+
+def test_mark_incomplete_and_missing_metrics_say_incomplete(tmp_path):
+    for how in ("mark", "no-metrics"):
+        path = tmp_path / f"{how}.rrd"
+        rec = Recorder(path, task="linear-car", variant="deploy", env="deployment", seed=0, methods=["none"],
+                       state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car")
+        rec.log_step("none", 0, np.zeros(3), None, 0.0)
+        if how == "mark":
+            rec.log_metrics({"runs": []})
+            rec.mark_incomplete()
+        rec.close()
+        assert inspect_recording(path)["complete"] is False, how
