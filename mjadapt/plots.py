@@ -263,35 +263,177 @@ def scaling(path: Path, rows: list[dict]) -> Path:
 __all__ = ["color", "trajectories", "cruise_gap", "tracking_error", "solve_times", "sweep", "scaling"]
 
 
-def recording_preview(rrd: Path, out: Path) -> Path:
-    """The default blueprint's time-series and plane views, drawn from a recording's own data.
+def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
+    """The default blueprint's views, drawn from a recording's own data with matplotlib.
 
-    Everything plotted is read back from the ``.rrd`` (not from metrics), so the
-    picture shows what a user sees in the Rerun viewer, for READMEs and CI where
-    the viewer cannot run.
+    Left: the world view (the physical scene, metres) and the state-space view (τ_opt,
+    the paths, the predicted state sets and certified reach sets at ``snapshots``
+    steps). Right: the time series (every state component, the applied action beside
+    π*'s, tracking and path error with the decision events, decision time). Everything
+    is read back from the ``.rrd`` (not from metrics), so the picture shows what a user
+    sees in the Rerun viewer, for READMEs and CI where the viewer cannot run.
     """
-    from mjadapt.recording import inspect_recording, read_scalar_series
+    from matplotlib.gridspec import GridSpec
+    from matplotlib.patches import Polygon
 
+    from mjadapt.recording import (_ROAD_HALF_WIDTH, inspect_recording, method_entity, read_boxes, read_events,
+                                   read_scalar_series, read_strips)
+
+    rrd = Path(rrd)
     info = inspect_recording(rrd)
-    methods = info["methods"]
-    states = sorted({int(p.split("/")[2]) for p in info["entities"] if p.startswith("series/state/")})
-    names = info.get("meta", {}).get("state_names") or [f"s{i}" for i in states]
-    panels = [("series/state/%d" % i, names[i] if i < len(names) else f"s{i}") for i in states]
-    panels += [("series/error", "tracking error"), ("series/action", "action")]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 1.9 * len(panels)), sharex=True)
-    for ax, (prefix, label) in zip(axes, panels):
-        for who in ["reference", *methods]:
-            entity = f"{prefix}/{who}"
-            if entity not in info["entities"]:
+    meta, ents = info.get("meta", {}), info["entities"]
+    methods, scene = info["methods"], meta.get("scene", "car")
+    names = meta.get("state_names") or []
+    E = {m: method_entity(m) for m in methods}
+    widths = _widths(methods)
+
+    def series(entity):
+        if "Scalars:scalars" not in ents.get(entity, ()):
+            return None
+        steps, values = read_scalar_series(rrd, entity)
+        return steps, (values if values.ndim == 1 else values[:, 0])
+
+    panels = [(f"series/state/{i}", nm) for i, nm in enumerate(names)]
+    panels += [("series/action", "action: applied (solid), π* (dotted)"), ("series/error", "tracking error"),
+               ("series/path_error", "path error"), ("series/solve_ms", "decision time (ms)")]
+    if scene == "cruise":
+        panels.append(("series/gap", "gap (solid), D_safe (dotted) (m)"))
+    panels = [p for p in panels if any(e.startswith(p[0] + "/") for e in ents)]
+    rows = math.ceil(len(panels) / 2)
+    fig = plt.figure(figsize=(15, max(7.5, 2.1 * rows)))
+    gs = GridSpec(max(rows, 2), 3, figure=fig, width_ratios=[1.25, 1, 1], hspace=0.6, wspace=0.28)
+    half = max(rows, 2) // 2
+    ax_world = fig.add_subplot(gs[:half, 0])
+    ax_state = fig.add_subplot(gs[half:, 0])
+    steps_all = {m: int(n) for m, n in (meta.get("steps") or {}).items()} or {m: info["steps"] for m in methods}
+    T = max(steps_all.values(), default=info["steps"])
+    snap = sorted({int(round(x)) for x in np.linspace(1, max(T - 1, 1), snapshots)})
+
+    # ---- world view (metres)
+    if scene == "car":
+        road = read_strips(rrd, "world/road").get(None) if "world/road" in ents else None
+        if road and len(road[0]) >= 2:   # the strip's radius is the road's half width
+            c = road[0][:, :2]
+            tang = np.gradient(c, axis=0)
+            nrm = np.stack([-tang[:, 1], tang[:, 0]], axis=1) / np.maximum(np.linalg.norm(tang, axis=1), 1e-12)[:, None]
+            w = _ROAD_HALF_WIDTH
+            ax_world.add_patch(Polygon(np.concatenate([c + w * nrm, (c - w * nrm)[::-1]]), closed=True,
+                                       fc="0.85", ec="0.6", lw=0.8, zorder=0, label="road"))
+        ref = read_strips(rrd, "world/reference").get(None) if "world/reference" in ents else None
+        if ref:
+            ax_world.plot(ref[0][:, 0], ref[0][:, 1], **{**REFERENCE_STYLE, "zorder": 2})
+        for m in methods:
+            p = read_strips(rrd, f"world/{E[m]}/path").get(None) if f"world/{E[m]}/path" in ents else None
+            if p:
+                ax_world.plot(p[0][:, 0], p[0][:, 1], color=color(m), lw=widths[m], label=m, zorder=3)
+            boxes = read_boxes(rrd, f"world/{E[m]}/chassis") if f"world/{E[m]}/chassis" in ents else {}
+            for t in snap:
+                b = boxes.get(t)
+                if b is None or "quaternions" not in b:
+                    continue
+                (cx, cy, _), (hx, hy, _), (qx, qy, qz, qw) = b["centers"][0], b["half_sizes"][0], b["quaternions"][0]
+                yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+                R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+                corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]) @ R.T + [cx, cy]
+                ax_world.add_patch(Polygon(corners, closed=True, fc=(*color(m), 0.08), ec=color(m), lw=0.8, zorder=4))
+        ax_world.set_xlabel("x (m)")
+        ax_world.set_ylabel("y (m)")
+        ax_world.set_aspect("equal", adjustable="datalim")
+        ax_world.set_title("world (m): road, τ_opt, rear-axle paths, chassis at " +
+                           ", ".join(map(str, snap)), fontsize=9)
+    else:
+        who = "ego" if scene == "cruise" else "cart"
+        for lane, m in enumerate(methods):
+            boxes = read_boxes(rrd, f"world/{E[m]}/{who}") if f"world/{E[m]}/{who}" in ents else {}
+            for j, t in enumerate(snap):
+                b = boxes.get(t)
+                if b is None:
+                    continue
+                (cx, cy), (hx, hy) = b["centers"][0], b["half_sizes"][0]
+                a = 0.2 + 0.8 * (j + 1) / len(snap)
+                ax_world.add_patch(plt.Rectangle((cx - hx, -cy - hy), 2 * hx, 2 * hy, fc=(*color(m), a * 0.5),
+                                                 ec=color(m), lw=1.0, label=m if j == len(snap) - 1 else None))
+                if scene == "cruise":
+                    ax_world.add_patch(plt.Rectangle((0, -cy - hy), 2 * hx, 2 * hy, fc="0.8", ec="0.4", lw=0.8))
+        ax_world.autoscale_view()
+        ax_world.set_aspect("equal", adjustable="datalim")
+        ax_world.set_xlabel("x in the lead car's frame (m)" if scene == "cruise" else "position (m)")
+        ax_world.set_yticks([])
+        ax_world.set_title(f"world (m): {'ego (colour) and lead (grey)' if scene == 'cruise' else 'cart'} "
+                           f"at steps {', '.join(map(str, snap))}; a lane per method", fontsize=9)
+    ax_world.legend(fontsize=7, loc="best")
+    ax_world.grid(alpha=0.3)
+
+    # ---- state-space view (the planar projection; stored with the second coordinate negated)
+    pi = meta.get("planar_indices") or [0, 1]
+    a_name, b_name = (names[i] if i < len(names) else f"s{i}" for i in pi)
+
+    def up(P):
+        return P[:, 0], -P[:, 1]
+
+    if "state_space/reference" in ents:
+        ref = read_strips(rrd, "state_space/reference").get(None)
+        if ref:
+            ax_state.plot(*up(ref[0]), **REFERENCE_STYLE)
+    for m in methods:
+        e = E[m]
+        p = read_strips(rrd, f"state_space/{e}/path").get(None) if f"state_space/{e}/path" in ents else None
+        if p:
+            ax_state.plot(*up(p[0]), color=color(m), lw=widths[m], label=m)
+        for kind, ls, lw in (("state_set", "-", 0.9), ("reach_set", ":", 1.4)):
+            if f"state_space/{e}/{kind}" not in ents:
                 continue
-            steps, values = read_scalar_series(rrd, entity)
-            values = values if values.ndim == 1 else values[:, 0]
-            ref = who == "reference"
-            ax.plot(steps, values, color=(0.15, 0.15, 0.15) if ref else color(who), lw=2.0 if ref else 1.2,
-                    ls="--" if ref else "-", label=who)
-        ax.set_ylabel(label, fontsize=8)
+            strips = read_strips(rrd, f"state_space/{e}/{kind}")
+            for t in snap:
+                for st in strips.get(t) or []:
+                    ax_state.plot(*up(st), color=color(m), ls=ls, lw=lw)
+    ax_state.plot([], [], color="0.3", lw=0.9, label="state set E(μ, ρΣ)")
+    ax_state.plot([], [], color="0.3", ls=":", lw=1.4, label="certified reach set")
+    ax_state.set_xlabel(a_name)
+    ax_state.set_ylabel(b_name)
+    ax_state.set_title(f"state space ({a_name}, {b_name}): sets at steps {', '.join(map(str, snap))}", fontsize=9)
+    ax_state.legend(fontsize=7, loc="best")
+    ax_state.grid(alpha=0.3)
+
+    # ---- time series
+    events = read_events(rrd)
+    marks = {"kept_policy": ("o", "kept π*"), "fallback": ("x", "fallback"),
+             "certificate_failure": ("s", "certificate failed"), "outside_state_set": ("v", "outside state set"),
+             "diverged": ("*", "diverged")}
+    for j, (prefix, label) in enumerate(panels):
+        ax = fig.add_subplot(gs[j // 2, 1 + j % 2])
+        if prefix.startswith("series/state/"):
+            sr = series(f"{prefix}/reference")
+            if sr is not None:
+                ax.plot(*sr, **REFERENCE_STYLE)
+        for m in methods:
+            sr = series(f"{prefix}/{E[m]}")
+            if sr is not None:
+                ax.plot(*sr, color=color(m), lw=widths[m] * 0.7, label=m)
+            extra = {"series/action": f"{prefix}/{E[m]}/pi_star", "series/gap": f"series/gap/safe/{E[m]}"}.get(prefix)
+            sr2 = series(extra) if extra else None
+            if sr2 is not None:
+                ax.plot(*sr2, color=color(m), lw=1.0, ls=":")
+            if prefix == "series/error" and sr is not None:
+                lookup = dict(zip(sr[0].tolist(), sr[1].tolist()))
+                for kind, (mk, _) in marks.items():
+                    pts = [(e["step"], lookup[e["step"]]) for e in events
+                           if e["method"] == m and e["kind"] == kind and e["step"] in lookup]
+                    if pts:
+                        ax.scatter(*zip(*pts), marker=mk, s=9, color=color(m), zorder=5, lw=0.6,
+                                   facecolors="none" if mk in "osv" else None)
+        if prefix == "series/error":
+            for kind, (mk, txt) in marks.items():
+                if any(e["kind"] == kind for e in events):
+                    ax.scatter([], [], marker=mk, s=16, color="0.3", label=txt,
+                               facecolors="none" if mk in "osv" else None)
+            ax.legend(fontsize=6, loc="upper left", ncol=2)
+        ax.set_title(label, fontsize=9)
+        ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("step")
-    axes[0].legend(fontsize=7, ncol=min(5, len(methods) + 1), loc="upper left")
-    fig.suptitle(f"{rrd.name}: {info['recording_id']} ({info['steps']} steps)", fontsize=10)
+        if j >= len(panels) - 2:
+            ax.set_xlabel("step", fontsize=8)
+    status = "" if info.get("complete") else "  [INCOMPLETE]"
+    fig.suptitle(f"{info['task']}/{info['variant']} ({info['application_id']}), recording {info['recording_id']}, "
+                 f"{info['steps']} steps{status}", fontsize=10, x=0.35)
     return _save(fig, out)

@@ -41,20 +41,31 @@ def test_run_writes_the_metrics_contract(car_run):
 
 
 def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
-    from mjadapt.recording import inspect_recording, read_scalar_series
+    from mjadapt.recording import inspect_recording, read_events, read_scalar_series
 
     info = inspect_recording(car_run / "recording.rrd")
     assert set(info["methods"]) == {"none", "paper-sdp"} and info["steps"] == 51
     assert info.get("blueprints", 1) == 1
     ents = info["entities"]
-    assert any(p.startswith("world/reference") for p in ents)
-    assert any("Ellipsoids3D" in " ".join(v) for p, v in ents.items() if p.startswith("world/paper-sdp"))
+    assert info["application_id"] == "mjadapt-car" and info["complete"] is True
+    assert {"world/road", "world/reference", "world/paper-sdp/chassis", "world/paper-sdp/wheels"} <= set(ents)
+    assert "LineStrips2D:strips" in ents["state_space/paper-sdp/state_set"]
+    assert "LineStrips2D:strips" in ents["state_space/paper-sdp/reach_set"]
     assert any("Scalars" in " ".join(v) for p, v in ents.items() if p.startswith("series/state/0/"))
     assert info["metrics"]["runs"][0]["method"] in ("none", "paper-sdp")
     steps, values = read_scalar_series(car_run / "recording.rrd", "series/error/none")
     metrics = json.loads((car_run / "metrics.json").read_text())
     none = next(r for r in metrics["runs"] if r["method"] == "none")
     assert values[1:].max() == pytest.approx(none["tracking_error_max"])
+    # every step where eq. (12) kept pi* carries its event, at the row showing that action
+    sdp = next(r for r in metrics["runs"] if r["method"] == "paper-sdp")
+    kept = [e for e in read_events(car_run / "recording.rrd") if e["kind"] == "kept_policy"
+            and "comparison" in e["text"]]
+    assert kept and len(kept) == sdp["fallback_reasons"].get("comparison chose pi*", 0)
+    _, applied = read_scalar_series(car_run / "recording.rrd", "series/action/paper-sdp")
+    steps, pi = read_scalar_series(car_run / "recording.rrd", "series/action/paper-sdp/pi_star")
+    for e in kept:
+        assert applied[e["step"] - 1] == pytest.approx(pi[e["step"] - 1])   # rows 1..T: kept means pi*'s action
 
 
 def test_same_seed_same_metrics(tmp_path):
