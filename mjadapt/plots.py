@@ -298,7 +298,7 @@ def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
                ("series/path_error", "path error"), ("series/solve_ms", "decision time (ms)")]
     if scene == "cruise":
         panels.append(("series/gap", "gap (solid), D_safe (dotted) (m)"))
-    panels = [p for p in panels if any(e.startswith(p[0] + "/") for e in ents)]
+    panels = [p for p in panels if any(e.startswith(p[0] + "/") and "Scalars:scalars" in v for e, v in ents.items())]
     rows = math.ceil(len(panels) / 2)
     fig = plt.figure(figsize=(15, max(7.5, 2.1 * rows)))
     gs = GridSpec(max(rows, 2), 3, figure=fig, width_ratios=[1.25, 1, 1], hspace=0.6, wspace=0.28)
