@@ -1237,9 +1237,12 @@ def compare_text(cmp: dict, a: Path | str = "A", b: Path | str = "B") -> str:
         if not rows:
             lines.append("  no metrics in either recording")
             continue
-        table = []
+        table, dicts = [], []
         for k, (x, y) in rows.items():
+            if isinstance(x, dict) or isinstance(y, dict):
+                dicts += [f"  {k}:", f"    A: {_fmt(x)}", f"    B: {_fmt(y)}"]
+                continue
             num = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y))
             table.append([k, _fmt(x), _fmt(y), f"{y - x:+.4g}" if num else ""])
-        lines += ["  " + s for s in _table(["metric", "A", "B", "B - A"], table)]
+        lines += ["  " + s for s in _table(["metric", "A", "B", "B - A"], table)] + dicts
     return "\n".join(lines)
