@@ -37,6 +37,7 @@ Conventions (DESIGN.md §5, rerun-sdk 0.41):
     series/action/<m>                   the applied action (m values per row when m > 1)
     series/action/<m>/pi_star           π*'s action at the same step
     series/error/<m>                    ‖τ_opt(k) − s_k‖₂
+    series/error/<m>/events/<kind>      the decision events as markers on that curve
     series/path_error/<m>               distance of s_k to τ_opt's path in the state-space view
     series/solve_ms/<m>                 decision time (steps that report one)
     series/gap/<m>, series/gap/safe/<m> cruise: gap and D_safe;  series/extra/<key>/<m>: other extras
@@ -103,6 +104,10 @@ EVENT_KINDS: dict[str, str] = {
     "outside_state_set": "WARN",      # the real state lies outside the state set predicted for it
     "diverged": "CRITICAL",           # the episode diverged here
 }
+
+#: Marker of each kind on the tracking-error plot (``series/error/<m>/events/<kind>``).
+_EVENT_MARKERS = {"kept_policy": "Circle", "fallback": "Cross", "certificate_failure": "Square",
+                  "outside_state_set": "Down", "diverged": "Asterisk"}
 
 #: Fixed colours (RGB) per optimiser, shared by every view and every run.
 METHOD_COLORS: dict[str, tuple[int, int, int]] = {
@@ -254,11 +259,12 @@ class _MethodBuf:
     extras: dict[str, tuple[list[int], list[float]]] = field(default_factory=dict)
     events: list[tuple[int, str, str]] = field(default_factory=list)   # (step, kind, text)
     path: list[np.ndarray] = field(default_factory=list)        # every state, kept until close
+    error_at: dict[int, float] = field(default_factory=dict)   # every tracking error, kept until close
     poses: list[np.ndarray] = field(default_factory=list)       # every chassis position, kept until close
     n_steps: int = 0
 
     def pending(self) -> int:
-        return len(self.steps) + len(self.events)
+        return len(self.steps)
 
 
 def _valid_set(pair: tuple[np.ndarray, np.ndarray] | None, n: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -449,6 +455,7 @@ class Recorder:
         b.states.append(s)
         b.path.append(s)
         b.errors.append(float(error))
+        b.error_at[step] = float(error)
         b.n_steps += 1
         for steps_l, vals_l, a in ((b.action_steps, b.actions, action), (b.policy_steps, b.policy_actions, policy_action)):
             if a is None:
@@ -503,9 +510,7 @@ class Recorder:
         b = self._buf(method)
         b.events.append((int(step), kind, text))
         counts = self._event_counts.setdefault(method, {})
-        counts[kind] = counts.get(kind, 0) + 1
-        if b.pending() >= _FLUSH_ROWS:
-            self._send_method(method)
+        counts[kind] = counts.get(kind, 0) + 1     # sent with the next block of log_step rows
 
     def log_metrics(self, metrics: dict) -> None:
         """Store the whole metrics dict (metrics.json content) as static JSON at ``metrics``,
@@ -651,8 +656,14 @@ class Recorder:
             texts = [f"[{kind}] {text}".rstrip() for _, kind, text in b.events]
             levels = [EVENT_KINDS[kind] for _, kind, _ in b.events]
             self._send(f"events/{e}", ev_steps, rr.TextLog.columns(text=texts, level=levels))
+            # the same events as markers on the tracking-error curve (steps whose error is known)
+            for kind in EVENT_KINDS:
+                at = [s for s, k, _ in b.events if k == kind and s in b.error_at]
+                if at:
+                    self._send(f"series/error/{e}/events/{kind}", at,
+                               rr.Scalars.columns(scalars=[b.error_at[s] for s in at]))
         # Reset everything except the paths and the set-presence flags.
-        nb = _MethodBuf(path=b.path, poses=b.poses, n_steps=b.n_steps)
+        nb = _MethodBuf(path=b.path, poses=b.poses, error_at=b.error_at, n_steps=b.n_steps)
         nb.state_set.last_present, nb.reach_set.last_present = b.state_set.last_present, b.reach_set.last_present
         self._bufs[method] = nb
 
@@ -861,6 +872,11 @@ class Recorder:
             if self.scene == "cruise":
                 lines += [(mth, f"series/gap/{e}", f"gap {mth}", 1.5, 255),
                           (mth, f"series/gap/safe/{e}", f"D_safe {mth}", 0.75, 255)]
+        for mth in self.methods:
+            for kind, marker in _EVENT_MARKERS.items():
+                self.rec.log(f"series/error/{self._ent[mth]}/events/{kind}",
+                             rr.SeriesPoints(colors=[_rgba(mth)], markers=[marker], names=[f"{mth}: {kind}"],
+                                             marker_sizes=[2.5]), static=True, strict=True)
         for mth, ent, name, w, alpha in lines:
             self.rec.log(ent, rr.SeriesLines(colors=[_rgba(mth, alpha)], names=[name], widths=[w]),
                          static=True, strict=True)

@@ -226,6 +226,9 @@ def test_decision_events_are_marked(recorded):
     # the recorder checks the real state against the set predicted for it: at t = 20 it is 10 away
     out = {(e["method"], e["step"]) for e in ev if e["kind"] == "outside_state_set"}
     assert out == {("paper-sdp", 20)}
+    # and as markers on the tracking-error curve, at that step's error
+    steps, vals = read_scalar_series(path, "series/error/paper-sdp/events/kept_policy")
+    assert steps.tolist() == [5] and vals[0] == recorded[2]["paper-sdp"][5]["error"]
     info = inspect_recording(path)
     assert info["events"]["paper-sdp"] == {"fallback": 1, "kept_policy": 1, "outside_state_set": 1}
     assert "TextLog:text" in info["entities"]["events/paper-sdp"]
