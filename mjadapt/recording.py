@@ -135,6 +135,9 @@ _ROAD_HALF_WIDTH = 1.75         # m, the car's road strip around τ_opt
 _FLUSH_ROWS = 512          # send a method's buffered rows once it holds this many steps
 _ELLIPSE_POINTS = 49       # points of a closed planar ellipse strip (first == last)
 _LANE_SPACING = 4.0        # m between lanes (cruise, linear car)
+# state-space radii in UI points (negative = screen size in Rerun): its axes have any units and scale
+_UI_POINT = -3.0
+_UI_LINE = -1.0
 
 
 class RecordingError(Exception):
@@ -425,11 +428,11 @@ class Recorder:
             self._send(f"series/state/{i}/reference", steps, rr.Scalars.columns(scalars=X[:, i]))
         grey = _rgba("reference")
         if self.planar is not None:
-            self.rec.log("state_space/reference", rr.LineStrips2D([self._to2(X)], colors=[grey], radii=[0.03],
+            self.rec.log("state_space/reference", rr.LineStrips2D([self._to2(X)], colors=[grey], radii=[_UI_LINE * 1.6],
                                                                    draw_order=10.0), static=True, strict=True)
             self._send("state_space/reference/now", steps,
                        rr.Points2D.columns(positions=self._to2(X), colors=np.tile([255, 255, 255, 255], (len(steps), 1)),
-                                           radii=np.full(len(steps), 0.12)))
+                                           radii=np.full(len(steps), _UI_POINT * 1.3)))
         self._log_world_reference(X)
 
     def log_step(self, method: str, step: int, state: np.ndarray, action: np.ndarray | None,
@@ -647,7 +650,7 @@ class Recorder:
             if self.planar is not None:
                 self._send(f"state_space/{e}/state", steps,
                            rr.Points2D.columns(positions=self._to2(S), colors=np.tile(_rgba(method), (len(steps), 1)),
-                                               radii=np.full(len(steps), 0.08)))
+                                               radii=np.full(len(steps), _UI_POINT)))
             self._send_sets(method, "state_set", b.state_set, alpha=255)
             self._send_sets(method, "reach_set", b.reach_set, alpha=150)
             self._send_world(method, b, S, steps)
@@ -708,7 +711,7 @@ class Recorder:
         else:
             strips = []
         cols = rr.LineStrips2D.columns(strips=strips, colors=np.tile(_rgba(method, alpha), (k, 1)),
-                                       radii=np.full(k, 0.02 if kind == "state_set" else 0.035))
+                                       radii=np.full(k, _UI_LINE if kind == "state_set" else _UI_LINE * 1.6))
         self._send(f"state_space/{self._ent[method]}/{kind}", rows, cols.partition(lengths))
 
     # ---- the physical scene
@@ -840,7 +843,7 @@ class Recorder:
             col = [_rgba(method)]
             if self.planar is not None and len(b.path) >= 2:
                 X = np.asarray(b.path)
-                self.rec.log(f"state_space/{e}/path", rr.LineStrips2D([self._to2(X)], colors=col, radii=[0.02]),
+                self.rec.log(f"state_space/{e}/path", rr.LineStrips2D([self._to2(X)], colors=col, radii=[_UI_LINE]),
                              static=True, strict=True)
             if self.scene == "car" and len(b.poses) >= 2:
                 P = np.asarray(b.poses).copy()

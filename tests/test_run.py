@@ -56,6 +56,7 @@ def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
     steps, values = read_scalar_series(car_run / "recording.rrd", "series/error/none")
     metrics = json.loads((car_run / "metrics.json").read_text())
     none = next(r for r in metrics["runs"] if r["method"] == "none")
+    assert info["metrics"] == metrics                  # the recording stores all of metrics.json
     assert values[1:].max() == pytest.approx(none["tracking_error_max"])
     # every step where eq. (12) kept pi* carries its event, at the row showing that action
     sdp = next(r for r in metrics["runs"] if r["method"] == "paper-sdp")
