@@ -77,9 +77,11 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         if not np.all(np.isfinite(a)):
             a, decision.fallback, decision.reason = pa, True, "non-finite action"
         a = clip_action(task, a)
-        if recorder is not None and decision.fallback:  # k + 1: the row that shows this action
-            kept = (decision.reason or "").startswith(("comparison chose pi*", "Algorithm 1"))  # decisions
-            recorder.log_event(method, k + 1, "kept_policy" if kept else "fallback", decision.reason or "")
+        kept_pi = getattr(decision, "kept_policy", False) or \
+            (decision.reason or "").startswith(("comparison chose pi*", "Algorithm 1"))  # decisions, not failures
+        if recorder is not None and (kept_pi or decision.fallback):  # k + 1: the row that shows this action
+            recorder.log_event(method, k + 1, "kept_policy" if kept_pi else "fallback",
+                               decision.reason or "eq. (12) chose pi*")
         if decision.fallback:
             fallbacks += 1
             key = decision.reason or "pi* chosen"
