@@ -61,8 +61,11 @@ def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
     # every step where eq. (12) kept pi* carries its event, at the row showing that action
     sdp = next(r for r in metrics["runs"] if r["method"] == "paper-sdp")
     kept = [e for e in read_events(car_run / "recording.rrd") if e["kind"] == "kept_policy"
-            and "comparison" in e["text"]]
-    assert kept and len(kept) == sdp["fallback_reasons"].get("comparison chose pi*", 0)
+            and not e["text"].startswith("[kept_policy] Algorithm 1")]
+    expected = sdp.get("compare_kept_policy_steps")    # the method specs' own count, where it exists
+    if expected is None:
+        expected = sdp["fallback_reasons"].get("comparison chose pi*", 0)
+    assert len(kept) == expected
     _, applied = read_scalar_series(car_run / "recording.rrd", "series/action/paper-sdp")
     steps, pi = read_scalar_series(car_run / "recording.rrd", "series/action/paper-sdp/pi_star")
     for e in kept:
