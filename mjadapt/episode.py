@@ -83,11 +83,9 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         if not np.all(np.isfinite(a)):
             a, decision.fallback, decision.reason = pa, True, "non-finite action"
         a = clip_action(task, a)
-        kept_pi = getattr(decision, "kept_policy", False) or \
-            (decision.reason or "").startswith(("comparison chose pi*", "Algorithm 1"))  # decisions, not failures
-        if recorder is not None and (kept_pi or decision.fallback):  # k + 1: the row that shows this action
-            recorder.log_event(method, k + 1, "kept_policy" if kept_pi else "fallback",
-                               decision.reason or "eq. (12) chose pi*")
+        if recorder is not None and (decision.fallback or decision.kept_policy):  # k + 1: the row showing it
+            recorder.log_event(method, k + 1, "fallback" if decision.fallback else "kept_policy",
+                               decision.reason or "eq. (12) chose pi* over the candidate")
         if decision.fallback:
             fallbacks += 1
             key = decision.reason or "unspecified failure"

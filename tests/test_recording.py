@@ -519,3 +519,24 @@ def test_mark_incomplete_and_missing_metrics_say_incomplete(tmp_path):
             rec.mark_incomplete()
         rec.close()
         assert inspect_recording(path)["complete"] is False, how
+
+
+def test_real_run_marks_every_kept_policy_step(tmp_path):
+    """paper-sdp+cmp on the car: one kept_policy event per step eq. (12) chose pi*, at the row whose
+    applied action is pi*'s; the recording knows the spec's components and stores all of metrics.json."""
+    from mjadapt.run import execute
+
+    out, result = execute("car", methods=["paper-sdp+cmp"], steps=12, out=tmp_path / "run", progress=False)
+    path = out / "recording.rrd"
+    (row,) = result["runs"]
+    kept = [e for e in read_events(path) if e["kind"] == "kept_policy"]
+    assert kept and len(kept) == row["compare_kept_policy_steps"]
+    ent = method_entity("paper-sdp+cmp")
+    _, applied = read_scalar_series(path, f"series/action/{ent}")
+    _, pi = read_scalar_series(path, f"series/action/{ent}/pi_star")
+    for e in kept:                                  # action rows are steps 1..T
+        assert applied[e["step"] - 1] == pytest.approx(pi[e["step"] - 1])
+    info = inspect_recording(path)
+    assert info["application_id"] == "mjadapt-car" and info["complete"] is True
+    assert info["components"]["paper-sdp+cmp"] == row["components"]
+    assert info["metrics"] == json.loads((out / "metrics.json").read_text())

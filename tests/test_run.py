@@ -41,7 +41,7 @@ def test_run_writes_the_metrics_contract(car_run):
 
 
 def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
-    from mjadapt.recording import inspect_recording, read_events, read_scalar_series
+    from mjadapt.recording import inspect_recording, read_scalar_series
 
     info = inspect_recording(car_run / "recording.rrd")
     assert set(info["methods"]) == {"none", "paper-sdp"} and info["steps"] == 51
@@ -58,18 +58,6 @@ def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
     none = next(r for r in metrics["runs"] if r["method"] == "none")
     assert info["metrics"] == metrics                  # the recording stores all of metrics.json
     assert values[1:].max() == pytest.approx(none["tracking_error_max"])
-    # every step where eq. (12) kept pi* carries its event, at the row showing that action
-    sdp = next(r for r in metrics["runs"] if r["method"] == "paper-sdp")
-    kept = [e for e in read_events(car_run / "recording.rrd") if e["kind"] == "kept_policy"
-            and not e["text"].startswith("[kept_policy] Algorithm 1")]
-    expected = sdp.get("compare_kept_policy_steps")    # the method specs' own count, where it exists
-    if expected is None:
-        expected = sdp["fallback_reasons"].get("comparison chose pi*", 0)
-    assert len(kept) == expected
-    _, applied = read_scalar_series(car_run / "recording.rrd", "series/action/paper-sdp")
-    steps, pi = read_scalar_series(car_run / "recording.rrd", "series/action/paper-sdp/pi_star")
-    for e in kept:
-        assert applied[e["step"] - 1] == pytest.approx(pi[e["step"] - 1])   # rows 1..T: kept means pi*'s action
 
 
 def test_same_seed_same_metrics(tmp_path):
