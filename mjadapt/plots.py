@@ -285,7 +285,8 @@ def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
     methods, scene = info["methods"], meta.get("scene", "car")
     names = meta.get("state_names") or []
     E = {m: method_entity(m) for m in methods}
-    widths = _widths(methods)
+    # thicker lines first, so methods that overlap (an adapter equal to none) stay visible
+    widths = {m: 2.8 - 1.8 * i / max(1, len(methods) - 1) for i, m in enumerate(methods)}
 
     def series(entity):
         if "Scalars:scalars" not in ents.get(entity, ()):
