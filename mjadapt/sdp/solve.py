@@ -93,21 +93,31 @@ class Compiled:
         return run(self.problem, solver_opts)
 
     def _run_fast(self, opts: dict) -> Outcome:
-        q, _, A, b = self._prog.apply_parameters()
+        P, q, A, b = self._data()
         try:
-            settings = CLARABEL.parse_solver_opts(False, opts)
-            sol = clarabel.DefaultSolver(self._P, q, sp.csc_matrix(-A), b, self._cones, settings).solve()
+            sol = self._solve(P, q, A, b, opts)
         except Exception as exc:  # bad options, solver panics
             return Outcome("exception", False, float("nan"), f"{type(exc).__name__}: {exc}")
         status = CLARABEL.STATUS_MAP.get(str(sol.status), cp.SOLVER_ERROR)
         solver_ms = 1e3 * sol.solve_time
         if status not in OK_STATUSES:
             return Outcome(status, False, solver_ms, f"solver status {status}")
-        x = np.asarray(sol.x)
+        self._extract(np.asarray(sol.x))
+        return Outcome(status, True, solver_ms, "")
+
+    def _data(self):
+        """Clarabel's (P, q, A, b) at the current parameter values (cvxpy canonicalisation)."""
+        q, _, A, b = self._prog.apply_parameters()
+        return self._P, q, sp.csc_matrix(-A), b
+
+    def _solve(self, P, q, A, b, opts: dict):
+        settings = CLARABEL.parse_solver_opts(False, opts)
+        return clarabel.DefaultSolver(P, q, A, b, self._cones, settings).solve()
+
+    def _extract(self, x: np.ndarray) -> None:
         for v in self._leaves:
             col = self._prog.var_id_to_col[v.id]
             v.value = np.reshape(x[col:col + v.size], v.shape, order="F")
-        return Outcome(status, True, solver_ms, "")
 
 
 def variable(shape=(), *, nonneg: bool = False, symmetric: bool = False, psd: bool = False,
@@ -162,12 +172,15 @@ class ProgramCache:
         key = (np.asarray(pattern, np.int8).tobytes(), scale_bin)
         prog = self._progs.pop(key, None)
         if prog is None:
-            prog = self.factory(pattern, scale)
-            self.builds += 1
+            prog = self.build(pattern, scale)
             if len(self._progs) >= self.max_size:
                 self._progs.pop(next(iter(self._progs)))
         self._progs[key] = prog  # most recent last
         return prog
+
+    def build(self, pattern: np.ndarray, scale: float):
+        self.builds += 1
+        return self.factory(pattern, scale)
 
     def __len__(self) -> int:
         return len(self._progs)

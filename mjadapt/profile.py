@@ -1,0 +1,192 @@
+"""Where a run's time goes, per component and method, as a markdown table.
+
+    python -m mjadapt.profile [TASK] [--method M]... [--steps N] [--record] [--out FILE.md]
+
+Runs ``mjadapt run`` in-process with timers wrapped around the components of
+the per-step loop (program build, bounds, parameter update, cvxpy's
+canonicalisation, Clarabel, extraction, certificate, surrogate calls, MuJoCo
+stepping, recording). Times are inclusive (a row's calls may contain another
+row's), in ms per control step; `calls` is per step. Wall time, so on a shared
+machine compare rows of one table rather than tables of different runs.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+# (label, module, attribute path): wrapped for the duration of a profile. Names a
+# module imports (`from .bounds import preactivation_bounds`) are wrapped there.
+COMPONENTS = [
+    ("program build (per new stability pattern)", "mjadapt.sdp.solve", "ProgramCache.build"),
+    ("cvxpy compile (first solve of a program)", "mjadapt.sdp.solve", "Compiled._compile"),
+    ("interval bounds", "mjadapt.sdp.theorem1", "preactivation_bounds"),
+    ("interval bounds", "mjadapt.sdp.lifted", "preactivation_bounds"),
+    ("interval bounds", "mjadapt.sdp.certificate", "preactivation_bounds"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "Lift.offsets"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "ReluQC.update"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "OutputForm.update"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.theorem1", "state_qc"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.lifted", "state_qc"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.certificate", "state_qc"),
+    ("cone data: apply_parameters + CSC", "mjadapt.sdp.solve", "Compiled._data"),
+    ("Clarabel (setup + solve)", "mjadapt.sdp.solve", "Compiled._solve"),
+    ("extraction (x -> variables)", "mjadapt.sdp.solve", "Compiled._extract"),
+    ("certificate a-posteriori check", "mjadapt.sdp.certificate", "_LemmaProgram.violation"),
+    ("certificate total (Lemma 2)", "mjadapt.sdp.certificate", "ReachCertifier.certify"),
+    ("certificate Monte-Carlo coverage", "mjadapt.sdp.certificate", "coverage"),
+    ("surrogate mu", "mjadapt.surrogates", "Surrogates.mu"),
+    ("surrogate deep", "mjadapt.surrogates", "Surrogates.deep"),
+    ("surrogate sigma", "mjadapt.surrogates", "Surrogates.sigma"),
+    ("surrogate embed", "mjadapt.surrogates", "Surrogates.embed"),
+    ("embedded state set (2000 samples)", "mjadapt.surrogates", "Surrogates.embedded_state_set"),
+    ("pi* (policy)", "mjadapt.policy", "Policy.__call__"),
+    ("MuJoCo step (env.step, every call)", "mjadapt.scenarios.base", "DeploymentEnvironment.step"),
+    ("snapshot/restore", "mjadapt.scenarios.base", "DeploymentEnvironment.snapshot"),
+    ("snapshot/restore", "mjadapt.scenarios.base", "DeploymentEnvironment.restore"),
+    ("batched rollout (mujoco.rollout)", "mjadapt.rollout", "Rollout.next_states"),
+    ("recording (log_step)", "mjadapt.recording", "Recorder.log_step"),
+]
+
+
+class Timers:
+    def __init__(self):
+        self.ms = defaultdict(float)
+        self.calls = defaultdict(int)
+
+    def wrap(self, label, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.ms[label] += 1e3 * (time.perf_counter() - t0)
+                self.calls[label] += 1
+        return timed
+
+    def reset(self):
+        self.ms.clear()
+        self.calls.clear()
+
+
+@contextlib.contextmanager
+def instrumented(timers: Timers):
+    """Wrap every COMPONENTS entry that exists in this checkout; undo on exit."""
+    import importlib
+
+    undo = []
+    for label, mod_name, path in COMPONENTS:
+        try:
+            owner = importlib.import_module(mod_name)
+        except ImportError:
+            continue
+        *parents, attr = path.split(".")
+        for p in parents:
+            owner = getattr(owner, p, None)
+        if owner is None or attr not in vars(owner):
+            continue
+        orig = vars(owner)[attr]
+        setattr(owner, attr, timers.wrap(label, orig))
+        undo.append((owner, attr, orig))
+    try:
+        yield timers
+    finally:
+        for owner, attr, orig in reversed(undo):
+            setattr(owner, attr, orig)
+
+
+def profile_run(task_id: str, methods: list[str], steps: int, record: bool = False, seed: int = 0):
+    """{method: {label: (ms per step, calls per step)}} plus the decision-time medians."""
+    from mjadapt import episode, run as run_mod
+
+    timers = Timers()
+    rows: dict[str, dict] = {}
+    orig = episode.run_method
+
+    def run_method(context, method, env, n, recorder=None, certifier=None, progress=False):
+        timers.reset()
+        t0 = time.perf_counter()
+        trace = orig(context, method, env, n, recorder, certifier, progress)
+        wall = 1e3 * (time.perf_counter() - t0)
+        solve = [v for v in trace.solve_ms if v is not None]
+        solver = [v for v in trace.solver_ms if v is not None]
+        table = {label: (timers.ms[label] / n, timers.calls[label] / n) for label in timers.ms}
+        table["decision (adapter.act; metrics.json solve_ms)"] = (sum(solve) / n, len(solve) / n)
+        table["  of which the solver's own time (solver_ms)"] = (sum(solver) / n, len(solver) / n)
+        table["whole step (episode wall / steps)"] = (wall / n, 1.0)
+        rows[method] = {"table": table,
+                        "solve_ms_median": float(_median(solve)) if solve else None}
+        return trace
+
+    with tempfile.TemporaryDirectory() as tmp, instrumented(timers):
+        run_mod.run_method = run_method
+        try:
+            run_mod.execute(task_id, methods=methods, steps=steps, seed=seed, out=Path(tmp),
+                            record=record, progress=False)
+        finally:
+            run_mod.run_method = orig
+    return rows
+
+
+def _median(x):
+    import numpy as np
+
+    return np.median(x)
+
+
+def markdown(task_id: str, steps: int, rows: dict, command: str) -> str:
+    methods = list(rows)
+    labels = list(dict.fromkeys(l for r in rows.values() for l in r["table"]))
+    order = {l: i for i, l in enumerate([c[0] for c in COMPONENTS])}
+    tail = [l for l in labels if l not in order]
+    labels = sorted((l for l in labels if l in order), key=order.get) + tail
+    out = [f"# Profile of one `{task_id}` run ({steps} steps)", "",
+           f"`{command}` on {platform.node()} ({os.cpu_count()} cores, load "
+           f"{os.getloadavg()[0]:.1f}), {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+           "ms per control step, inclusive (a row may contain others: e.g. the certificate total "
+           "contains its bounds, parameter update, cone data, Clarabel and extraction rows; "
+           "the cone-data/Clarabel rows sum the adapter's and the certificate's programs). "
+           "(n) = calls per step.", "",
+           "| component | " + " | ".join(f"`{m}`" for m in methods) + " |",
+           "|---|" + "---:|" * len(methods)]
+    for label in labels:
+        cells = []
+        for m in methods:
+            v = rows[m]["table"].get(label)
+            cells.append("" if v is None or v[1] == 0 else f"{v[0]:.3f} ({v[1]:.3g})")
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    out.append("| decision median (metrics.json solve_ms_median) | " + " | ".join(
+        "" if rows[m]["solve_ms_median"] is None else f"{rows[m]['solve_ms_median']:.3f}"
+        for m in methods) + " |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("task", nargs="?", default="car")
+    ap.add_argument("--method", action="append", default=None)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--record", action="store_true", help="also write (and time) the recording")
+    ap.add_argument("--out", default=None, help="write the markdown table here")
+    args = ap.parse_args(argv)
+    methods = args.method or ["paper-sdp", "lifted-sdp", "grid", "pso"]
+    rows = profile_run(args.task, methods, args.steps, record=args.record)
+    text = markdown(args.task, args.steps, rows, "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:]))
+    if args.out:
+        from mjadapt.cache import atomic_write_text
+
+        atomic_write_text(Path(args.out), text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
