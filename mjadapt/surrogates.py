@@ -725,12 +725,101 @@ def _batched(fn):
         single = s.ndim == 1
         s2 = np.atleast_2d(s)
         a2 = a.reshape(s2.shape[0], -1)
-        with torch.no_grad():
-            out = fn(self, _t(s2), _t(a2)).numpy()
+        out = fn(self, s2, a2)
         return out[0] if single else out
     wrapper.__doc__ = fn.__doc__
     wrapper.__name__ = fn.__name__
     return wrapper
+
+
+# Numpy forwards of the small nets. The per-step searches call them with batches of 1–500,
+# where torch's per-call overhead (and nn.Module attribute access, ~5 µs a tensor) dominated.
+# `_views` holds zero-copy numpy views of a module's tensors, so in-place updates (copy_,
+# load_state_dict, optimiser steps) are seen; replacing a tensor object needs
+# Surrogates.refresh(). Tested equal to the torch forward in tests/test_speed.py.
+def _v(t: torch.Tensor) -> np.ndarray:
+    return t.detach().numpy()
+
+
+def _mlp_views(seq) -> list:
+    """nn.Sequential of Linear / Tanh / ReLU as [(W^T, b) | 'tanh' | 'relu']."""
+    ops = []
+    for layer in seq:
+        if isinstance(layer, nn.Linear):
+            ops.append((_v(layer.weight).T, _v(layer.bias)))
+        elif isinstance(layer, (nn.Tanh, nn.ReLU)):
+            ops.append("tanh" if isinstance(layer, nn.Tanh) else "relu")
+        else:  # an architecture this mirror does not know: fail loudly, never silently differ
+            raise TypeError(f"no numpy forward for {type(layer).__name__}")
+    return ops
+
+
+def _mlp_np(ops, x: np.ndarray) -> np.ndarray:
+    for op in ops:
+        if op == "tanh":
+            x = np.tanh(x)
+        elif op == "relu":
+            x = np.maximum(x, 0.0)
+        else:
+            x = x @ op[0] + op[1]
+    return x
+
+
+def _views(model) -> dict:
+    """Numpy views of one surrogate module's tensors, laid out for the forwards below."""
+    if isinstance(model, Embedder):
+        return {"mean": _v(model.s_mean), "std": _v(model.s_std), "lin": (_v(model.linear.weight).T,
+                _v(model.linear.bias)), "mlp": _mlp_views(model.mlp)}
+    names = [k for k in ("in_mean", "in_std", "out_mean", "out_scale", "d_mean", "d_std", "linear",
+                         "scale", "var_floor", "rows", "cols") if k in model._buffers]
+    out = {k: _v(model._buffers[k]) for k in names}
+    if isinstance(model, MuNet):
+        out["embed"] = _views(model.embedder) if model.embedder is not None else None
+        out["hidden"] = [(_v(l.weight).T, _v(l.bias)) for l in model.hidden]
+        out["out"] = (_v(model.out.weight).T, _v(model.out.bias))
+        out["skip"] = _v(model.skip.weight).T if model.skip is not None else None
+    else:
+        out["mlp"] = _mlp_views(model.net)
+        if isinstance(model, SigmaNet):
+            out["diag"] = out["rows"] == out["cols"]
+            out["eye"] = np.eye(model.n)
+    return out
+
+
+def _embed_np(v: dict, s: np.ndarray) -> np.ndarray:
+    z = (s - v["mean"]) / v["std"]
+    return z @ v["lin"][0] + v["lin"][1] + _mlp_np(v["mlp"], z)
+
+
+def _mu_np(v: dict, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    sp = _embed_np(v["embed"], s) if v["embed"] is not None else s
+    x = (np.concatenate([sp, a], axis=-1) - v["in_mean"]) / v["in_std"]
+    h = x
+    for w, b in v["hidden"]:
+        h = np.maximum(h @ w + b, 0.0)
+    y = h @ v["out"][0] + v["out"][1]
+    if v["skip"] is not None:
+        y = y + x @ v["skip"]
+    return v["out_mean"] + v["out_scale"] * y
+
+
+def _deep_np(v: dict, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    x = (np.concatenate([s, a], axis=-1) - v["in_mean"]) / v["in_std"]
+    lin = v["linear"]
+    net = _mlp_np(v["mlp"], x.astype(np.float32)).astype(np.float64)  # float32, as in torch
+    return s + v["d_mean"] + v["d_std"] * (x @ lin[:-1] + lin[-1] + net)
+
+
+def _sigma_np(v: dict, s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    x = (np.concatenate([s, a], axis=-1) - v["in_mean"]) / v["in_std"]
+    raw = _mlp_np(v["mlp"], x)
+    soft = np.where(raw > 20.0, raw, np.log1p(np.exp(np.minimum(raw, 20.0))))  # torch softplus
+    vals = np.where(v["diag"], soft + SIGMA_DIAG_FLOOR, raw)
+    eye = v["eye"]
+    L = np.zeros(raw.shape[:-1] + eye.shape)
+    L[..., v["rows"], v["cols"]] = vals
+    D = v["scale"]
+    return (L @ np.swapaxes(L, -1, -2)) * D[:, None] * D[None, :] + v["var_floor"] * eye
 
 
 @dataclass
@@ -746,9 +835,21 @@ class Surrogates:
     report: dict
     heldout: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
     relu_net: ReluNet = field(init=False, repr=False)
+    _np: dict = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self):
         self.relu_net = export_relu_net(self.mu_model)
+
+    def refresh(self) -> None:
+        """Re-read the modules' tensors for the numpy forwards (after replacing a tensor object;
+        in-place updates are seen without it)."""
+        self._np.clear()
+
+    def _view(self, name: str) -> dict:
+        v = self._np.get(name)
+        if v is None:
+            v = self._np[name] = _views(getattr(self, f"{name}_model"))
+        return v
 
     @property
     def n_state(self) -> int:
@@ -761,25 +862,24 @@ class Surrogates:
     @_batched
     def mu(self, s, a):
         """mu_NN(s, a) -> s_{t+1} (original state space, through the embedder if any)."""
-        return self.mu_model(s, a)
+        return _mu_np(self._view("mu"), s, a)
 
     @_batched
     def deep(self, s, a):
         """mu*_NN(s, a) -> s_{t+1}."""
-        return self.deep_model(s, a)
+        return _deep_np(self._view("deep"), s, a)
 
     @_batched
     def sigma(self, s, a):
         """Sigma_NN(s, a) -> (B, n, n) covariance of s_{t+1}, positive definite."""
-        return self.sigma_model(s, a)
+        return _sigma_np(self._view("sigma"), s, a)
 
     def embed(self, s) -> np.ndarray:
         """s' = M_p(s), the input state of relu_net (identity without an embedder)."""
         s = np.asarray(s, dtype=np.float64)
         if self.mu_model.embedder is None:
             return s.copy()
-        with torch.no_grad():
-            out = self.mu_model.embed(_t(np.atleast_2d(s))).numpy()
+        out = _embed_np(self._view("mu")["embed"], np.atleast_2d(s))
         return out[0] if s.ndim == 1 else out
 
     def embedded_state_set(self, mean, cov, rng: np.random.Generator | None = None,

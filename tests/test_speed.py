@@ -1,0 +1,76 @@
+"""Speed paths that must not change results: numpy forwards of the small nets, the direct
+Clarabel path, batched mujoco.rollout oracles. Each is checked against the slow path."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+import numpy as np
+import pytest
+import torch
+
+from mjadapt import policy as policy_mod
+from mjadapt import surrogates as sur_mod
+from mjadapt.tasks import load_task
+
+
+@pytest.fixture(scope="module", params=["car", "cruise"])
+def shipped(request):
+    """The shipped surrogates (car has the embedder; cruise has none)."""
+    task = load_task(request.param)
+    pol = policy_mod.load_or_train(task, progress=False)
+    return task, sur_mod.load_or_train(task, task.variant(None).name, pol, progress=False)
+
+
+def _inputs(task, sur, n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    lo = np.asarray(sur.report["data"]["state_low"])
+    hi = np.asarray(sur.report["data"]["state_high"])
+    s = rng.uniform(lo, hi, size=(n, len(lo)))
+    a = rng.uniform(task.episode.action_low, task.episode.action_high, size=(n, len(task.episode.action_low)))
+    return s, a
+
+
+def test_numpy_forwards_equal_torch(shipped):
+    task, sur = shipped
+    s, a = _inputs(task, sur)
+    ts, ta = torch.as_tensor(s), torch.as_tensor(a)
+    with torch.no_grad():
+        ref_mu = sur.mu_model(ts, ta).numpy()
+        ref_sigma = sur.sigma_model(ts, ta).numpy()
+        ref_deep = sur.deep_model(ts, ta).numpy()
+        ref_embed = sur.mu_model.embed(ts).numpy()
+    scale = np.abs(ref_mu).max() + 1.0
+    assert np.max(np.abs(sur.mu(s, a) - ref_mu)) < 1e-10 * scale
+    assert np.max(np.abs(sur.embed(s) - ref_embed)) < 1e-10 * scale
+    assert np.max(np.abs(sur.sigma(s, a) - ref_sigma)) < 1e-10 * np.abs(ref_sigma).max()
+    # the deep net's MLP runs in float32 (as in torch): equal up to float32 rounding of the
+    # normalised change, i.e. relative 1e-5 of the per-step change d_std
+    d_std = sur.deep_model.d_std.numpy()
+    assert np.all(np.abs(sur.deep(s, a) - ref_deep) <= 1e-5 * d_std + 1e-12 * np.abs(ref_deep))
+    # unbatched calls give the unbatched row
+    assert np.array_equal(sur.mu(s[3], a[3]), sur.mu(s[3:4], a[3:4])[0])
+    assert sur.sigma(s[0], a[0]).shape == (len(s[0]), len(s[0]))
+
+
+def test_numpy_forwards_follow_in_place_updates(shipped):
+    """The numpy views share the modules' storage: an in-place update (e.g. a calibration of
+    Sigma_NN's scale) is seen at once; a replaced tensor after refresh()."""
+    task, sur = shipped
+    s, a = _inputs(task, sur, n=4)
+    before = sur.sigma(s, a)
+    scale = sur.sigma_model.scale
+    old = scale.clone()
+    try:
+        with torch.no_grad():
+            scale.mul_(2.0)
+        floor = sur.sigma_model.var_floor.numpy()
+        eye = np.eye(before.shape[-1])
+        assert np.allclose(sur.sigma(s, a) - floor * eye, 4 * (before - floor * eye), rtol=1e-12, atol=0)
+    finally:
+        with torch.no_grad():
+            scale.copy_(old)
+    sur.refresh()
+    assert np.array_equal(sur.sigma(s, a), before)
