@@ -74,3 +74,40 @@ def test_numpy_forwards_follow_in_place_updates(shipped):
             scale.copy_(old)
     sur.refresh()
     assert np.array_equal(sur.sigma(s, a), before)
+
+
+@pytest.mark.parametrize("task_id", ["car", "cruise", "linear-car"])
+def test_rollout_matches_stepping_the_env(task_id):
+    """mjadapt.rollout through mujoco.rollout == stepping the env one by one with noise off
+    (substeps, clipping, the cruise lead command and ∫v_err included); the env is untouched."""
+    from mjadapt.rollout import Rollout
+    from mjadapt.scenarios import make_deployment_env
+
+    task = load_task(task_id)
+    env = make_deployment_env(task, seed=0, steps=50)
+    env.reset()
+    rng = np.random.default_rng(1)
+    lo, hi = np.asarray(task.episode.action_low), np.asarray(task.episode.action_high)
+    for _ in range(5):
+        env.step(rng.uniform(lo, hi))  # with process noise: a generic mid-episode state
+    B, H = 5, 3
+    acts = rng.uniform(lo, hi, size=(B, H, len(lo)))
+    acts[0, 0] = 2 * hi - lo  # out of the box: clipped as env.step clips it
+    state, k = env.physics.get_state().copy(), env.task.k
+    ro = Rollout(env, threads=2)
+    try:
+        out = ro.next_states(acts)
+        last = ro.next_states(acts, steps=[H - 1])
+    finally:
+        ro.close()
+    assert np.array_equal(env.physics.get_state(), state) and env.task.k == k
+    snap, warm = env.snapshot(), env.physics.data.qacc_warmstart.copy()
+    ref = np.empty_like(out)
+    with env.noise_free():
+        for b in range(B):
+            env.restore(snap)
+            env.physics.data.qacc_warmstart[:] = warm  # the same constraint warm start per candidate
+            for j in range(H):
+                ref[b, j] = env.step(acts[b, j]).observation["state"]
+    assert np.allclose(out, ref, rtol=0, atol=1e-12 * (1 + np.abs(ref).max()))
+    assert np.array_equal(last[:, H - 1], out[:, H - 1]) and np.isnan(last[:, : H - 1]).all()

@@ -1,0 +1,129 @@
+"""Noise-free candidate rollouts of a deployment env through ``mujoco.rollout``.
+
+The oracles score candidate action sequences on the real MuJoCo model from
+the env's current state. Stepping copies of the physics one by one from
+Python cost ~0.15 ms a control step (dm_control's step plus named-index
+writes); ``mujoco.rollout`` steps a whole batch in C, multi-threaded.
+
+Exactly what ``DeploymentEnvironment.step`` does with noise off, per control
+step: the task's ``before_step`` writes the controls (clipped action -> ctrl,
+which may depend on the control-step index, e.g. the cruise lead car), the
+physics takes ``n_sub_steps`` substeps with that ctrl, and the task's
+``after_step`` / ``update`` / ``state`` map MuJoCo to the task state. The
+MuJoCo state is ``mjSTATE_FULLPHYSICS`` (qpos, qvel, actuator activations of
+the filter actuators, time), with the live data's constraint warm start.
+Task-side bookkeeping (the cruise ∫v_err) is replayed on a scratch copy of the
+physics; tasks without an ``update`` hook only map the requested steps.
+"""
+from __future__ import annotations
+
+import os
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from mjadapt.scenarios.base import DeploymentTask
+
+FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# 2 cores on the reference machine; more threads than cores only adds switching.
+DEFAULT_THREADS = max(1, min(2, os.cpu_count() or 1))
+
+
+class Rollout:
+    """Batched noise-free rollouts of one deployment env (build once per env, reuse per step)."""
+
+    def __init__(self, env, threads: int = DEFAULT_THREADS):
+        self.env = env
+        physics = env.physics
+        self.model = physics.model.ptr
+        self.n_sub = int(env._n_sub_steps)  # dm_control: substeps per control step
+        self.scratch = physics.copy(share_model=True)  # task-side maps, never the live physics
+        self.threads = threads
+        self.datas = [mujoco.MjData(self.model) for _ in range(max(threads, 1))]
+        self.pool = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
+        self.nstate = mujoco.mj_stateSize(self.model, FULL)
+        task = env.task
+        self.replay = type(task).update is not DeploymentTask.update  # per-step task state
+
+    def close(self) -> None:
+        self.pool.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: nothing to release any more
+            pass
+
+    def _set(self, state: np.ndarray) -> None:
+        m, d = self.model, self.scratch.data.ptr
+        mujoco.mj_setState(m, d, state, FULL)
+        mujoco.mj_forward(m, d)
+
+    def next_states(self, actions: np.ndarray, steps: np.ndarray | None = None) -> np.ndarray:
+        """Task states after each control step, (B, H, n), for task actions (B, H, m).
+
+        steps: control-step indices (0-based, < H) to return (default all); the
+        rest are not mapped (cheaper). The live env is left exactly as it was.
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.ndim != 3:
+            raise ValueError(f"actions must be (B, H, m), got shape {actions.shape}")
+        B, H, _ = actions.shape
+        steps = np.arange(H) if steps is None else np.asarray(steps, int)
+        env, task = self.env, self.env.task
+        live = env.physics.data.ptr
+        x0 = np.empty(self.nstate)
+        mujoco.mj_getState(self.model, live, x0, FULL)
+        warm = np.array(env.physics.data.qacc_warmstart)
+        saved = dict(vars(task))
+        try:
+            ctrl = self._controls(task, actions, saved["k"])
+            out = np.empty((B, H * self.n_sub, self.nstate))
+            self.pool.rollout(self.model, self.datas, np.broadcast_to(x0, (B, self.nstate)), ctrl,
+                              initial_warmstart=np.broadcast_to(warm, (B, warm.size)), state=out)
+            after = out[:, self.n_sub - 1::self.n_sub]  # (B, H, nstate): end of each control step
+            return self._task_states(task, saved, actions, x0, after, steps)
+        finally:
+            vars(task).clear()
+            vars(task).update(saved)
+
+    def _controls(self, task, actions: np.ndarray, k0: int) -> np.ndarray:
+        """MuJoCo ctrl per substep, (B, H·n_sub, nu), written by the task's own before_step."""
+        B, H, _ = actions.shape
+        sd = self.scratch.data
+        ctrl = np.empty((B, H, self.model.nu))
+        for j in range(H):
+            task.k = k0 + j
+            for b in range(B):
+                task.before_step(actions[b, j], self.scratch)
+                ctrl[b, j] = sd.ctrl
+        return np.repeat(ctrl, self.n_sub, axis=1)
+
+    def _task_states(self, task, saved, actions, x0, after, steps) -> np.ndarray:
+        B, H, _ = actions.shape
+        wanted = frozenset(int(j) for j in steps)
+        result = None
+        for b in range(B):
+            if self.replay:  # replay before_step/after_step on the scratch physics, step by step
+                vars(task).update(saved)
+                task.noise_enabled = False
+                self._set(x0)
+                rows = {}
+                for j in range(H):
+                    task.before_step(actions[b, j], self.scratch)
+                    self._set(after[b, j])
+                    task.after_step(self.scratch)
+                    if j in wanted:
+                        rows[j] = task.state(self.scratch)
+                vals = [rows[j] for j in steps]
+            else:
+                vals = []
+                for j in steps:
+                    self._set(after[b, j])
+                    vals.append(task.state(self.scratch))
+            if result is None:
+                result = np.full((B, H, len(vals[0])), np.nan)
+            result[b, steps] = vals
+        return result
+
