@@ -111,3 +111,61 @@ def test_rollout_matches_stepping_the_env(task_id):
                 ref[b, j] = env.step(acts[b, j]).observation["state"]
     assert np.allclose(out, ref, rtol=0, atol=1e-12 * (1 + np.abs(ref).max()))
     assert np.array_equal(last[:, H - 1], out[:, H - 1]) and np.isnan(last[:, : H - 1]).all()
+
+
+@pytest.fixture(scope="module")
+def programs():
+    """The three program kinds on a random net with unstable neurons, solved once each."""
+    from mjadapt.sdp.certificate import ReachCertifier
+    from mjadapt.sdp.lifted import LiftedSDP
+    from mjadapt.sdp.network import random_relu_net
+    from mjadapt.sdp.quadratic import chi2_radius
+    from mjadapt.sdp.theorem1 import PaperSDP
+
+    rng = np.random.default_rng(3)
+    net = random_relu_net(rng, (5, 8, 8, 4), 4)
+    mean, cov, rho = rng.normal(size=4), 0.05 ** 2 * np.eye(4), chi2_radius(0.95, 4)
+    a = np.array([0.2])
+    target = net.forward(mean[None], a[None])[0] + 0.01
+    low, high = -np.ones(1), np.ones(1)
+    cert, paper = ReachCertifier(net), PaperSDP(net, low, high, flat_reg=1e-4)
+    lifted_set, lifted = LiftedSDP(net, low, high, state_mode="set"), LiftedSDP(net, low, high)
+    out = []
+    for obj, call in [(cert, lambda: cert.certify(mean, cov, rho, a, target)),
+                      (paper, lambda: paper.solve(mean, cov, rho, target)),
+                      (lifted_set, lambda: lifted_set.solve(mean, cov, rho, target)),
+                      (lifted, lambda: lifted.solve(mean, None, rho, target, anchor=a, trust_weight=0.1))]:
+        res = call()
+        assert res.ok, res.reason
+        out.append((obj.last, res))
+    return out
+
+
+def test_direct_cone_data_equals_cvxpy(programs):
+    """ConeData's fixed-pattern (q, A, b) equals cvxpy's apply_parameters on the same values."""
+    for prog, _ in programs:
+        comp = prog.compiled
+        assert comp.fast and comp._direct is not None
+        q1, A1, b1 = comp._direct.data()
+        q0, A0, b0 = comp.cvxpy_data()
+        assert q1.shape == q0.shape and A1.shape == A0.shape and b1.shape == b0.shape
+        assert np.max(np.abs(q1 - q0)) <= 1e-12 * (1 + np.abs(q0).max())
+        assert abs(A1 - A0).max() <= 1e-12 * (1 + abs(A0).max())
+        assert np.max(np.abs(b1 - b0)) <= 1e-12 * (1 + np.abs(b0).max())
+
+
+def test_direct_path_solution_equals_problem_solve(programs):
+    """The direct Clarabel path returns the solution cvxpy's problem.solve returns."""
+    import cvxpy as cp
+
+    for prog, _ in programs:
+        comp = prog.compiled
+        assert comp.run(None).ok
+        direct = {v.id: np.array(v.value) for v in comp.problem.variables()}
+        obj_direct = comp.problem.objective.value
+        comp.problem.solve(solver=cp.CLARABEL)
+        assert comp.problem.status == cp.OPTIMAL
+        assert abs(comp.problem.value - obj_direct) <= 1e-6 * (1 + abs(obj_direct))
+        for v in comp.problem.variables():
+            ref = np.asarray(v.value)
+            assert np.allclose(direct[v.id], ref, rtol=1e-5, atol=1e-6 * (1 + np.abs(ref).max()))

@@ -1,11 +1,14 @@
 """Solving compiled cvxpy programs with Clarabel: guarded, timed, and fast.
 
-`Compiled.run` solves through the problem's cached parametric cone program
-(cvxpy's DPP compilation): apply the parameter values, call Clarabel, copy x
-into the variables. That skips cvxpy's per-call chain inversion (about 0.5–0.7
-ms CPU of a 2–4 ms call on the car-sized programs). Variables must carry no
-attributes (use `variable`), so that they map 1:1 onto Clarabel's x; anything
-unexpected falls back to `problem.solve`.
+`Compiled.run` solves through the problem's parametric cone program (cvxpy's
+DPP compilation) without cvxpy on the per-solve path: `ConeData` turns cvxpy's
+parameter -> data tensor into one fixed sparsity pattern of Clarabel's
+(q, A, b), assembled once per program, so a solve is one sparse mat-vec, a
+Clarabel call and a copy of x into the variables. That skips cvxpy's per-call
+chain inversion and its CSC rebuilding (measured in mjadapt.profile).
+Variables must carry no attributes (use `variable`), so that they map 1:1 onto
+Clarabel's x; anything unexpected falls back to `problem.solve`.
+tests/test_speed.py checks the direct path against `problem.solve`.
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import clarabel
 import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
+from cvxpy.lin_ops.lin_op import CONSTANT_ID
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
 
 from .bounds import regularised_cov
@@ -62,6 +66,48 @@ def run(problem: cp.Problem, solver_opts: dict | None) -> Outcome:
     return Outcome(status, True, solver_ms, "")
 
 
+class ConeData:
+    """Clarabel's (q, A, b) of a DPP cone program as a fixed sparse map of the parameters.
+
+    cvxpy's tensors map the parameter vector θ (values stacked column-major, then
+    a constant 1) to vec([A | b]) (column-major, m × (n+1)) and to [q; d]. The
+    rows of the A tensor that can be non-zero for some θ fix A's CSC pattern once;
+    per solve, data = T θ. Clarabel reads Ax + s = b, s ∈ K, so A is negated.
+    """
+
+    def __init__(self, prog):
+        self.params = [(prog.id_to_param[pid], col, prog.param_id_to_size[pid])
+                       for pid, col in prog.param_id_to_col.items() if pid in prog.id_to_param]
+        self.n_theta = prog.total_param_size + 1
+        self.const_col = prog.param_id_to_col[CONSTANT_ID]
+        n, m = prog.x.size, prog.constr_size
+        T = sp.csr_matrix(prog.A)
+        rows = np.flatnonzero(np.diff(T.indptr))  # flat indices i + m·j that can be non-zero
+        cols, ii = rows // m, rows % m
+        in_A = cols < n
+        self.T_A = -T[rows[in_A]]  # CSC order: column-major flat index = CSC order
+        self.A_indices = ii[in_A].astype(np.int64)
+        self.A_indptr = np.concatenate([[0], np.cumsum(np.bincount(cols[in_A], minlength=n))]).astype(np.int64)
+        self.T_b = T[rows[~in_A]]
+        self.b_rows = ii[~in_A]
+        self.shape = (m, n)
+        self.T_q = sp.csr_matrix(prog.q)[:n]
+
+    def theta(self) -> np.ndarray:
+        th = np.zeros(self.n_theta)
+        for p, col, size in self.params:
+            th[col:col + size] = np.asarray(p.value, float).reshape(-1, order="F")
+        th[self.const_col] = 1.0
+        return th
+
+    def data(self):
+        th = self.theta()
+        A = sp.csc_matrix((self.T_A @ th, self.A_indices, self.A_indptr), shape=self.shape)
+        b = np.zeros(self.shape[0])
+        b[self.b_rows] = self.T_b @ th
+        return self.T_q @ th, A, b
+
+
 class Compiled:
     """A DPP problem plus its compiled cone program (built on the first run)."""
 
@@ -80,6 +126,12 @@ class Compiled:
         self._prog, self._leaves = prog, leaves
         self._cones = dims_to_solver_cones(prog.cone_dims)
         self._P = sp.csc_matrix((prog.x.size, prog.x.size))
+        self._cols = [(v, prog.var_id_to_col[v.id], v.size, v.shape) for v in leaves]
+        self._settings = {}
+        try:
+            self._direct = ConeData(prog)
+        except Exception:  # cvxpy's tensor layout changed: canonicalise through cvxpy
+            self._direct = None
 
     def run(self, solver_opts: dict | None) -> Outcome:
         if self.fast:
@@ -106,18 +158,27 @@ class Compiled:
         return Outcome(status, True, solver_ms, "")
 
     def _data(self):
-        """Clarabel's (P, q, A, b) at the current parameter values (cvxpy canonicalisation)."""
+        """Clarabel's (P, q, A, b) at the current parameter values."""
+        if self._direct is not None:
+            return (self._P, *self._direct.data())
+        return (self._P, *self.cvxpy_data())
+
+    def cvxpy_data(self):
+        """(q, A, b) through cvxpy's own apply_parameters (the reference for ConeData)."""
         q, _, A, b = self._prog.apply_parameters()
-        return self._P, q, sp.csc_matrix(-A), b
+        return q, sp.csc_matrix(-A), b
 
     def _solve(self, P, q, A, b, opts: dict):
-        settings = CLARABEL.parse_solver_opts(False, opts)
+        key = repr(sorted(opts.items()))
+        settings = self._settings.get(key)
+        if settings is None:
+            settings = self._settings[key] = CLARABEL.parse_solver_opts(False, opts)
         return clarabel.DefaultSolver(P, q, A, b, self._cones, settings).solve()
 
     def _extract(self, x: np.ndarray) -> None:
-        for v in self._leaves:
-            col = self._prog.var_id_to_col[v.id]
-            v.value = np.reshape(x[col:col + v.size], v.shape, order="F")
+        for v, col, size, shape in self._cols:
+            # save_value: the values come from the solver, cvxpy's validation is per-call cost
+            v.save_value(np.reshape(x[col:col + size], shape, order="F"))
 
 
 def variable(shape=(), *, nonneg: bool = False, symmetric: bool = False, psd: bool = False,
