@@ -78,12 +78,14 @@ class Timers:
 
 
 @contextlib.contextmanager
-def instrumented(timers: Timers):
-    """Wrap every COMPONENTS entry that exists in this checkout; undo on exit."""
+def instrumented(timers: Timers, only: str = "mjadapt"):
+    """Wrap every COMPONENTS entry (of modules under `only`) that exists here; undo on exit."""
     import importlib
 
     undo = []
     for label, mod_name, path in COMPONENTS:
+        if not mod_name.startswith(only):
+            continue
         try:
             owner = importlib.import_module(mod_name)
         except ImportError:

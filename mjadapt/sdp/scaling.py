@@ -1,11 +1,15 @@
 """Solve-time distribution of the three programs versus network size.
 
-    python -m mjadapt.sdp.scaling [--repeats N] [--json OUT]
+    python -m mjadapt.sdp.scaling [--repeats N] [--json OUT] [--widths 8 16 32 64] [--depths 1 2 3]
 
 Random nets [n+m, width×depth, n] with n = 4, m = 1; each repeat perturbs the
 state mean slightly (consecutive steps of an episode). The first call of a
 network compiles its program and is reported apart (first_ms); later calls
 that met a new stability pattern compile again and are counted in `builds`.
+Per-component medians of the steady-state calls (the timers of
+mjadapt.profile): interval bounds, parameter update, cone data (ConeData),
+Clarabel (setup + solve) and extraction; `other` is the rest of the call
+(checks, a-posteriori repair, the Σ ladder's extra attempts).
 """
 from __future__ import annotations
 
@@ -48,9 +52,24 @@ def _p(x, q):
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
+COMPONENTS = {"bounds_ms": "interval bounds",
+              "update_ms": "parameter update (offsets, QC coefficients, Q_s)",
+              "data_ms": "cone data: apply_parameters + CSC",
+              "clarabel_ms": "Clarabel (setup + solve)",
+              "extract_ms": "extraction (x -> variables)"}
+
+
 def scaling_table(repeats: int = 20, widths=(8, 16, 32, 64), depths=(1, 2, 3), seed: int = 0,
                   sigma: float = 0.05) -> list[dict]:
     """One row per (method, width, depth): whole-call and solver-only ms (median, p95)."""
+    from mjadapt.profile import Timers, instrumented
+
+    timers = Timers()
+    with instrumented(timers, only="mjadapt.sdp"):
+        return _table(timers, repeats, widths, depths, seed, sigma)
+
+
+def _table(timers, repeats, widths, depths, seed, sigma) -> list[dict]:
     configs = [(w, 1) for w in widths] + [(8, d) for d in depths if d != 1 or 8 not in widths]
     rows = []
     low, high = -np.ones(N_ACTION), np.ones(N_ACTION)
@@ -61,8 +80,10 @@ def scaling_table(repeats: int = 20, widths=(8, 16, 32, 64), depths=(1, 2, 3), s
         for name, (obj, call) in _methods(net, low, high).items():
             first = call(*cases[0])
             total, solver, cpu, unstable, ok = [], [], [], [], []
+            parts = {k: [] for k in COMPONENTS}
             for case in cases[1:]:
                 builds = obj.programs.builds
+                timers.reset()
                 t0 = time.process_time()
                 res = call(*case)
                 t1 = time.process_time()
@@ -72,6 +93,8 @@ def scaling_table(repeats: int = 20, widths=(8, 16, 32, 64), depths=(1, 2, 3), s
                     total.append(res.solve_ms)
                     solver.append(res.solver_ms)
                     cpu.append(1e3 * (t1 - t0))
+                    for k, label in COMPONENTS.items():
+                        parts[k].append(timers.ms.get(label, 0.0))
             rows.append({
                 "method": name, "width": width, "depth": depth, "hidden": width * depth,
                 "first_ms": first.solve_ms, "median_ms": _p(total, 50), "p95_ms": _p(total, 95),
@@ -79,20 +102,27 @@ def scaling_table(repeats: int = 20, widths=(8, 16, 32, 64), depths=(1, 2, 3), s
                 "cpu_median_ms": _p(cpu, 50),  # process CPU time: robust on a shared machine
                 "ok_rate": float(np.mean(ok)), "unstable_median": float(np.median(unstable)),
                 "builds": obj.programs.builds, "n_timed": len(total),
+                **{k: _p(v, 50) for k, v in parts.items()},
             })
+            rows[-1]["other_ms"] = rows[-1]["median_ms"] - sum(rows[-1][k] for k in COMPONENTS)
     return rows
 
 
 def _print(rows) -> None:
     head = ("method", "width", "depth", "unst", "first", "median", "p95", "solver_med", "solver_p95",
-            "cpu_med", "ok", "builds")
-    print("all times in ms; first = first call incl. compilation; unst = unstable neurons (median)")
-    print("{:<12} {:>5} {:>5} {:>5} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8} {:>5} {:>6}".format(*head))
+            "cpu_med", "ok", "builds", "bounds", "update", "data", "clarabel", "extract", "other")
+    print("all times in ms; first = first call incl. compilation; unst = unstable neurons (median);"
+          " bounds..other: per-component medians of the steady-state calls")
+    fmt = ("{:<12} {:>5} {:>5} {:>5} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8} {:>5} {:>6}"
+           " {:>7} {:>7} {:>7} {:>8} {:>7} {:>7}")
+    print(fmt.format(*head))
+    num = ("{:<12} {:>5} {:>5} {:>5.0f} {:>8.1f} {:>8.2f} {:>8.2f} {:>10.2f} {:>10.2f} {:>8.2f} {:>5.2f} {:>6}"
+           " {:>7.3f} {:>7.3f} {:>7.3f} {:>8.3f} {:>7.3f} {:>7.3f}")
     for r in rows:
-        print("{:<12} {:>5} {:>5} {:>5.0f} {:>8.1f} {:>8.2f} {:>8.2f} {:>10.2f} {:>10.2f} {:>8.2f} {:>5.2f} {:>6}".format(
+        print(num.format(
             r["method"], r["width"], r["depth"], r["unstable_median"], r["first_ms"], r["median_ms"],
             r["p95_ms"], r["solver_median_ms"], r["solver_p95_ms"], r["cpu_median_ms"], r["ok_rate"],
-            r["builds"]))
+            r["builds"], *(r[k] for k in (*COMPONENTS, "other_ms"))))
 
 
 def main(argv=None) -> int:
