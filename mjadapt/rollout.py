@@ -26,8 +26,9 @@ from mujoco import rollout as mj_rollout
 from mjadapt.scenarios.base import DeploymentTask
 
 FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
-# 2 cores on the reference machine; more threads than cores only adds switching.
-DEFAULT_THREADS = max(1, min(2, os.cpu_count() or 1))
+# 2 cores on the reference machine; more threads than cores only adds switching. A scheduler
+# running several jobs per machine sets MJADAPT_ROLLOUT_THREADS=1.
+DEFAULT_THREADS = int(os.environ.get("MJADAPT_ROLLOUT_THREADS", max(1, min(2, os.cpu_count() or 1))))
 
 
 class Rollout:

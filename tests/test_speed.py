@@ -169,3 +169,32 @@ def test_direct_path_solution_equals_problem_solve(programs):
         for v in comp.problem.variables():
             ref = np.asarray(v.value)
             assert np.allclose(direct[v.id], ref, rtol=1e-5, atol=1e-6 * (1 + np.abs(ref).max()))
+
+
+def test_sim_oracle_rollout_costs_equal_stepping():
+    """The sim-oracle's batched costs equal the old stepping path's on the same candidates."""
+    from mjadapt.adapters.base import Objective
+    from mjadapt.adapters.sim_oracle import stepping_cost
+    from mjadapt.rollout import Rollout
+    from mjadapt.scenarios import make_deployment_env
+
+    task = load_task("car")
+    env = make_deployment_env(task, seed=0, steps=50)
+    env.reset()
+    for _ in range(3):
+        env.step(np.array([0.1]))
+    H = 4
+    obj = Objective(np.zeros(4), np.zeros((H, 4)) + [0.5, 0.1, 0.0, 1.0],
+                    prev_action=np.array([0.05]), rate_weight=0.3)
+    cands = np.linspace(task.episode.action_low, task.episode.action_high, 7)
+    ro = Rollout(env, threads=1)
+    try:
+        warm = env.physics.data.qacc_warmstart.copy()
+        fast = obj.terminal(ro.next_states(np.repeat(cands[:, None], H, 1), steps=[H - 1])[:, -1], cands)
+    finally:
+        ro.close()
+    slow = np.empty(len(cands))
+    for i, a in enumerate(cands):  # one candidate per call: the same warm start as the rollout
+        env.physics.data.qacc_warmstart[:] = warm
+        slow[i] = stepping_cost(env, obj, 4)(a[None])[0]
+    assert np.allclose(fast, slow, rtol=1e-12, atol=1e-14)

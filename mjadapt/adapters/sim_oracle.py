@@ -1,8 +1,9 @@
 """``sim-oracle``: greedy tracking on the real MuJoCo model. It cheats.
 
-For each candidate action the live environment is snapshotted, stepped
-without process noise (H steps holding the candidate under ``@H``), and
-restored; the candidate with the lowest objective wins (grid search with
+Each candidate action is held for H steps (``@H``) on the real MuJoCo model
+from the live environment's current state, without process noise, all
+candidates of a search round at once through ``mujoco.rollout``
+(:mod:`mjadapt.rollout`; the live env is not touched); the candidate with the lowest objective wins (grid search with
 refinement). No surrogate can beat this greedy limit except by luck, so it is
 the physical ceiling for greedy tracking at that horizon, not a method a real
 system could run. The old ``sim-oracle-lookahead`` is ``sim-oracle@10``.
@@ -24,19 +25,45 @@ class SimOracleAdapter(Optimiser):
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         env = step.env
-        snap = env.snapshot()
+        if hasattr(env, "physics"):  # batched through mujoco.rollout (mjadapt.rollout)
+            ro = self._rollout(env)
+            last = [objective.horizon - 1]
 
-        def cost(actions: np.ndarray) -> np.ndarray:
-            finals = np.empty((len(actions), len(step.state)))
-            with env.noise_free():
-                for i, a in enumerate(actions):
-                    env.restore(snap)
-                    for _ in range(objective.horizon):
-                        finals[i] = env.step(a).observation["state"]
-            env.restore(snap)
-            return objective.terminal(finals, actions)
+            def cost(actions: np.ndarray) -> np.ndarray:
+                held = np.repeat(actions[:, None, :], objective.horizon, axis=1)
+                return objective.terminal(ro.next_states(held, steps=last)[:, -1], actions)
+        else:
+            cost = stepping_cost(env, objective, len(step.state))
 
         points = max(11, self.context.task.adapter.grid_points // 5)
         res = grid_search(cost, self.context.low, self.context.high, points,
                           refine_rounds=2, refine_points=7, max_points=2_000)
         return Decision(res.action, info={"evaluations": res.evaluations})
+
+    def _rollout(self, env):
+        """One Rollout per live env (a run gives each method a fresh env)."""
+        from mjadapt.rollout import Rollout
+
+        ro = getattr(self, "_ro", None)
+        if ro is None or ro.env is not env:
+            if ro is not None:
+                ro.close()
+            ro = self._ro = Rollout(env)
+        return ro
+
+
+def stepping_cost(env, objective: Objective, n: int):
+    """The same cost by stepping the live env candidate by candidate (snapshot/restore)."""
+    snap = env.snapshot()
+
+    def cost(actions: np.ndarray) -> np.ndarray:
+        finals = np.empty((len(actions), n))
+        with env.noise_free():
+            for i, a in enumerate(actions):
+                env.restore(snap)
+                for _ in range(objective.horizon):
+                    finals[i] = env.step(a).observation["state"]
+        env.restore(snap)
+        return objective.terminal(finals, actions)
+
+    return cost
