@@ -53,27 +53,37 @@ COMPONENTS = [
     ("snapshot/restore", "mjadapt.scenarios.base", "DeploymentEnvironment.restore"),
     ("batched rollout (mujoco.rollout)", "mjadapt.rollout", "Rollout.next_states"),
     ("recording (log_step)", "mjadapt.recording", "Recorder.log_step"),
+    ("decision (Method.act)", "mjadapt.methods", "Method.act"),
 ]
 
 
 class Timers:
+    """Inclusive wall (ms) and process CPU (cpu_ms) time per label."""
+
     def __init__(self):
         self.ms = defaultdict(float)
+        self.cpu_ms = defaultdict(float)
+        self.cpu_samples = defaultdict(list)
         self.calls = defaultdict(int)
 
     def wrap(self, label, fn):
         @functools.wraps(fn)
         def timed(*args, **kwargs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 return fn(*args, **kwargs)
             finally:
                 self.ms[label] += 1e3 * (time.perf_counter() - t0)
+                cpu = 1e3 * (time.process_time() - c0)
+                self.cpu_ms[label] += cpu
+                self.cpu_samples[label].append(cpu)
                 self.calls[label] += 1
         return timed
 
     def reset(self):
         self.ms.clear()
+        self.cpu_ms.clear()
+        self.cpu_samples.clear()
         self.calls.clear()
 
 
@@ -124,8 +134,12 @@ def profile_run(task_id: str, methods: list[str], steps: int, record: bool = Fal
         table["decision (adapter.act; metrics.json solve_ms)"] = (sum(solve) / n, len(solve) / n)
         table["  of which the solver's own time (solver_ms)"] = (sum(solver) / n, len(solver) / n)
         table["whole step (episode wall / steps)"] = (wall / n, 1.0)
+        cert = "certificate total (Lemma 2)"
         rows[method] = {"table": table,
-                        "solve_ms_median": float(_median(solve)) if solve else None}
+                        "solve_ms_median": float(_median(solve)) if solve else None,
+                        "decision_cpu_ms": _cpu_median(timers, "decision (Method.act)"),
+                        "certificate_ms": _per_call(timers, cert, "ms"),
+                        "certificate_cpu_ms": _cpu_median(timers, cert)}
         return trace
 
     with tempfile.TemporaryDirectory() as tmp, instrumented(timers):
@@ -136,6 +150,16 @@ def profile_run(task_id: str, methods: list[str], steps: int, record: bool = Fal
         finally:
             run_mod.run_method = orig
     return rows
+
+
+def _per_call(timers: Timers, label: str, kind: str):
+    calls = timers.calls.get(label, 0)
+    return getattr(timers, kind)[label] / calls if calls else None
+
+
+def _cpu_median(timers: Timers, label: str):
+    v = timers.cpu_samples.get(label)
+    return float(_median(v)) if v else None
 
 
 def _median(x):
@@ -171,6 +195,88 @@ def markdown(task_id: str, steps: int, rows: dict, command: str) -> str:
     return "\n".join(out) + "\n"
 
 
+@contextlib.contextmanager
+def legacy():
+    """The per-step paths before issue #16, for side-by-side measurements (--ab): torch
+    forwards of the small nets, cvxpy's apply_parameters + validated variable values, and the
+    sim-oracle stepping the live env candidate by candidate."""
+    import numpy as np
+    import torch
+
+    from mjadapt import surrogates as sm
+    from mjadapt.adapters import sim_oracle
+    from mjadapt.sdp import solve
+
+    def torch_fn(model_attr):
+        def f(self, s, a):
+            s, a = np.asarray(s, dtype=np.float64), np.asarray(a, dtype=np.float64)
+            single = s.ndim == 1
+            s2 = np.atleast_2d(s)
+            with torch.no_grad():
+                out = getattr(self, model_attr)(sm._t(s2), sm._t(a.reshape(s2.shape[0], -1))).numpy()
+            return out[0] if single else out
+        return f
+
+    def embed(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        if self.mu_model.embedder is None:
+            return s.copy()
+        with torch.no_grad():
+            out = self.mu_model.embed(sm._t(np.atleast_2d(s))).numpy()
+        return out[0] if s.ndim == 1 else out
+
+    def no_direct(self, prog):
+        raise RuntimeError("legacy: canonicalise through cvxpy")
+
+    def extract(self, x):
+        for v, col, size, shape in self._cols:
+            v.value = np.reshape(x[col:col + size], shape, order="F")
+
+    patches = [(sm.Surrogates, "mu", torch_fn("mu_model")), (sm.Surrogates, "deep", torch_fn("deep_model")),
+               (sm.Surrogates, "sigma", torch_fn("sigma_model")), (sm.Surrogates, "embed", embed),
+               (solve.ConeData, "__init__", no_direct), (solve.Compiled, "_extract", extract),
+               (sim_oracle.SimOracleAdapter, "batched", False)]
+    saved = [(o, k, vars(o)[k]) for o, k, _ in patches]
+    for o, k, v in patches:
+        setattr(o, k, v)
+    try:
+        yield
+    finally:
+        for o, k, v in saved:
+            setattr(o, k, v)
+
+
+def ab_table(task_id: str, methods: list[str], steps: int, repeats: int = 2) -> str:
+    """Before (legacy) / after, interleaved per method (B A A B ...), medians over repeats."""
+    import numpy as np
+
+    keys = ("solve_ms_median", "decision_cpu_ms", "certificate_ms", "certificate_cpu_ms")
+    res = {m: {mode: {k: [] for k in keys} for mode in ("before", "after")} for m in methods}
+    for r in range(repeats):
+        for m in methods:
+            for mode in (("before", "after") if r % 2 == 0 else ("after", "before")):
+                with legacy() if mode == "before" else contextlib.nullcontext():
+                    row = profile_run(task_id, [m], steps)[m]
+                for k in keys:
+                    if row[k] is not None:
+                        res[m][mode][k].append(row[k])
+    med = lambda v: float(np.median(v)) if v else None
+    out = ["Medians per call over the run's steps (then the median over repeats); wall includes "
+           "the wait for a core on a shared machine, CPU is this process's time.", "",
+           f"| method | decision wall ms before → after (×) | decision CPU ms before → after (×) "
+           f"| certificate wall ms (mean) before → after | certificate CPU ms before → after |",
+           "|---|---|---|---|---|"]
+    for m in methods:
+        cells = []
+        for wall, cpu in (("solve_ms_median", "decision_cpu_ms"), ("certificate_ms", "certificate_cpu_ms")):
+            for k in (wall, cpu):
+                b, a = med(res[m]["before"][k]), med(res[m]["after"][k])
+                ratio = f" ({b / a:.1f}×)" if b and a and k in ("solve_ms_median", "decision_cpu_ms") else ""
+                cells.append("—" if b is None or a is None else f"{b:.2f} → {a:.2f}{ratio}")
+        out.append(f"| `{m}` | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("task", nargs="?", default="car")
@@ -178,10 +284,17 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--record", action="store_true", help="also write (and time) the recording")
     ap.add_argument("--out", default=None, help="write the markdown table here")
+    ap.add_argument("--ab", type=int, default=0, metavar="R",
+                    help="instead: before/after table, R interleaved repeats per method")
     args = ap.parse_args(argv)
     methods = args.method or ["paper-sdp", "lifted-sdp", "grid", "pso"]
-    rows = profile_run(args.task, methods, args.steps, record=args.record)
-    text = markdown(args.task, args.steps, rows, "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:]))
+    command = "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:])
+    if args.ab:
+        text = (f"`{command}` ({args.steps} steps, load {os.getloadavg()[0]:.1f})\n\n"
+                + ab_table(args.task, methods, args.steps, args.ab))
+    else:
+        rows = profile_run(args.task, methods, args.steps, record=args.record)
+        text = markdown(args.task, args.steps, rows, command)
     if args.out:
         from mjadapt.cache import atomic_write_text
 

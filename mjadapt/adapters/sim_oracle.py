@@ -22,10 +22,11 @@ class SimOracleAdapter(Optimiser):
     model = "sim"
     needs_surrogates = False
     needs_env = True
+    batched = True  # False: step the live env candidate by candidate (the reference path)
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         env = step.env
-        if hasattr(env, "physics"):  # batched through mujoco.rollout (mjadapt.rollout)
+        if self.batched and hasattr(env, "physics"):  # batched through mujoco.rollout (mjadapt.rollout)
             ro = self._rollout(env)
             last = [objective.horizon - 1]
 
