@@ -235,6 +235,7 @@ def legacy():
     patches = [(sm.Surrogates, "mu", torch_fn("mu_model")), (sm.Surrogates, "deep", torch_fn("deep_model")),
                (sm.Surrogates, "sigma", torch_fn("sigma_model")), (sm.Surrogates, "embed", embed),
                (solve.ConeData, "__init__", no_direct), (solve.Compiled, "_extract", extract),
+               (solve, "_fast_parameters", lambda problem: None),
                (sim_oracle.SimOracleAdapter, "batched", False)]
     saved = [(o, k, vars(o)[k]) for o, k, _ in patches]
     for o, k, v in patches:

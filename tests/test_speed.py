@@ -198,3 +198,25 @@ def test_sim_oracle_rollout_costs_equal_stepping():
         env.physics.data.qacc_warmstart[:] = warm
         slow[i] = stepping_cost(env, obj, 4)(a[None])[0]
     assert np.allclose(fast, slow, rtol=1e-12, atol=1e-14)
+
+
+def test_fast_parameters_keep_the_checks_that_matter(programs):
+    """After compilation the programs' parameters take values cheaply but still refuse a wrong
+    shape or a negative value for a nonneg parameter; the values reach the cone data."""
+    from mjadapt.sdp.solve import _FastParameter
+
+    prog = programs[-1][0]
+    params = prog.problem.parameters()
+    assert params and all(isinstance(p, _FastParameter) for p in params)
+    nonneg = next(p for p in params if p.attributes["nonneg"])
+    with pytest.raises(ValueError):
+        nonneg.value = -1.0
+    shaped = next(p for p in params if p.ndim == 2)
+    with pytest.raises(ValueError):
+        shaped.value = np.zeros((shaped.shape[0] + 1, shaped.shape[1]))
+    old = nonneg.value
+    nonneg.value = 2.0 * float(old) + 1.0
+    q1, A1, b1 = prog.compiled._direct.data()
+    q0, A0, b0 = prog.compiled.cvxpy_data()
+    assert np.allclose(q1, q0) and abs(A1 - A0).max() < 1e-12 and np.allclose(b1, b0)
+    nonneg.value = old

@@ -66,6 +66,41 @@ def run(problem: cp.Problem, solver_opts: dict | None) -> Outcome:
     return Outcome(status, True, solver_ms, "")
 
 
+class _FastParameter(cp.Parameter):
+    """A compiled program's Parameter: setting a value checks shape, finiteness and sign only.
+
+    cvxpy's own setter (projection onto the attributes, tolerance checks) cost 40–150 µs a
+    value, several per solve (mjadapt.profile); Compiled switches its program's parameters
+    to this class once they are compiled.
+    """
+
+    @property
+    def value(self):
+        return self._value
+
+    @value.setter
+    def value(self, val) -> None:
+        if val is None:
+            self._value = None
+            return
+        arr = np.asarray(val, dtype=np.float64)
+        if arr.shape != self.shape:
+            if arr.size != 1 or self.shape != ():
+                raise ValueError(f"Invalid dimensions {arr.shape} for Parameter {self.name()} "
+                                 f"of shape {self.shape}")
+            arr = arr.reshape(())
+        if self.attributes["nonneg"] and np.any(arr < 0):
+            raise ValueError(f"Parameter {self.name()} value must be nonnegative")
+        self._value = arr
+
+
+def _fast_parameters(problem: cp.Problem) -> None:
+    for p in problem.parameters():
+        if type(p) is cp.Parameter and not any(
+                v for k, v in p.attributes.items() if k != "nonneg" and v):
+            p.__class__ = _FastParameter
+
+
 class ConeData:
     """Clarabel's (q, A, b) of a DPP cone program as a fixed sparse map of the parameters.
 
@@ -127,6 +162,7 @@ class Compiled:
         self._cones = dims_to_solver_cones(prog.cone_dims)
         self._P = sp.csc_matrix((prog.x.size, prog.x.size))
         self._cols = [(v, prog.var_id_to_col[v.id], v.size, v.shape) for v in leaves]
+        _fast_parameters(self.problem)
         self._settings = {}
         try:
             self._direct = ConeData(prog)
