@@ -125,15 +125,16 @@ def profile_run(task_id: str, methods: list[str], steps: int, record: bool = Fal
 
     def run_method(context, method, env, n, recorder=None, certifier=None, progress=False):
         timers.reset()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         trace = orig(context, method, env, n, recorder, certifier, progress)
-        wall = 1e3 * (time.perf_counter() - t0)
+        wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
         solve = [v for v in trace.solve_ms if v is not None]
         solver = [v for v in trace.solver_ms if v is not None]
-        table = {label: (timers.ms[label] / n, timers.calls[label] / n) for label in timers.ms}
-        table["decision (adapter.act; metrics.json solve_ms)"] = (sum(solve) / n, len(solve) / n)
-        table["  of which the solver's own time (solver_ms)"] = (sum(solver) / n, len(solver) / n)
-        table["whole step (episode wall / steps)"] = (wall / n, 1.0)
+        table = {label: (timers.ms[label] / n, timers.calls[label] / n, timers.cpu_ms[label] / n)
+                 for label in timers.ms}
+        table["decision (metrics.json solve_ms)"] = (sum(solve) / n, len(solve) / n, None)
+        table["  of which the solver's own time (solver_ms)"] = (sum(solver) / n, len(solver) / n, None)
+        table["whole step (episode wall / steps)"] = (wall / n, 1.0, cpu / n)
         cert = "certificate total (Lemma 2)"
         rows[method] = {"table": table,
                         "solve_ms_median": float(_median(solve)) if solve else None,
@@ -177,17 +178,22 @@ def markdown(task_id: str, steps: int, rows: dict, command: str) -> str:
     out = [f"# Profile of one `{task_id}` run ({steps} steps)", "",
            f"`{command}` on {platform.node()} ({os.cpu_count()} cores, load "
            f"{os.getloadavg()[0]:.1f}), {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
-           "ms per control step, inclusive (a row may contain others: e.g. the certificate total "
-           "contains its bounds, parameter update, cone data, Clarabel and extraction rows; "
-           "the cone-data/Clarabel rows sum the adapter's and the certificate's programs). "
-           "(n) = calls per step.", "",
+           "Cells: wall ms / CPU ms (this process, `time.process_time`) per control step, "
+           "then (calls per step). Inclusive: a row may contain others (the certificate total "
+           "contains its bounds, parameter update, cone data, Clarabel and extraction rows; the "
+           "cone-data/Clarabel rows sum the adapter's and the certificate's programs). On a "
+           "shared machine wall includes waiting for a core; CPU does not.", "",
            "| component | " + " | ".join(f"`{m}`" for m in methods) + " |",
            "|---|" + "---:|" * len(methods)]
     for label in labels:
         cells = []
         for m in methods:
             v = rows[m]["table"].get(label)
-            cells.append("" if v is None or v[1] == 0 else f"{v[0]:.3f} ({v[1]:.3g})")
+            if v is None or v[1] == 0:
+                cells.append("")
+            else:
+                cpu = "" if v[2] is None else f" / {v[2]:.3f}"
+                cells.append(f"{v[0]:.3f}{cpu} ({v[1]:.3g})")
         out.append(f"| {label} | " + " | ".join(cells) + " |")
     out.append("| decision median (metrics.json solve_ms_median) | " + " | ".join(
         "" if rows[m]["solve_ms_median"] is None else f"{rows[m]['solve_ms_median']:.3f}"

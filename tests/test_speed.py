@@ -220,3 +220,18 @@ def test_fast_parameters_keep_the_checks_that_matter(programs):
     q0, A0, b0 = prog.compiled.cvxpy_data()
     assert np.allclose(q1, q0) and abs(A1 - A0).max() < 1e-12 and np.allclose(b1, b0)
     nonneg.value = old
+
+
+def test_profile_times_the_components_and_unwraps():
+    """mjadapt.profile: one short run, components timed, the wrappers removed afterwards."""
+    from mjadapt import profile
+    from mjadapt.sdp import solve
+
+    before = solve.Compiled._solve
+    rows = profile.profile_run("linear-car", ["grid"], 4)
+    table = rows["grid"]["table"]
+    assert table["certificate total (Lemma 2)"][1] == 1.0  # one certificate per step
+    assert table["Clarabel (setup + solve)"][0] > 0 and table["surrogate mu"][1] >= 1
+    assert solve.Compiled._solve is before
+    text = profile.markdown("linear-car", 4, rows, "cmd")
+    assert "| Clarabel (setup + solve) |" in text
