@@ -14,6 +14,12 @@ MuJoCo state is ``mjSTATE_FULLPHYSICS`` (qpos, qvel, actuator activations of
 the filter actuators, time), with the live data's constraint warm start.
 Task-side bookkeeping (the cruise ∫v_err) is replayed on a scratch copy of the
 physics; tasks without an ``update`` hook only map the requested steps.
+
+The controls of a whole sequence are computed before the rollout, so they may
+depend on the action, the step index and task-side variables but not on the
+MuJoCo state (true of every scenario here). `Rollout` checks that once on two
+different states and refuses a task that reads the state in ``apply_action``
+(an inner feedback loop); callers then step the env instead.
 """
 from __future__ import annotations
 
@@ -46,15 +52,38 @@ class Rollout:
         self.nstate = mujoco.mj_stateSize(self.model, FULL)
         task = env.task
         self.replay = type(task).update is not DeploymentTask.update  # per-step task state
+        if self._controls_read_state(task):
+            self.close()
+            raise ValueError(f"{type(task).__name__}.apply_action reads the MuJoCo state: "
+                             "its controls cannot be precomputed for mujoco.rollout")
 
     def close(self) -> None:
-        self.pool.close()
+        pool, self.pool = getattr(self, "pool", None), None
+        if pool is not None:
+            pool.close()
 
     def __del__(self):
         try:
             self.close()
         except Exception:  # interpreter shutdown: nothing to release any more
             pass
+
+    def _controls_read_state(self, task) -> bool:
+        """Do the controls for one action differ between two different MuJoCo states?"""
+        x = np.empty(self.nstate)
+        mujoco.mj_getState(self.model, self.env.physics.data.ptr, x, FULL)
+        a = 0.5 * (np.asarray(task.task.episode.action_low, float) + np.asarray(task.task.episode.action_high, float))
+        saved = dict(vars(task))
+        out = []
+        try:
+            for shift in (0.0, 0.1):
+                self._set(x + shift * (1.0 + np.abs(x)) * (np.arange(len(x)) > 0))  # all but time
+                task.before_step(a, self.scratch)
+                out.append(np.array(self.scratch.data.ctrl))
+        finally:
+            vars(task).clear()
+            vars(task).update(saved)
+        return not np.array_equal(out[0], out[1])
 
     def _set(self, state: np.ndarray) -> None:
         m, d = self.model, self.scratch.data.ptr

@@ -235,3 +235,23 @@ def test_profile_times_the_components_and_unwraps():
     assert solve.Compiled._solve is before
     text = profile.markdown("linear-car", 4, rows, "cmd")
     assert "| Clarabel (setup + solve) |" in text
+
+
+def test_rollout_refuses_controls_that_read_the_state():
+    """Precomputed controls would be wrong for an inner feedback loop: Rollout says so, and the
+    sim-oracle then steps the env instead."""
+    from mjadapt.adapters.sim_oracle import SimOracleAdapter
+    from mjadapt.rollout import Rollout
+    from mjadapt.scenarios import make_deployment_env
+
+    task = load_task("linear-car")
+    env = make_deployment_env(task, seed=0, steps=20)
+    env.reset()
+    env.step(np.array([1.0]))
+    Rollout(env, threads=1).close()  # the shipped task: accepted
+    env.task.apply_action = lambda action, physics: physics.data.ctrl.__setitem__(
+        0, action[0] - physics.data.qvel[0])
+    with pytest.raises(ValueError, match="reads the MuJoCo state"):
+        Rollout(env, threads=1)
+    oracle = SimOracleAdapter.__new__(SimOracleAdapter)
+    assert oracle._rollout(env) is None and oracle._rollout(env) is None

@@ -26,8 +26,8 @@ class SimOracleAdapter(Optimiser):
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         env = step.env
-        if self.batched and hasattr(env, "physics"):  # batched through mujoco.rollout (mjadapt.rollout)
-            ro = self._rollout(env)
+        ro = self._rollout(env) if self.batched and hasattr(env, "physics") else None
+        if ro is not None:  # batched through mujoco.rollout (mjadapt.rollout)
             last = [objective.horizon - 1]
 
             def cost(actions: np.ndarray) -> np.ndarray:
@@ -45,12 +45,15 @@ class SimOracleAdapter(Optimiser):
         """One Rollout per live env (a run gives each method a fresh env)."""
         from mjadapt.rollout import Rollout
 
-        ro = getattr(self, "_ro", None)
-        if ro is None or ro.env is not env:
-            if ro is not None:
-                ro.close()
-            ro = self._ro = Rollout(env)
-        return ro
+        if getattr(self, "_ro_env", None) is not env:
+            if getattr(self, "_ro", None) is not None:
+                self._ro.close()
+            try:
+                self._ro = Rollout(env)
+            except ValueError:  # controls read the MuJoCo state: step the env instead
+                self._ro = None
+            self._ro_env = env
+        return self._ro
 
 
 def stepping_cost(env, objective: Objective, n: int):
