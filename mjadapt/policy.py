@@ -9,6 +9,7 @@ they depend on.
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from dataclasses import dataclass
@@ -62,11 +63,29 @@ class Policy:
     report: dict
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
+        """pi*(s) in numpy from the frozen weights: every method calls it every step, and
+        torch's per-call overhead (~0.45 ms) was the largest cost of the cheap methods."""
         s = np.asarray(state, dtype=np.float64)
         single = s.ndim == 1
-        with torch.no_grad():
-            a = self.net(torch.as_tensor(np.atleast_2d(s)[:, self.indices])).numpy()
+        layers, act, mean, scale, low, high = self._numpy
+        h = (np.atleast_2d(s)[:, self.indices] - mean) / scale
+        for i, (w, b) in enumerate(layers):
+            h = h @ w + b
+            if i < len(layers) - 1:
+                h = np.tanh(h) if act == "tanh" else np.maximum(h, 0.0)
+        a = low + (np.tanh(h) + 1) * 0.5 * (high - low)
         return a[0] if single else a
+
+    @functools.cached_property
+    def _numpy(self):
+        """The net's weights as float64 arrays (the policy is not trained after loading)."""
+        mods = list(self.net.net)
+        linears = [m for m in mods if isinstance(m, torch.nn.Linear)]
+        act = "tanh" if any(isinstance(m, torch.nn.Tanh) for m in mods) else "relu"
+        arr = lambda t: t.detach().double().numpy().copy()
+        layers = [(arr(m.weight).T, arr(m.bias)) for m in linears]
+        return (layers, act, arr(self.net.in_mean), arr(self.net.in_scale),
+                arr(self.net.low), arr(self.net.high))
 
 
 def policy_key(task) -> str:

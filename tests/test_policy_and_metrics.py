@@ -94,3 +94,20 @@ def test_tau_opt_tracks_the_training_model_and_the_shift_shows():
                                              task.episode.steps))["tracking_error_mean"]
                for env in ("training", "deployment")}
         assert err["deployment"] >= 5 * err["training"], (task_id, err)
+
+
+def test_numpy_policy_equals_the_torch_net():
+    """pi*'s numpy forward (used every step) is the trained torch net, to rounding."""
+    import torch
+
+    from mjadapt import policy as policy_mod
+    from mjadapt.tasks import load_task
+
+    for tid in ("car", "cruise", "linear-car"):
+        pi = policy_mod.load_or_train(load_task(tid), progress=False)
+        rng = np.random.default_rng(0)
+        s = pi.tau_opt[rng.integers(0, len(pi.tau_opt), 64)] + rng.normal(0, 0.1, (64, pi.tau_opt.shape[1]))
+        with torch.no_grad():
+            ref = pi.net(torch.as_tensor(s[:, pi.indices])).numpy()
+        np.testing.assert_allclose(pi(s), ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(pi(s[0]), ref[0], rtol=0, atol=1e-12)
