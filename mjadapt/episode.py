@@ -27,6 +27,11 @@ Truth is measured against the real MuJoCo state, per step (Trace) and per run
   ``certificate_volume_ratio``: certified volume over the minimum-volume ellipsoid
   of those residuals (1 is perfectly tight); ``certificate_failures``: certified
   steps whose SDP failed, by reason (never dropped; per-step flags in the Trace).
+
+A non-finite state, action or tracking error (or a MuJoCo PhysicsError) ends
+that method's episode as *diverged* at step k: the trace keeps the finite
+steps before k, ``metrics`` reports ``diverged_at = k``, the recording marks
+the step, and the run goes on with the next method.
 """
 
 from __future__ import annotations
@@ -35,10 +40,12 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from dm_control.rl.control import PhysicsError
 from scipy import stats
 from tqdm.auto import tqdm
 
-from mjadapt.adapters import Context, Decision, StepInput, adapter_class
+from mjadapt.adapters import Context, Decision, StepInput
+from mjadapt.methods import MethodSpec, build
 from mjadapt.scenarios.base import clip_action
 
 
@@ -49,18 +56,22 @@ CERT_OK = "ok"   # Trace.cert_status of a step whose certificate succeeded
 class Trace:
     """Everything one method's episode produced (arrays over steps)."""
 
-    method: str
+    method: str                        # the resolved spec
     states: np.ndarray                 # (T+1, n)
     actions: np.ndarray                # (T, m)
     errors: np.ndarray                 # (T+1,) ||tau_opt(t) - s_t||
     solve_ms: list[float | None]
     solver_ms: list[float | None]
-    fallbacks: int
+    fallbacks: int                     # failures only (solver, exception, non-finite action)
     fallback_reasons: dict[str, int]
     self_check: list[float]            # per certified ok step: MC fraction inside (solver check)
     extras: dict[str, np.ndarray]      # (T+1,) per scenario extra (gap, safe_gap, ...)
     wall_s: float
     info: dict = field(default_factory=dict)
+    components: dict = field(default_factory=dict)
+    kept_policy: int | None = None     # +cmp: steps where eq. (12) chose pi* (None without +cmp)
+    diverged_at: int | None = None     # step of the first non-finite state/action/cost
+    diverged_reason: str | None = None
     # per step t (length T); None where it does not apply
     in_state_set: list[bool | None] = field(default_factory=list)        # s_{t+1} in the set in use
     in_other_state_set: list[bool | None] = field(default_factory=list)  # ... in the other kind
@@ -85,10 +96,12 @@ def error_scale(tau: np.ndarray) -> np.ndarray:
     return np.maximum(span, 1e-3 * max(float(span.max()), 1e-12))
 
 
-def run_method(context: Context, method: str, env, steps: int, recorder=None,
+def run_method(context: Context, method: str | MethodSpec, env, steps: int, recorder=None,
                certifier=None, progress: bool = False) -> Trace:
     task = context.task
-    adapter = adapter_class(method)(context)
+    adapter = build(context, method)
+    spec = adapter.spec
+    method = spec.text
     adapter.reset()
     tau = context.policy.tau_opt
     scale = error_scale(tau)
@@ -107,6 +120,7 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
     checks = {"in_state_set": [], "in_other_state_set": [], "cert_status": [], "in_reach_set": [],
               "soundness_outside": [], "volume_ratio": []}
     fallbacks, reasons, budget_hits = 0, {}, None
+    kept = 0 if spec.compare else None
     state_set = None
     rho_state = float(stats.chi2.ppf(task.adapter.probability, s.shape[0]))
     if sur is not None:  # s_1 is observed: a set around it with the surrogate's spread
@@ -116,13 +130,22 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
                           state_set=_confidence(state_set, rho_state))
     t_start = time.perf_counter()
-    bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
+    diverged = _non_finite("state", s, 0)
+    bar = tqdm(range(steps), desc=method, disable=not progress or diverged is not None, leave=False,
+               mininterval=1.0)
     for k in bar:
+        if diverged is not None:
+            break
         pa = np.asarray(context.policy(s), dtype=np.float64)
-        sdp_set = None if sur is None else sur.embedded_state_set(*state_set, rho_state, context.rho)
+        sdp_set = None
+        if sur is not None:
+            try:  # an ill-conditioned state set must not end the episode: no SDP input this step
+                sdp_set = sur.embedded_state_set(*state_set, rho_state, context.rho)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                sdp_set = None
         step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
-                         future=tau[k + 1: k + 1 + task.adapter.lookahead_steps],
-                         sdp_state_set=sdp_set)
+                         future=tau[k + 1: k + 1 + spec.horizon], sdp_state_set=sdp_set,
+                         prev_action=actions[-1] if actions else None)
         try:
             decision = adapter.act(step)
         except Exception as err:  # a method bug must not end the episode: count it, use pi*
@@ -130,11 +153,19 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         a = np.asarray(decision.action, dtype=np.float64).reshape(pa.shape)
         if not np.all(np.isfinite(a)):
             a, decision.fallback, decision.reason = pa, True, "non-finite action"
+        diverged = _non_finite("action (pi* as well)", a, k)
+        if diverged is not None:
+            break
         a = clip_action(task, a)
+        if recorder is not None and (decision.fallback or decision.kept_policy):  # k + 1: the row showing it
+            recorder.log_event(method, k + 1, "fallback" if decision.fallback else "kept_policy",
+                               decision.reason or "eq. (12) chose pi* over the candidate")
         if decision.fallback:
             fallbacks += 1
-            key = decision.reason or "pi* chosen"
+            key = decision.reason or "unspecified failure"
             reasons[key] = reasons.get(key, 0) + 1
+        elif decision.kept_policy:
+            kept += 1
         solve_ms.append(decision.solve_ms)
         solver_ms.append(decision.solver_ms)
         if "budget_hit" in decision.info:  # time-budgeted methods: how often the cap cut the search
@@ -142,17 +173,31 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
 
         cert = None
         if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
-            cert = _certify(context, certifier, state_set, sdp_set, rho_state, a, tau[k + 1], rng)
+            try:
+                cert = _certify(context, certifier, state_set, sdp_set, rho_state, a, tau[k + 1], rng)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError) as err:
+                cert = {**_NO_CERT, "status": f"exception: {err.__class__.__name__}: {err}"}
+            if cert["status"] != CERT_OK and recorder is not None:
+                recorder.log_event(method, k + 1, "certificate_failure",
+                                   f"reach SDP (Lemma 2) failed: {cert['status']}")
             if cert["self_check"] is not None:
                 self_check.append(cert["self_check"])
 
         prev_s = s
-        ts = env.step(a)
+        try:
+            ts = env.step(a)
+        except PhysicsError as err:  # MuJoCo's own divergence check (bad qacc, bad ctrl)
+            diverged = (k + 1, f"PhysicsError: {str(err).splitlines()[0]}")
+            break
         obs = ts.observation
         s = np.asarray(obs["state"], dtype=np.float64)
+        error = float(np.linalg.norm(tau[k + 1] - s))
+        diverged = _non_finite("state", s, k + 1) or _non_finite("tracking error", error, k + 1)
+        if diverged is not None:
+            break
         states.append(s)
         actions.append(a)
-        errors.append(float(np.linalg.norm(tau[k + 1] - s)))
+        errors.append(error)
         nerrors.append(float(np.linalg.norm((tau[k + 1] - s) / scale)))
         for key in extras:
             extras[key].append(np.asarray(obs[key], float))
@@ -167,13 +212,28 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
             recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
                               state_set=_confidence(state_set, rho_state),
                               reach_set=None if cert is None else cert["reach"],
-                              body_pose=_pose(obs),
-                              extras=_scalars(obs))
-    return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
-                 fallbacks, reasons, self_check, {k: np.array(v) for k, v in extras.items()},
-                 time.perf_counter() - t_start, {"budget_hit_steps": budget_hits},
-                 normalized_errors=np.array(nerrors), state_set_kind=kind if sur is not None else None,
-                 **checks)
+                              body_pose=_pose(obs), extras=_scalars(obs), policy_action=pa)
+    bar.close()
+    if diverged is not None:
+        if diverged[0] == 0:  # nothing finite to keep: the initial state itself
+            states, errors = [], []
+        del solve_ms[len(actions):], solver_ms[len(actions):]
+        if recorder is not None:
+            recorder.log_event(method, diverged[0], "diverged", diverged[1])
+    n_states = len(states)
+    m = len(task.episode.action_names)
+    return Trace(method, np.array(states).reshape(n_states, -1) if states else np.zeros((0, len(s))),
+                 np.array(actions).reshape(len(actions), m), np.array(errors), solve_ms, solver_ms,
+                 fallbacks, reasons, self_check,
+                 {key: np.array(v[:n_states]) for key, v in extras.items()},
+                 time.perf_counter() - t_start,
+                 {"budget_hit_steps": budget_hits, "action_rate_weight": adapter.rate_weight},
+                 components=spec.components, kept_policy=kept,
+                 diverged_at=None if diverged is None else diverged[0],
+                 diverged_reason=None if diverged is None else diverged[1],
+                 normalized_errors=np.array(nerrors[:n_states]),
+                 state_set_kind=kind if sur is not None else None,
+                 **{key: v[:len(actions)] for key, v in checks.items()})
 
 
 def _inside(x, mean, shape) -> bool:
@@ -199,6 +259,13 @@ def _check_step(checks: dict, cert: dict | None, target, s_next) -> None:
     checks["volume_ratio"].append(ratio)
 
 
+def _non_finite(what: str, value, k: int) -> tuple[int, str] | None:
+    """(k, reason) if ``value`` holds NaN/inf, else None."""
+    if np.all(np.isfinite(value)):
+        return None
+    return k, f"non-finite {what} at step {k}"
+
+
 def _confidence(state_set, rho: float):
     """The p-confidence ellipsoid E(mu, rho Sigma) of a Gaussian state set, for display."""
     return None if state_set is None else (state_set[0], rho * state_set[1])
@@ -214,6 +281,10 @@ def _pose(obs: dict):
 def _scalars(obs: dict) -> dict[str, float] | None:
     out = {k: float(v) for k, v in obs.items() if k not in ("state", "body_pose") and np.ndim(v) == 0}
     return out or None
+
+
+_NO_CERT = {"status": None, "omega": None, "centre": None, "reach": None, "self_check": None,
+            "outside": None, "volume_ratio": None}
 
 
 def _certify(context: Context, certifier, state_set, sdp_set, rho_state, action, target, rng) -> dict:
@@ -291,32 +362,81 @@ def truth_metrics(trace: Trace) -> dict:
     }
 
 
-def metrics(task, trace: Trace) -> dict:
-    """The DESIGN §2 metrics of one method's episode (null where they do not apply)."""
+def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
+    """The DESIGN §2 metrics of one method's episode (null where they do not apply).
+
+    ``tau_opt`` (the reference the run tracked) gives ``path_error_mean`` on
+    path-following tasks; without it that field is null. A diverged episode is
+    measured over its finite steps before ``diverged_at``.
+    """
     err = trace.errors[1:]
+    some = err.size > 0
     out = {
         "method": trace.method,
-        "tracking_error_mean": float(err.mean()),
-        "tracking_error_max": float(err.max()),
-        "tracking_error_final": float(err[-1]),
+        "components": dict(trace.components),
+        "tracking_error_mean": float(err.mean()) if some else None,
+        "tracking_error_max": float(err.max()) if some else None,
+        "tracking_error_final": float(err[-1]) if some else None,
         "tracking_error_normalized": (float(trace.normalized_errors[1:].mean())
-                                      if trace.normalized_errors is not None else None),
+                                      if trace.normalized_errors is not None and some else None),
         "solve_ms_median": _percentile(trace.solve_ms, 50),
         "solve_ms_p95": _percentile(trace.solve_ms, 95),
         "solver_ms_median": _percentile(trace.solver_ms, 50),
         "fallback_steps": int(trace.fallbacks),
         "fallback_reasons": trace.fallback_reasons,
+        "compare_kept_policy_steps": trace.kept_policy,
+        **smoothness(task, trace.actions, trace.states, tau_opt),
+        "action_rate_weight": trace.info.get("action_rate_weight"),
         **truth_metrics(trace),
         "min_gap_m": None,
         "collided": None,
         "safe_gap_violation_s": None,
         "budget_hit_steps": trace.info.get("budget_hit_steps"),
         "wall_s": trace.wall_s,
+        "diverged_at": trace.diverged_at,
+        "diverged_reason": trace.diverged_reason,
     }
-    if "gap" in trace.extras:
+    if "gap" in trace.extras and trace.extras["gap"].size:
         gap = trace.extras["gap"]
         out["min_gap_m"] = float(gap.min())
         out["collided"] = bool((gap <= 0).any())
         if "safe_gap" in trace.extras:
             out["safe_gap_violation_s"] = float((gap < trace.extras["safe_gap"]).sum() * task.episode.dt)
     return out
+
+
+#: Fraction of the action range within which a component counts as at its bound.
+SATURATION_TOLERANCE = 1e-3
+
+
+def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarray | None) -> dict:
+    """Would a driver accept it? Time-indexed tracking can be won by chattering, so report
+    ``action_total_variation`` (sum_t ||a_t - a_{t-1}||), ``action_saturation`` (fraction of
+    steps with some component at a bound) and, for tasks that follow a path,
+    ``path_error_mean`` (distance of the position to tau_opt's path, not its time-indexed point)."""
+    from mjadapt.scenarios import scenario_module
+
+    a = np.asarray(actions, float).reshape(len(actions), len(task.episode.action_names))
+    low, high = np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float)
+    tol = SATURATION_TOLERANCE * (high - low)
+    at_bound = ((a <= low + tol) | (a >= high - tol)).any(1)
+    out = {"action_total_variation": float(np.linalg.norm(np.diff(a, axis=0), axis=1).sum()),
+           "action_saturation": float(at_bound.mean()) if len(a) else None,
+           "path_error_mean": None}
+    idx = getattr(scenario_module(task.scenario), "PATH_INDICES", None)
+    if idx is not None and tau_opt is not None and len(states) > 1:
+        pts = np.asarray(states, float)[1:, list(idx)]
+        out["path_error_mean"] = float(distance_to_polyline(pts, np.asarray(tau_opt)[:, list(idx)]).mean())
+    return out
+
+
+def distance_to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each point (N, d) to the polyline through ``vertices`` (K, d)."""
+    if len(vertices) == 1:
+        return np.linalg.norm(points - vertices[0], axis=1)
+    a, b = vertices[:-1], vertices[1:]
+    ab = b - a
+    den = np.maximum((ab ** 2).sum(1), 1e-300)
+    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(2) / den[None], 0.0, 1.0)
+    nearest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(1)

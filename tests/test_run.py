@@ -51,13 +51,16 @@ def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
     assert set(info["methods"]) == {"none", "paper-sdp"} and info["steps"] == 51
     assert info.get("blueprints", 1) == 1
     ents = info["entities"]
-    assert any(p.startswith("world/reference") for p in ents)
-    assert any("Ellipsoids3D" in " ".join(v) for p, v in ents.items() if p.startswith("world/paper-sdp"))
+    assert info["application_id"] == "mjadapt-car" and info["complete"] is True
+    assert {"world/road", "world/reference", "world/paper-sdp/chassis", "world/paper-sdp/wheels"} <= set(ents)
+    assert "LineStrips2D:strips" in ents["state_space/paper-sdp/state_set"]
+    assert "LineStrips2D:strips" in ents["state_space/paper-sdp/reach_set"]
     assert any("Scalars" in " ".join(v) for p, v in ents.items() if p.startswith("series/state/0/"))
     assert info["metrics"]["runs"][0]["method"] in ("none", "paper-sdp")
     steps, values = read_scalar_series(car_run / "recording.rrd", "series/error/none")
     metrics = json.loads((car_run / "metrics.json").read_text())
     none = next(r for r in metrics["runs"] if r["method"] == "none")
+    assert info["metrics"] == metrics                  # the recording stores all of metrics.json
     assert values[1:].max() == pytest.approx(none["tracking_error_max"])
 
 
@@ -82,7 +85,7 @@ def test_solver_failure_falls_back_to_pi_star_and_the_episode_goes_on(tmp_path, 
     _, result = execute("linear-car", methods=["none", "paper-sdp"], steps=15, record=False,
                         progress=False, out=tmp_path)
     none, paper = (next(r for r in result["runs"] if r["method"] == m) for m in ("none", "paper-sdp"))
-    assert paper["fallback_steps"] == 15
+    assert paper["fallback_steps"] == 14   # step 1 is Algorithm 1's rule (pi*), not a failure
     assert paper["tracking_error_mean"] == pytest.approx(none["tracking_error_mean"])   # it is pi*
     assert "solver: solver_error" in paper["fallback_reasons"]
 
