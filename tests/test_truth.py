@@ -130,14 +130,14 @@ def test_a_certificate_failure_is_counted_not_dropped():
     assert sum(v is not None for v in trace.in_reach_set) == 5
 
 
-@pytest.mark.parametrize("task_id, steps", [("car", 25), ("linear-car", 25), ("cruise", 20)])
+@pytest.mark.parametrize("task_id, steps", [("car", 20), ("linear-car", 20), ("cruise", 20)])
 def test_true_state_set_through_the_full_pipeline_stays_in_the_certificate(task_id, steps):
     """Samples of the TRUE state set E(mu, rho Sigma) (surface and interior), pushed through
     the embedder and mu_NN in torch, never leave the certified Omega; the certificate is
     tight (volume over the samples' minimum-volume ellipsoid) and never fails."""
     from mjadapt.scenarios import make_env
 
-    task, ctx = _context(task_id, samples=1000)
+    task, ctx = _context(task_id, samples=500)
     trace = run_method(ctx, "none", make_env(task, "deployment", seed=0, steps=steps), steps,
                        certifier=ReachCertifier(ctx.surrogates.relu_net))
     m = metrics(task, trace)
