@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from mjadapt.tasks import ROOT
+from mjadapt.tasks import default_cache_dir
 
 CODE_VERSION = "1"  # bump when a model's code changes what an artifact means
-CACHE_DIR = Path(os.environ.get("MJADAPT_CACHE", ROOT / ".cache"))
+CACHE_DIR = Path(os.environ.get("MJADAPT_CACHE", default_cache_dir()))
 SHIPPED_DIR = Path(__file__).resolve().parent / "artifacts"
 
 

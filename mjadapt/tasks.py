@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,10 +22,35 @@ from typing import Any
 
 from mjadapt.schema import TaskError, as_dict, build, require
 
-ROOT = Path(os.environ.get("MJADAPT_ROOT", Path(__file__).resolve().parents[1]))
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _data_root() -> Path:
+    """Where the built-in ``tasks/`` and ``mjcf/`` live: the checkout (the source of
+    truth, editable installs) or the copy a wheel carries in ``mjadapt/_data``."""
+    if "MJADAPT_ROOT" in os.environ:
+        return Path(os.environ["MJADAPT_ROOT"])
+    checkout = PACKAGE_DIR.parent
+    if (checkout / "tasks").is_dir() and (checkout / "pyproject.toml").is_file():
+        return checkout
+    return PACKAGE_DIR / "_data"
+
+
+ROOT = _data_root()
+#: True in a source checkout (caches and default outputs stay in it as before).
+IN_CHECKOUT = (ROOT / "pyproject.toml").is_file()
 TASKS_DIR = ROOT / "tasks"
 MJCF_DIR = ROOT / "mjcf"
 DEFAULT_VARIANT = "deploy"
+#: os.pathsep-separated folders of user task files, searched before the built-in ones.
+TASK_PATH_VAR = "MJADAPT_TASK_PATH"
+
+
+def default_cache_dir() -> Path:
+    """``./.cache`` of a checkout; the user cache folder of an installed package."""
+    if IN_CHECKOUT:
+        return ROOT / ".cache"
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "mjadapt"
 
 
 @dataclass(frozen=True)
@@ -170,12 +196,55 @@ class Task:
         return [name for name, _ in self.variants]
 
     def variant(self, name: str | None = None) -> Variant:
+        """A declared variant, or a derived one named ``BASE+key=value+...`` (see :meth:`derive`)."""
         name = name or DEFAULT_VARIANT
-        overrides = dict(self.variants).get(name)
+        base, *pairs = name.split(OVERRIDE_SEP)
+        overrides = dict(self.variants).get(base)
         if overrides is None:
-            raise TaskError(f"unknown variant {name!r} of task {self.id!r} "
+            raise TaskError(f"unknown variant {base!r} of task {self.id!r} "
                             f"(known: {', '.join(self.variant_names)})")
-        return Variant(name, dataclasses.replace(self.deployment, **overrides))
+        v = Variant(base, dataclasses.replace(self.deployment, **overrides))
+        if pairs:
+            sets = []
+            for pair in pairs:
+                key, eq, value = pair.partition("=")
+                if not eq:
+                    raise TaskError(f"variant {name!r}: {pair!r} is not key=value")
+                sets.append(f"deployment.{key}={value}")
+            v = self.derive(base, sets)
+        return v
+
+    def derive(self, variant: str | None, sets: list[str]) -> Variant:
+        """The variant with ``--set deployment.KEY=VALUE`` overrides applied, validated like a
+        ``[variants.NAME]`` table; named ``BASE+key=value+...`` (keys sorted, values canonical),
+        a file-name-safe name that :meth:`variant` reads back, so caches key on it."""
+        from mjadapt.scenarios import scenario_module
+
+        base = self.variant(variant)
+        overrides: dict[str, Any] = {}
+        for item in sets:
+            key, eq, raw = item.partition("=")
+            table, dot, field_name = key.strip().partition(".")
+            if not eq or not dot or not field_name:
+                raise TaskError(f"--set {item!r}: expected TABLE.KEY=VALUE, e.g. deployment.speed=5.4")
+            if table != "deployment":
+                raise TaskError(f"--set {item!r}: only deployment parameters can be set "
+                                f"(they define a variant); edit a copy of the task file for [{table}]")
+            if field_name == "mjcf":
+                raise TaskError(f"--set {item!r}: a variant changes parameters, not the model file")
+            overrides[field_name] = _parse_value(raw.strip())
+        where = f"{self.path.name}: --set deployment"
+        params = build(scenario_module(self.scenario).DeploymentParams,
+                       {**as_dict(base.deployment), **overrides}, where)
+        pairs = []
+        for key in sorted(overrides):
+            text = _canonical(getattr(params, key))
+            if not _SAFE_VALUE.fullmatch(text):
+                raise TaskError(f"--set deployment.{key}={overrides[key]!r}: values of a variant "
+                                f"name may use only letters, digits and . _ -")
+            pairs.append(f"{key}={text}")
+        name = OVERRIDE_SEP.join([base.name, *pairs]) if pairs else base.name
+        return Variant(name, params)
 
     def sweep_variant(self, parameter: str, value: float) -> Variant:
         """The default variant with one swept parameter set to ``value``."""
@@ -187,11 +256,16 @@ class Task:
         blob = json.dumps([self.id, [_jsonable(p) for p in parts]], sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
+    def mjcf_path(self, name: str) -> Path:
+        """This task's MJCF file ``name`` (see :func:`resolve_mjcf`)."""
+        return resolve_mjcf(self.path, name)
+
     def describe(self, variant: str | None = None) -> dict:
         v = self.variant(variant)
         return {
             "task": self.id,
             "title": self.title,
+            "path": str(self.path),
             "variant": v.name,
             "episode": as_dict(self.episode),
             "training": as_dict(self.training),
@@ -207,19 +281,83 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def task_path() -> list[Path]:
+    """Folders searched for ``ID.toml``: ``$MJADAPT_TASK_PATH`` (in order), then the built-in tasks."""
+    extra = [Path(p).expanduser() for p in os.environ.get(TASK_PATH_VAR, "").split(os.pathsep) if p]
+    return list(dict.fromkeys([*extra, TASKS_DIR]))
+
+
 def task_files() -> list[Path]:
-    return sorted(TASKS_DIR.glob("*.toml"))
+    """One file per task id; an id earlier on the search path hides later ones."""
+    found: dict[str, Path] = {}
+    for folder in task_path():
+        for path in sorted(folder.glob("*.toml")):
+            found.setdefault(path.stem, path)
+    return sorted(found.values(), key=lambda p: p.stem)
 
 
 def task_ids() -> list[str]:
     return [p.stem for p in task_files()]
 
 
-def load_task(task_id: str) -> Task:
-    path = TASKS_DIR / f"{task_id}.toml"
-    if not path.is_file():
-        raise TaskError(f"unknown task {task_id!r} (known: {', '.join(task_ids())})")
-    return load_task_file(path)
+def load_task(task_id: str | Path) -> Task:
+    """A task by id (searched on :func:`task_path`) or by the path of a task file."""
+    spec = str(task_id)
+    if spec.endswith(".toml") or os.sep in spec or "/" in spec:
+        path = Path(spec).expanduser()
+        if not path.is_file():
+            raise TaskError(f"{spec}: no such task file")
+        return load_task_file(path)
+    for folder in task_path():
+        path = folder / f"{spec}.toml"
+        if path.is_file():
+            return load_task_file(path)
+    raise TaskError(f"unknown task {spec!r} (known: {', '.join(task_ids())}; "
+                    f"or give a task file's path, or add its folder to ${TASK_PATH_VAR})")
+
+
+def resolve_mjcf(task_file: Path, name: str) -> Path:
+    """The MJCF file ``name`` of the task file at ``task_file``.
+
+    Looked up in the ``mjcf/`` folder under the task file's folder, then in the one
+    beside it (this repository's ``tasks/`` + ``mjcf/`` layout), then in the built-in
+    ``mjcf/``. ``name`` must stay inside that folder (no absolute paths, no ``..``).
+    """
+    folder = Path(task_file).resolve().parent
+    candidates = list(dict.fromkeys([folder / "mjcf", folder.parent / "mjcf", MJCF_DIR.resolve()]))
+    for mjcf_dir in candidates:
+        path = (mjcf_dir / name).resolve()
+        if not path.is_relative_to(mjcf_dir):
+            raise TaskError(f"{Path(task_file).name}: [deployment] mjcf = {name!r}: "
+                            f"must name a file inside an mjcf/ folder")
+        if path.is_file():
+            return path
+    raise TaskError(f"{Path(task_file).name}: [deployment] mjcf = {name!r}: no such file in "
+                    f"{' or '.join(str(c) for c in candidates)}")
+
+
+#: Joins a base variant and its overrides in a derived variant's name.
+OVERRIDE_SEP = "+"
+_SAFE_VALUE = re.compile(r"[A-Za-z0-9._-]+")
+
+
+def _parse_value(raw: str) -> Any:
+    """A ``--set`` value as TOML reads it (``5.4``, ``true``, ``[1, 2]``, ``"x"``); else the string."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def _canonical(value: Any) -> str:
+    """The exact, file-name-safe text of a parameter value (shortest round-trip repr)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, tuple):
+        return "_".join(_canonical(v) for v in value)
+    return str(value)
 
 
 def load_task_file(path: Path) -> Task:
@@ -256,8 +394,7 @@ def load_task_file(path: Path) -> Task:
                         f"scenario {data['scenario']!r} observes {list(scenario.STATE_NAMES)!r}")
     training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
     deployment = build(scenario.DeploymentParams, data["deployment"], f"{name}: [deployment]")
-    if not (MJCF_DIR / deployment.mjcf).is_file():
-        raise TaskError(f"{name}: [deployment] mjcf = {deployment.mjcf!r}: no such file in {MJCF_DIR}")
+    resolve_mjcf(path, deployment.mjcf)
     objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
     policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")

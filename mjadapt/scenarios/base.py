@@ -7,6 +7,8 @@ A scenario module (``car.py``, ``linear_car.py``, ``cruise.py``) declares:
 * ``TrainingModel`` (a :class:`TrainingModel`): the paper's analytic model in
   torch, batched and differentiable, used to train pi* and to roll out tau_opt;
 * ``policy_cost(task, states, actions, extras)``: the objective pi* minimises;
+  optionally ``stage_cost(task, state, action, next_state, last)``, its per-step term
+  (default: ``policy_cost`` of the one-step rollout, see :func:`stage_cost`);
 * ``make_physics(task, params)`` and ``DeploymentTask`` (a :class:`DeploymentTask`):
   the MuJoCo deployment model built from the MJCF file with ``dm_control.mjcf``.
 
@@ -14,6 +16,11 @@ Both environments expose the same observation dict: ``state`` (the task's
 state vector, what tau_opt and the surrogates live in) plus scenario extras
 (e.g. the cruise gap), and both can ``snapshot()``/``restore()`` for the
 one-step-ahead oracle.
+
+Both follow the dm_env contract (``dm_env.test_utils.EnvironmentTestMixin``):
+``step()`` on a fresh environment or after a LAST step starts a new episode
+(FIRST), an episode has exactly ``steps`` transitions, the specs never reset, and
+the reward is the negative stage cost of the task's objective.
 """
 
 from __future__ import annotations
@@ -83,6 +90,26 @@ def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+def stage_cost(task: Any, state: np.ndarray, action: np.ndarray, next_state: np.ndarray,
+               last: bool = False) -> float:
+    """The objective's cost of one transition (the environments' reward is its negative).
+
+    A scenario may define its own ``stage_cost``; otherwise it is ``policy_cost`` of the
+    one-step rollout (s_t, a_t, s_t+1): the running cost of that step. Terms on action
+    changes (rates) are not per-transition and are left out.
+    """
+    from mjadapt.scenarios import scenario_module
+
+    module = scenario_module(task.scenario)
+    own = getattr(module, "stage_cost", None)
+    if own is not None:
+        return float(own(task, state, action, next_state, last))
+    states = torch.as_tensor(np.stack([state, next_state]), dtype=torch.float64)[None]
+    actions = torch.as_tensor(np.asarray(action, dtype=np.float64).reshape(1, 1, -1))
+    with torch.no_grad():
+        return float(module.policy_cost(task, states, actions, None)[0])
+
+
 def clip_action(task: Any, action: np.ndarray) -> np.ndarray:
     low = np.asarray(task.episode.action_low)
     high = np.asarray(task.episode.action_high)
@@ -115,37 +142,52 @@ class AnalyticEnvironment(dm_env.Environment):
         self._generator = torch.Generator()
         self._full: torch.Tensor | None = None
         self._k = 0
+        self._reset_next_step = False
+        self._spec = None
 
     def reset(self) -> dm_env.TimeStep:
         self._generator.manual_seed(ENV_SEED_OFFSET + self.seed)  # never the tau_opt noise stream
         self._full = self.model.initial(1)
         self._k = 0
+        self._reset_next_step = False
         return dm_env.restart(self._observation())
 
     def step(self, action) -> dm_env.TimeStep:
-        if self._full is None:
+        if self._full is None or self._reset_next_step:
             return self.reset()
         a = torch.as_tensor(clip_action(self.task, action), dtype=torch.float64)[None]
         noise = self.model.sample_noise(1, self._generator)
         if not self.noise_enabled:
             noise = torch.zeros_like(noise)
+        prev = self._state if self.noise_enabled else None
         with torch.no_grad():
             self._full = self.model.step(self._full, a, self._k, noise)
         self._k += 1
-        if self._k >= self.steps:
-            return dm_env.truncation(0.0, self._observation())
-        return dm_env.transition(0.0, self._observation())
+        obs = self._observation()
+        last = self._k >= self.steps
+        reward = 0.0 if prev is None else -stage_cost(self.task, prev, a[0].numpy(), obs["state"], last)
+        if last:
+            self._reset_next_step = True
+            return dm_env.truncation(reward, obs)
+        return dm_env.transition(reward, obs)
 
-    def _observation(self) -> dict[str, np.ndarray]:
+    def _observation(self, full: torch.Tensor | None = None, k: int | None = None) -> dict[str, np.ndarray]:
+        full = self._full if full is None else full
+        k = self._k if k is None else k
         with torch.no_grad():
-            obs = {"state": self.model.observe(self._full)[0].numpy().copy()}
-            for key, value in self.model.extras(self._full, self._k).items():
+            obs = {"state": self.model.observe(full)[0].numpy().copy()}
+            for key, value in self.model.extras(full, k).items():
                 obs[key] = np.asarray(value[0].numpy(), dtype=np.float64)
+        if full is self._full:
+            self._state = obs["state"]
         return obs
 
     def observation_spec(self):
-        self.reset() if self._full is None else None
-        return _state_specs(self.task, {k: v for k, v in self._observation().items() if k != "state"})
+        if self._spec is None:  # from a scratch initial state: asking for specs never resets
+            with torch.no_grad():
+                scratch = self._observation(self.model.initial(1), 0)
+            self._spec = _state_specs(self.task, {k: v for k, v in scratch.items() if k != "state"})
+        return self._spec
 
     def action_spec(self):
         return _action_spec(self.task)
@@ -161,9 +203,12 @@ class AnalyticEnvironment(dm_env.Environment):
         full, k, gen = snap
         self._full, self._k = full.clone(), k
         self._generator.set_state(gen)
+        self._reset_next_step = False
+        self._observation()  # the state the next reward starts from
 
     @contextlib.contextmanager
     def noise_free(self):
+        """The oracles' probe mode: no process noise, and no reward (0.0; probes read states)."""
         old, self.noise_enabled = self.noise_enabled, False
         try:
             yield self
@@ -231,7 +276,9 @@ class DeploymentTask(control.Task):
         physics.forward()
 
     def before_step(self, action, physics) -> None:
-        self.apply_action(clip_action(self.task, action), physics)
+        a = clip_action(self.task, action)
+        self._transition = (np.asarray(self.state(physics), dtype=np.float64), a) if self.noise_enabled else None
+        self.apply_action(a, physics)
 
     def after_step(self, physics) -> None:
         if self.noise_enabled:
@@ -249,7 +296,13 @@ class DeploymentTask(control.Task):
         return obs
 
     def get_reward(self, physics) -> float:
-        return 0.0
+        """Negative stage cost of the step just taken (0.0 on a probe, see ``noise_free``)."""
+        transition = getattr(self, "_transition", None)
+        if transition is None:
+            return 0.0
+        prev, a = transition
+        last = self.k >= getattr(self, "steps", float("inf"))
+        return -stage_cost(self.task, prev, a, np.asarray(self.state(physics), dtype=np.float64), last)
 
     def action_spec(self, physics):
         return _action_spec(self.task)
@@ -262,6 +315,7 @@ class DeploymentEnvironment(control.Environment):
         super().__init__(physics, task, time_limit=float("inf"), n_sub_steps=n_sub_steps,
                          flat_observation=False)
         self.steps = steps
+        task.steps = steps  # the task's reward adds terminal costs on the last step
         self._k = 0
 
     def reset(self) -> dm_env.TimeStep:
@@ -269,9 +323,12 @@ class DeploymentEnvironment(control.Environment):
         return super().reset()
 
     def step(self, action) -> dm_env.TimeStep:
-        ts = super().step(action)
+        ts = super().step(action)  # a fresh env or one past LAST resets here (FIRST)
+        if ts.first():
+            return ts
         self._k += 1
         if self._k >= self.steps:
+            self._reset_next_step = True
             return dm_env.truncation(ts.reward, ts.observation)
         return ts
 
@@ -293,6 +350,7 @@ class DeploymentEnvironment(control.Environment):
 
     @contextlib.contextmanager
     def noise_free(self):
+        """The oracles' probe mode: no process noise, and no reward (0.0; probes read states)."""
         old, self.task.noise_enabled = self.task.noise_enabled, False
         try:
             yield self

@@ -201,9 +201,7 @@ def _unit_heading(full: torch.Tensor) -> torch.Tensor:
 
 def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     """The base MJCF with the variant's geometry, masses, friction and gains written in."""
-    from mjadapt.tasks import MJCF_DIR
-
-    root = mjcf.from_path(str(MJCF_DIR / params.mjcf))
+    root = mjcf.from_path(str(task.mjcf_path(params.mjcf)))
     root.option.timestep = params.physics_timestep
     L, r, half = params.wheelbase, params.wheel_radius, params.track / 2
     overhang = 0.8

@@ -251,9 +251,7 @@ def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras=None) 
 # -- MuJoCo deployment --------------------------------------------------------------------
 def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     """The base MJCF with the variant's lags, masses (inertia and gain) and bounds written in."""
-    from mjadapt.tasks import MJCF_DIR
-
-    root = mjcf.from_path(str(MJCF_DIR / params.mjcf))
+    root = mjcf.from_path(str(task.mjcf_path(params.mjcf)))
     root.option.timestep = params.physics_timestep
     for car, lag, mass in (("lead", params.lead_lag, params.lead_mass),
                            ("ego", params.ego_lag, params.ego_mass)):

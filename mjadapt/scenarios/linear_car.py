@@ -102,11 +102,18 @@ def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras) -> to
     return running.mean(dim=1) + terminal
 
 
+def stage_cost(task, state, action, next_state, last: bool) -> float:
+    """One step of :func:`policy_cost`: its running cost, plus the terminal cost on the last step."""
+    obj = task.objective
+    pos_err, vel = float(next_state[0]) - obj.target, float(next_state[1])
+    cost = obj.position_weight * pos_err ** 2 + obj.velocity_weight * vel ** 2
+    cost += obj.action_weight * float(np.asarray(action).ravel()[0]) ** 2
+    return cost + (obj.terminal_weight * (pos_err ** 2 + vel ** 2) if last else 0.0)
+
+
 def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     """The base MJCF with the variant's lag and mass written in."""
-    from mjadapt.tasks import MJCF_DIR
-
-    root = mjcf.from_path(str(MJCF_DIR / params.mjcf))
+    root = mjcf.from_path(str(task.mjcf_path(params.mjcf)))
     root.option.timestep = params.physics_timestep
     root.find("geom", "chassis").mass = params.mass
     throttle = root.find("actuator", "throttle")

@@ -1,0 +1,46 @@
+"""Thread counts of torch and the BLAS libraries, pinned in one place.
+
+The networks here are tiny ([5, 8, 4] ReLU, a few hundred samples per batch):
+each call is dominated by thread start-up and synchronisation, so torch's
+default of one thread per core makes a run about ten times slower on two
+cores (measured: ``grid`` 12.7 ms against 1.2 ms per step). Every entry point
+(``run``, ``train``, ``bench`` and their Python functions) runs inside
+:func:`pinned`. ``MJADAPT_TORCH_THREADS`` overrides the count.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+#: BLAS/OpenMP variables read when numpy/torch load (set only if the user has not).
+BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def count() -> int:
+    """The torch thread count to use (``MJADAPT_TORCH_THREADS``, default 1)."""
+    try:
+        return max(1, int(os.environ.get("MJADAPT_TORCH_THREADS", "1")))
+    except ValueError:
+        return 1
+
+
+def set_env_defaults() -> None:
+    """Default the BLAS thread variables to :func:`count`; must run before numpy loads to act."""
+    for var in BLAS_VARS:
+        os.environ.setdefault(var, str(count()))
+
+
+@contextlib.contextmanager
+def pinned():
+    """Run the body with torch on :func:`count` threads; restores the caller's setting."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(count())
+    with contextlib.suppress(RuntimeError):  # only settable before the first parallel op
+        torch.set_num_interop_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
