@@ -427,6 +427,15 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     scaling_table arguments. record_first_seed: a recording.rrd for the first seed of each
     task (needs run.execute with ``on_trace``). fresh: discard finished runs.
     """
+    from mjadapt.threads import pinned
+
+    with pinned():
+        return _bench(tasks, methods, seeds, quick, out, jobs, progress, variants, steps, sweep,
+                      sweep_methods, scaling, record_first_seed, fresh)
+
+
+def _bench(tasks, methods, seeds, quick, out, jobs, progress, variants, steps, sweep, sweep_methods,
+           scaling, record_first_seed, fresh) -> Path:
     t_start = time.perf_counter()
     out = Path(out)
     runs_dir = out / "runs"

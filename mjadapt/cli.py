@@ -1,7 +1,8 @@
 """The ``mjadapt`` command line: list, describe, run, train, bench, inspect.
 
-User errors (unknown task, variant or method, bad task files, unreadable
-recordings) print one line and exit with status 2; no traceback.
+User errors (unknown task, variant or method, bad task files or --set values,
+unreadable recordings) print one line and exit with status 2; no traceback.
+Output piped into ``head`` ends quietly.
 """
 
 from __future__ import annotations
@@ -10,10 +11,64 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 
+SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
+
+
+class _Lazy(str):
+    """Help text computed only when help is printed (listing methods imports the adapters)."""
+
+    def __new__(cls, fn):
+        obj = super().__new__(cls, "...")
+        obj.fn = fn
+        return obj
+
+    def __mod__(self, params):
+        return self.fn() % params
+
+
+def _task_list() -> str:
+    from mjadapt.tasks import task_ids
+
+    return ", ".join(task_ids()) or "none found"
+
+
+def method_names() -> list[str]:
+    """The optimisers/method ids a spec may name (the spec parser's list when it exists)."""
+    try:
+        from mjadapt.methods import optimisers  # the spec parser, OPTIMISER[@H][+cmp]
+        return list(optimisers())
+    except ImportError:
+        from mjadapt.adapters import available_methods
+        return available_methods()
+
+
+def _method_help(default: str) -> _Lazy:
+    return _Lazy(lambda: f"method spec {SPEC_GRAMMAR}, repeatable (one run shares tau_opt and the "
+                         f"seed). Known: {', '.join(method_names())}. @H scores a candidate H steps "
+                         f"ahead, +cmp adds the paper's comparison step eq. (12). Default: {default}")
+
+
+def _task_help() -> _Lazy:
+    return _Lazy(lambda: f"task id ({_task_list()}) or the path of a task file (e.g. ./my-task.toml); "
+                         f"folders in $MJADAPT_TASK_PATH are searched too")
+
+
+def _resolve_variant(args) -> str | None:
+    """--variant with the --set overrides applied: a derived variant name (validated)."""
+    sets = getattr(args, "set", None)
+    if not sets:
+        return args.variant
+    from mjadapt.tasks import load_task
+
+    return load_task(args.task).derive(args.variant, sets).name
+
+
+# --------------------------------------------------------------------------- commands
 
 def _cmd_list(args) -> None:
     from mjadapt.tasks import load_task, task_ids
@@ -28,35 +83,50 @@ def _cmd_list(args) -> None:
 def _cmd_describe(args) -> None:
     from mjadapt.tasks import load_task
 
-    print(json.dumps(load_task(args.task).describe(args.variant), indent=2))
+    print(json.dumps(load_task(args.task).describe(_resolve_variant(args)), indent=2))
+
+
+def metrics_table(runs: list[dict]) -> str:
+    """The per-method table of a run, aligned for any method name."""
+    def num(v, f="{:.4g}"):
+        return "-" if v is None else f.format(v)
+
+    cover_key = next((k for k in ("reach_coverage", "certificate_coverage") if any(k in r for r in runs)),
+                     "certificate_coverage")
+    cols = [("method", lambda r: r["method"]),
+            ("err mean", lambda r: num(r.get("tracking_error_mean"))),
+            ("err max", lambda r: num(r.get("tracking_error_max"))),
+            ("solve ms", lambda r: num(r.get("solve_ms_median"), "{:.2f}")),
+            ("fallback", lambda r: num(r.get("fallback_steps"), "{:d}")),
+            ("cover", lambda r: num(r.get(cover_key), "{:.3f}"))]
+    if any(r.get("min_gap_m") is not None for r in runs):
+        cols += [("min gap m", lambda r: num(r.get("min_gap_m"), "{:.2f}")),
+                 ("collided", lambda r: str(r.get("collided"))),
+                 ("gap<D_safe s", lambda r: num(r.get("safe_gap_violation_s"), "{:.1f}"))]
+    cells = [[fn(r) for _, fn in cols] for r in runs]
+    widths = [max([len(h)] + [len(row[j]) for row in cells]) for j, (h, _) in enumerate(cols)]
+    fmt = lambda row: "  ".join(c.ljust(w) if j == 0 else c.rjust(w)  # noqa: E731
+                                for j, (c, w) in enumerate(zip(row, widths)))
+    return "\n".join([fmt([h for h, _ in cols])] + [fmt(row) for row in cells])
 
 
 def _cmd_run(args) -> None:
     from mjadapt.run import execute
 
-    out, result = execute(args.task, args.variant, args.env, args.method, args.seed, args.steps,
-                          Path(args.out) if args.out else None, record=not args.no_record,
+    out, result = execute(args.task, _resolve_variant(args), args.env, args.method, args.seed,
+                          args.steps, Path(args.out) if args.out else None, record=not args.no_record,
                           progress=not args.quiet)
     if args.quiet:
         print(out)
         return
-    print(f"{'method':>12} {'err mean':>10} {'err max':>10} {'solve ms':>9} {'fallback':>8} {'cover':>6}")
-    for r in result["runs"]:
-        solve = "-" if r["solve_ms_median"] is None else f"{r['solve_ms_median']:.2f}"
-        cover = "-" if r["certificate_coverage"] is None else f"{r['certificate_coverage']:.3f}"
-        extra = ""
-        if r["min_gap_m"] is not None:
-            extra = f"  min gap {r['min_gap_m']:.2f} m, collided {r['collided']}, " \
-                    f"gap<D_safe {r['safe_gap_violation_s']:.1f} s"
-        print(f"{r['method']:>12} {r['tracking_error_mean']:>10.4g} {r['tracking_error_max']:>10.4g} "
-              f"{solve:>9} {r['fallback_steps']:>8} {cover:>6}{extra}")
+    print(metrics_table(result["runs"]))
     print(f"wrote {out / 'metrics.json'}" + ("" if args.no_record else f" and {out / 'recording.rrd'}"))
 
 
 def _cmd_train(args) -> None:
     from mjadapt.train import train
 
-    out, report = train(args.task, args.variant, Path(args.out) if args.out else None,
+    out, report = train(args.task, _resolve_variant(args), Path(args.out) if args.out else None,
                         force=args.force, progress=not args.quiet, ship=args.ship)
     print(json.dumps(report, indent=2) if not args.quiet else out)
 
@@ -64,61 +134,139 @@ def _cmd_train(args) -> None:
 def _cmd_bench(args) -> None:
     from mjadapt.bench import bench
 
-    out = bench(tasks=args.tasks, methods=args.methods, seeds=args.seeds, quick=args.quick,
-                out=Path(args.out), jobs=args.jobs, progress=not args.quiet)
+    methods = (args.method or []) + (args.methods or [])
+    if args.methods:
+        print("mjadapt bench: --methods is deprecated; repeat --method instead", file=sys.stderr)
+    out = Path(args.out) if args.out else fresh_bench_dir()
+    out = bench(tasks=args.tasks, methods=methods or None, seeds=args.seeds, quick=args.quick,
+                out=out, jobs=args.jobs, progress=not args.quiet)
     print(f"wrote {out / 'README.md'}")
+
+
+def fresh_bench_dir() -> Path:
+    """``./bench-<stamp>`` under the working directory, never an existing folder."""
+    base = Path.cwd() / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
+    out, i = base, 1
+    while out.exists():
+        out, i = Path(f"{base}-{i}"), i + 1
+    return out
 
 
 def _cmd_inspect(args) -> None:
     from mjadapt.recording import inspect_recording
 
-    print(json.dumps(inspect_recording(Path(args.file)), indent=2, default=str))
+    info = inspect_recording(Path(args.file))
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return
+    print(inspect_summary(Path(args.file), info))
 
+
+def inspect_summary(path: Path, info: dict) -> str:
+    """A few lines: what was run, how far it got, and the metrics table."""
+    meta = info.get("meta") or {}
+    metrics = info.get("metrics") or {}
+    complete = bool(meta.get("complete")) and metrics.get("complete", True) is not False
+    lines = [f"{path}: {meta.get('task', '?')}/{meta.get('variant', '?')} {meta.get('env', '?')} "
+             f"seed {meta.get('seed', '?')}, {info['steps']} steps, "
+             + ("complete" if complete else "INCOMPLETE (interrupted; only finished methods have metrics)"),
+             f"methods: {', '.join(info['methods'])}"]
+    runs = metrics.get("runs") or []
+    if runs:
+        lines.append(metrics_table(runs))
+    else:
+        lines.append("no metrics in this recording")
+    lines.append("(everything: mjadapt inspect --json FILE)")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- parser
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mjadapt", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
+    from mjadapt import __version__
 
-    sub.add_parser("list", help="task ids and their variants").set_defaults(func=_cmd_list)
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = argparse.ArgumentParser(
+        prog="mjadapt", formatter_class=fmt,
+        description="MuJoCo benchmark for adapting a trained policy pi* to a shifted deployment "
+                    "(Hashemi et al., CDC 2023).",
+        epilog="Start with `mjadapt list`, then `mjadapt run car --method none --method grid --steps 200`.")
+    p.add_argument("--version", action="version", version=f"mjadapt {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    d = sub.add_parser("describe", help="resolved parameters of both environments (JSON)")
-    d.add_argument("task")
-    d.add_argument("--variant")
+    def add(name, help, description):
+        return sub.add_parser(name, help=help, description=description, formatter_class=fmt)
+
+    def task_args(q):
+        q.add_argument("task", metavar="TASK", help=_task_help())
+        q.add_argument("--variant", help="a variant the task file declares (see `mjadapt list`); "
+                                         "default: deploy, the paper's deployment setting")
+        q.add_argument("--set", action="append", metavar="deployment.KEY=VALUE",
+                       help="override one deployment parameter (repeatable), validated like the task "
+                            "file; names a derived variant such as deploy+speed=5.4+wheelbase=1.9 "
+                            "whose surrogates are trained and cached like any other")
+
+    add("list", "task ids and their variants",
+        "Print every task id (built-in and on $MJADAPT_TASK_PATH), then its variants indented."
+        ).set_defaults(func=_cmd_list)
+
+    d = add("describe", "resolved parameters of both environments (JSON)",
+            "Print the resolved parameters of a variant as JSON: episode, training model, "
+            "deployment (MuJoCo) model, objective and sweep ranges.")
+    task_args(d)
     d.set_defaults(func=_cmd_describe)
 
-    r = sub.add_parser("run", help="run methods on a task variant; writes metrics.json and recording.rrd")
-    r.add_argument("task")
-    r.add_argument("--variant")
-    r.add_argument("--env", default="deployment", choices=["deployment", "training"])
-    r.add_argument("--method", action="append", help="repeatable; default: every method")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--steps", type=int)
-    r.add_argument("--out")
-    r.add_argument("--no-record", action="store_true")
-    r.add_argument("--quiet", action="store_true", help="no progress output")
+    r = add("run", "run methods on one task variant; metrics.json and recording.rrd",
+            "Run one or more methods on a task variant with one seed. All methods share tau_opt and "
+            "the seed and go into one folder: metrics.json (per-method tracking error, solve times, "
+            "fallbacks, certificate coverage) and recording.rrd (open it with `rerun FILE`).\n"
+            "pi* and the surrogates are trained on first use and cached; the default variants ship "
+            "trained. Ctrl-C keeps the finished methods (metrics.json with \"complete\": false).")
+    task_args(r)
+    r.add_argument("--env", default="deployment", choices=["deployment", "training"],
+                   help="deployment: the MuJoCo model of the variant (default); training: the analytic "
+                        "model pi* was trained in (only the 'none' method applies)")
+    r.add_argument("--method", action="append", metavar="SPEC", help=_method_help("every method"))
+    r.add_argument("--seed", type=int, default=0, help="process-noise seed of the episode (default: 0)")
+    r.add_argument("--steps", type=int, help="episode length, 1..the task horizon (default: the horizon)")
+    r.add_argument("--out", metavar="DIR",
+                   help="output folder (default: a fresh ./runs/<task>-<variant>-<env>-s<seed>-<time>/)")
+    r.add_argument("--no-record", action="store_true", help="skip the Rerun recording (faster)")
+    r.add_argument("--quiet", action="store_true", help="no progress output; print only the folder")
     r.set_defaults(func=_cmd_run)
 
-    t = sub.add_parser("train", help="train (or load) pi* and the surrogates; writes train_report.json")
-    t.add_argument("task")
-    t.add_argument("--variant")
-    t.add_argument("--out")
+    t = add("train", "train (or load) pi* and the surrogates; train_report.json",
+            "Train pi* in the analytic model and the three surrogates (mu_NN, deep mu*_NN, Sigma_NN) "
+            "on MuJoCo data of the variant, or load them from the cache; write train_report.json with "
+            "held-out and persistence RMSEs.")
+    task_args(t)
+    t.add_argument("--out", metavar="DIR", help="report folder (default: ./runs/train-<task>-<variant>/)")
     t.add_argument("--force", action="store_true", help="retrain even if a valid cache exists")
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--quiet", action="store_true", help="print only the report folder")
     t.add_argument("--ship", action="store_true", help="copy the artifacts into the package (maintainers)")
     t.set_defaults(func=_cmd_train)
 
-    b = sub.add_parser("bench", help="every task x method x seed; tables, CSV and plots")
+    b = add("bench", "every task x method x seed; tables, CSV and plots",
+            "Run every task x method x seed, a shift sweep and the SDP scaling curve; write "
+            "DIR/README.md (tables), DIR/summary.csv and DIR/plots/. Finished runs in DIR are reused "
+            "(resume); a new folder is used unless --out names one.")
     b.add_argument("--quick", action="store_true", help="short horizons, one seed (minutes)")
-    b.add_argument("--tasks", nargs="+")
-    b.add_argument("--methods", nargs="+")
-    b.add_argument("--seeds", type=int)
+    b.add_argument("--tasks", nargs="+", metavar="TASK", help=_Lazy(lambda: f"task ids (default: all: {_task_list()})"))
+    b.add_argument("--method", action="append", metavar="SPEC", help=_method_help("every method"))
+    b.add_argument("--methods", nargs="+", help=argparse.SUPPRESS)  # deprecated alias of --method
+    b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 (default: 3; --quick: 1)")
     b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")
-    b.add_argument("--out", default="results")
-    b.add_argument("--quiet", action="store_true")
+    b.add_argument("--out", metavar="DIR",
+                   help="results folder; an existing one is resumed, so the committed results are "
+                        "regenerated with --out results (default: a fresh ./bench-<time>/)")
+    b.add_argument("--quiet", action="store_true", help="no progress output")
     b.set_defaults(func=_cmd_bench)
 
-    i = sub.add_parser("inspect", help="summary of a recording")
-    i.add_argument("file")
+    i = add("inspect", "summary of a recording",
+            "Print what a recording holds: task, variant, methods, steps, whether it is complete, and "
+            "the metrics table; --json prints everything (entities, metadata, metrics).")
+    i.add_argument("file", metavar="FILE.rrd", help="a recording written by `mjadapt run`")
+    i.add_argument("--json", action="store_true", help="the full summary as JSON")
     i.set_defaults(func=_cmd_inspect)
     return p
 
@@ -126,21 +274,27 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from mjadapt.schema import TaskError
 
-    args = parser().parse_args(argv)
-    user_errors: tuple[type[BaseException], ...] = (TaskError, FileNotFoundError)
     try:
-        from mjadapt.recording import RecordingError
-        user_errors += (RecordingError,)
-    except ImportError:
-        pass
-    try:
-        args.func(args)
-    except user_errors as err:
-        print(f"mjadapt: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("mjadapt: interrupted", file=sys.stderr)
-        return 130
+        args = parser().parse_args(argv)
+        user_errors: tuple[type[BaseException], ...] = (TaskError, FileNotFoundError)
+        try:
+            from mjadapt.recording import RecordingError
+            user_errors += (RecordingError,)
+        except ImportError:
+            pass
+        try:
+            args.func(args)
+        except user_errors as err:
+            print(f"mjadapt: error: {err}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("mjadapt: interrupted", file=sys.stderr)
+            return 130
+        sys.stdout.flush()
+    except BrokenPipeError:  # `mjadapt describe car | head`: the reader left; end quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
     return 0
 
 

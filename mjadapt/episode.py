@@ -39,7 +39,7 @@ class Trace:
 
 
 def run_method(context: Context, method: str, env, steps: int, recorder=None,
-               certifier=None, progress: bool = False) -> Trace:
+               certifier=None, progress: bool | str = False) -> Trace:
     task = context.task
     adapter = adapter_class(method)(context)
     adapter.reset()
@@ -62,7 +62,8 @@ def run_method(context: Context, method: str, env, steps: int, recorder=None,
         recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
                           state_set=_confidence(state_set, rho_state))
     t_start = time.perf_counter()
-    bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
+    desc = progress if isinstance(progress, str) else method  # run.execute passes "method i/N ..."
+    bar = tqdm(range(steps), desc=desc, disable=not progress, leave=False, mininterval=1.0)
     for k in bar:
         pa = np.asarray(context.policy(s), dtype=np.float64)
         sdp_set = None if sur is None else sur.embedded_state_set(*state_set)

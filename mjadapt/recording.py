@@ -400,8 +400,10 @@ class Recorder:
         text = json.dumps(metrics, indent=2, default=_jsonable)
         self.rec.log("metrics", rr.TextDocument(text, media_type=rr.MediaType.TEXT), static=True, strict=True)
 
-    def close(self) -> None:
-        """Send buffered data, finalise the file and move it onto ``path``. Idempotent."""
+    def close(self, complete: bool = True) -> None:
+        """Send buffered data, finalise the file and move it onto ``path``. Idempotent.
+
+        ``complete=False`` (an interrupted run) marks the recording incomplete in ``meta``."""
         if self._closed:
             return
         self._closed = True
@@ -414,7 +416,7 @@ class Recorder:
                         step()
                     except Exception as e:
                         error = error or e
-                self._log_meta(steps={m: b.n_steps for m, b in self._bufs.items()})
+                self._log_meta(steps={m: b.n_steps for m, b in self._bufs.items()}, complete=complete)
             finally:
                 self.rec.flush()
                 self.rec.disconnect()
@@ -612,14 +614,14 @@ class Recorder:
                 self.rec.log(f"plane/{method}/path", rr.LineStrips2D([self._to2(X)], colors=col, radii=[0.02]),
                              static=True, strict=True)
 
-    def _log_meta(self, steps: dict[str, int] | None) -> None:
+    def _log_meta(self, steps: dict[str, int] | None, complete: bool = True) -> None:
         rr = self._rr
         meta = {
             "format": FORMAT_VERSION, "task": self.task, "variant": self.variant, "env": self.env,
             "seed": self.seed, "methods": self.methods, "state_names": self.state_names,
             "action_names": self.action_names, "dt": self.dt, "scene": self.scene,
             "planar_indices": self.planar, "ellipsoid_indices": self.ell,
-            "complete": steps is not None, "steps": steps,
+            "complete": steps is not None and complete, "steps": steps,
         }
         self.rec.log("meta", rr.TextDocument(json.dumps(meta, indent=2), media_type=rr.MediaType.TEXT),
                      static=True, strict=True)

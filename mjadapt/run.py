@@ -16,14 +16,14 @@ from mjadapt.adapters import Context, adapter_class, available_methods
 from mjadapt.episode import metrics, run_method
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import ROOT, load_task
-
-RUNS_DIR = ROOT / "runs"
+from mjadapt.tasks import load_task
+from mjadapt.threads import pinned
 
 
 def default_out(task_id: str, variant: str, env: str, seed: int) -> Path:
+    """A fresh folder ``./runs/<task>-<variant>-<env>-s<seed>-<stamp>`` under the working directory."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = RUNS_DIR / f"{task_id}-{variant}-{env}-s{seed}-{stamp}"
+    base = Path.cwd() / "runs" / f"{task_id}-{variant}-{env}-s{seed}-{stamp}"
     out, i = base, 1
     while out.exists():
         out, i = Path(f"{base}-{i}"), i + 1
@@ -49,11 +49,23 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
             params=None, on_trace=None) -> tuple[Path, dict]:
     """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
 
+    variant: a declared variant or a derived one (``deploy+speed=5.4``, see
+    :meth:`mjadapt.tasks.Task.derive`). Interrupted (Ctrl-C), it still writes
+    metrics.json for the methods that finished, with ``"complete": false``, and
+    closes the recording marked incomplete, then re-raises.
+
     params: explicit deployment parameters (e.g. ``task.sweep_variant(p, v).deployment``)
     replacing the variant's in the MuJoCo environment; the variant still names the
     surrogates (trained on its own parameters). on_trace: called with each method's
     :class:`mjadapt.episode.Trace` (states, actions, errors, solve times) as it finishes.
     """
+    with pinned():
+        return _execute(task_id, variant, env, methods, seed, steps, out, record, progress, params,
+                        on_trace)
+
+
+def _execute(task_id, variant, env, methods, seed, steps, out, record, progress, params,
+             on_trace) -> tuple[Path, dict]:
     from mjadapt import policy as policy_mod
 
     task = load_task(task_id)
@@ -89,6 +101,8 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
+    for stale in ("metrics.json", "recording.rrd"):  # an earlier run's files never sit beside ours
+        (out / stale).unlink(missing_ok=True)
 
     recorder = None
     if record:
@@ -97,9 +111,17 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
         recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods))
         recorder.log_reference(pi.tau_opt[: steps + 1])
     runs = []
+    result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
+              "tau_opt_source": "pi* in the training model, reference seed "
+                                f"{task.policy.reference_seed}", "complete": False, "runs": runs}
+    if params is not None:
+        result["deployment_params"] = as_dict(params)
+    complete = False
+    t_start = time.perf_counter()
     try:
-        for m in methods:
-            trace = run_method(context, m, new_env(), steps, recorder, certifier, progress)
+        for i, m in enumerate(methods, 1):
+            label = f"method {i}/{len(methods)} {m}"
+            trace = run_method(context, m, new_env(), steps, recorder, certifier, label if progress else False)
             if on_trace is not None:
                 on_trace(trace)
             row = metrics(task, trace)
@@ -107,20 +129,28 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
                 context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
             runs.append(row)
             if progress:
-                print(f"  {task.id}/{v.name} {env} {m:>10}: tracking error mean "
-                      f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)")
-        result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
-                  "tau_opt_source": "pi* in the training model, reference seed "
-                                    f"{task.policy.reference_seed}", "runs": runs}
-        if params is not None:
-            result["deployment_params"] = as_dict(params)
+                print(f"  {label}: {task.id}/{v.name} {env}: tracking error mean "
+                      f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)"
+                      f"{_estimate(time.perf_counter() - t_start, i, len(methods))}", flush=True)
+        complete = True
+        result["complete"] = True
         if recorder is not None:
             recorder.log_metrics(result)
     finally:
+        # finished methods are never lost: on an interrupt or error this writes what is done
         if recorder is not None:
-            recorder.close()
-    cache.atomic_write_json(out / "metrics.json", result)
+            if not complete:
+                recorder.log_metrics(result)
+            recorder.close(complete=complete)
+        cache.atomic_write_json(out / "metrics.json", result)
     return out, result
+
+
+def _estimate(elapsed: float, done: int, total: int) -> str:
+    """``, ~N s left`` from the mean time per finished method (methods differ; a rough guide)."""
+    if done >= total:
+        return f", all {total} done in {elapsed:.0f} s"
+    return f", ~{elapsed / done * (total - done):.0f} s left for {total - done} more"
 
 
 def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str]) -> dict:

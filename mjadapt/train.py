@@ -12,11 +12,19 @@ import time
 from pathlib import Path
 
 from mjadapt import cache
-from mjadapt.tasks import ROOT, load_task
+from mjadapt.tasks import load_task
+from mjadapt.threads import pinned
 
 
 def train(task_id: str, variant: str | None = None, out: Path | None = None, force: bool = False,
           progress: bool = True, ship: bool = False) -> tuple[Path, dict]:
+    """Train (or load) pi* and the variant's surrogates; writes ``train_report.json`` into
+    ``out`` (default ``./runs/train-<task>-<variant>``). ``variant`` may be derived (``--set``)."""
+    with pinned():
+        return _train(task_id, variant, out, force, progress, ship)
+
+
+def _train(task_id, variant, out, force, progress, ship) -> tuple[Path, dict]:
     from mjadapt import policy as policy_mod
     from mjadapt import surrogates as sur_mod
 
@@ -28,7 +36,7 @@ def train(task_id: str, variant: str | None = None, out: Path | None = None, for
     report = sur_mod.train_report(task, v.name, pi, sur)
     report["task"], report["variant"] = task.id, v.name
     report["wall_s"] = time.perf_counter() - t0
-    out = Path(out) if out else ROOT / "runs" / f"train-{task.id}-{v.name}"
+    out = Path(out) if out else Path.cwd() / "runs" / f"train-{task.id}-{v.name}"
     cache.atomic_write_json(out / "train_report.json", report)
     if ship:
         ship_artifacts(task, v.name)

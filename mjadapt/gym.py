@@ -1,0 +1,105 @@
+"""Gymnasium view of both environments of every task: ``gymnasium.make("mjadapt/car-deploy-v0")``.
+
+Ids: ``mjadapt/<task>-<variant>-v0`` is the MuJoCo deployment environment of a variant;
+``mjadapt/<task>-training-v0`` is the analytic training model (it has no variants).
+Registration (on ``import mjadapt``) reads only the task files' ids and variant names,
+so it imports neither torch nor MuJoCo; they load when an environment is made.
+
+A thin native wrapper of the dm_env environments (shimmy's DmControlCompatibilityV0
+expects a dm_control composer/control environment and the training model is neither):
+observations are a Dict of float64 Boxes (``state`` plus the scenario's extras), the
+reward is the negative stage cost of the task's objective, episodes end by truncation
+at the task horizon (``max_episode_steps`` is not used: the environment counts itself).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+NAMESPACE = "mjadapt"
+TRAINING = "training"
+
+
+def env_id(task_id: str, variant: str | None) -> str:
+    """``mjadapt/<task>-<variant>-v0``; ``variant=None`` names the training environment."""
+    return f"{NAMESPACE}/{task_id}-{variant or TRAINING}-v0"
+
+
+def registered_ids() -> dict[str, dict]:
+    """Every id with the keyword arguments of :class:`MjadaptEnv` (from the task files only)."""
+    from mjadapt.tasks import task_files
+
+    ids: dict[str, dict] = {}
+    for path in task_files():
+        try:
+            variants = list(tomllib.loads(path.read_text()).get("variants", {}))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            continue  # a broken task file is reported when it is used, not on import
+        ids[env_id(path.stem, None)] = {"task": str(path), "env": "training"}
+        for v in variants:
+            ids[env_id(path.stem, v)] = {"task": str(path), "env": "deployment", "variant": v}
+    return ids
+
+
+def register_all() -> list[str]:
+    """Register every task x variant x environment with gymnasium (idempotent)."""
+    done = []
+    for gid, kwargs in registered_ids().items():
+        if gid not in gymnasium.registry:
+            gymnasium.register(id=gid, entry_point="mjadapt.gym:MjadaptEnv", kwargs=kwargs,
+                               disable_env_checker=False)
+        done.append(gid)
+    return done
+
+
+def _box(spec) -> spaces.Box:
+    shape = tuple(spec.shape)
+    return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float64)
+
+
+class MjadaptEnv(gymnasium.Env):
+    """One mjadapt environment (deployment variant or training model) as a gymnasium.Env."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, task: str, env: str = "deployment", variant: str | None = None,
+                 steps: int | None = None, render_mode: str | None = None):
+        from mjadapt.scenarios import make_env
+        from mjadapt.tasks import load_task
+
+        self.task = load_task(task)
+        self._make = lambda seed: make_env(self.task, env, variant, seed=seed, steps=steps)
+        self._env = self._make(0)
+        obs_spec = self._env.observation_spec()
+        self.observation_space = spaces.Dict({k: _box(s) for k, s in obs_spec.items()})
+        a = self._env.action_spec()
+        self.action_space = spaces.Box(np.asarray(a.minimum, np.float64), np.asarray(a.maximum, np.float64),
+                                       shape=tuple(a.shape), dtype=np.float64)
+        self.render_mode = render_mode
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:  # the process noise of the episode follows the seed
+            self._env = self._make(int(seed))
+        ts = self._env.reset()
+        return self._obs(ts.observation), {}
+
+    def step(self, action):
+        ts = self._env.step(np.asarray(action, dtype=np.float64))
+        truncated = bool(ts.last() and ts.discount != 0.0)
+        terminated = bool(ts.last() and ts.discount == 0.0)
+        return self._obs(ts.observation), float(ts.reward), terminated, truncated, {}
+
+    def _obs(self, observation: dict) -> dict[str, np.ndarray]:
+        return {k: np.asarray(observation[k], dtype=np.float64).reshape(self.observation_space[k].shape)
+                for k in self.observation_space.spaces}
+
+    @property
+    def dm_env(self):
+        """The wrapped dm_env environment (snapshot/restore, noise_free)."""
+        return self._env
