@@ -1,4 +1,7 @@
-"""Benchmark figures (matplotlib, Agg, PNG), in the method colours of the recordings.
+"""Benchmark figures (matplotlib, Agg, PNG), in the method styles of :mod:`mjadapt.style`
+(one colour per optimiser, dashed for +cmp, markers for lookahead: the same in every
+figure and in the recordings). Every axis carries its unit, legends sit outside the
+data, and axes whose values span decades are logarithmic.
 
 Every function takes an output path and data read back from a run folder
 (:func:`mjadapt.bench.read_trajectories`, CSV rows, scaling rows), writes one PNG and
@@ -17,27 +20,53 @@ import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker  # noqa: E402,F401
 import numpy as np  # noqa: E402
 
-from mjadapt.recording import method_color  # noqa: E402
+from mjadapt import style as _style  # noqa: E402
 
-REFERENCE_STYLE = dict(color="black", linestyle="--", linewidth=1.6, label="τ_opt")
+REFERENCE_STYLE = dict(color="black", linestyle=_style.REFERENCE.linestyle,
+                       linewidth=_style.REFERENCE.linewidth, label="τ_opt")
 DPI = 110
-
+#: Units of state components and swept parameters (axis labels).
+UNITS = {"x": "m", "y": "m", "sin_theta": "1", "cos_theta": "1", "position": "m", "velocity": "m/s",
+         "acceleration": "m/s²", "int_v_err": "m", "v_err": "m/s", "v_ego": "m/s", "a_ego": "m/s²",
+         "d_rel": "m", "v_rel": "m/s", "v_set": "m/s", "wheelbase": "m", "speed": "m/s", "lag": "s",
+         "ego_lag": "s", "lead_lag": "s", "mass": "kg", "steering": "rad",
+         "acceleration_command": "m/s²", "ego_acceleration_command": "m/s²"}
+ERROR_LABEL = "‖τ_opt(t) − s_t‖₂ (state units)"
 
 #: Programs of the scaling table that are not adapter methods.
 EXTRA_COLORS = {"certificate": (0.35, 0.35, 0.35)}
 
 
 def color(method: str) -> tuple[float, float, float]:
-    """The recording colour of a method, as matplotlib RGB in [0, 1]."""
+    """The colour of a method (its optimiser's), as matplotlib RGB in [0, 1]."""
     if method in EXTRA_COLORS:
         return EXTRA_COLORS[method]
-    return tuple(c / 255.0 for c in method_color(method))
+    return _style.style(method).color
 
 
-def _widths(methods) -> dict[str, float]:
-    """Thicker lines first, so methods that overlap (e.g. an adapter equal to none) stay visible."""
-    methods = list(methods)
-    return {m: 2.8 - 1.8 * i / max(1, len(methods) - 1) for i, m in enumerate(methods)}
+def line(method: str) -> dict:
+    """``Axes.plot`` keywords of a method: colour, line style, width, marker, label."""
+    if method in EXTRA_COLORS:
+        return dict(color=EXTRA_COLORS[method], label=method)
+    return {**_style.style(method).plot_kwargs(), "label": method}
+
+
+def label(name: str) -> str:
+    """``name (unit)`` for an axis."""
+    unit = UNITS.get(name)
+    return f"{name} ({unit})" if unit else name
+
+
+def _log_if_decades(ax, values, axis: str = "y", decades: float = 1.5) -> None:
+    """Log scale when the (all positive) values span more than ``decades`` orders of magnitude."""
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    if v.size and v.min() > 0 and np.log10(v.max() / v.min()) > decades:
+        (ax.set_yscale if axis == "y" else ax.set_xscale)("log")
+
+
+def _legend_right(ax) -> None:
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, frameon=False)
 
 
 def _save(fig, path: Path) -> Path:
@@ -96,22 +125,21 @@ def trajectories(path: Path, task, traj: dict) -> Path:
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 2.6 * rows), squeeze=False)
     axes = axes.ravel()
-    lw = _widths(traj["methods"])
     for i, name in enumerate(names):
         ax = axes[i]
         for m, d in traj["methods"].items():
             s = d["states"]
-            ax.plot(_time(len(s), dt), s[:, i], color=color(m), linewidth=lw[m], label=m)
+            ax.plot(_time(len(s), dt), s[:, i], **line(m))
         ax.plot(_time(len(tau), dt), tau[:, i], **REFERENCE_STYLE)
         _clip_view(ax, [tau[:, i]] + [d["states"][:, i] for m, d in traj["methods"].items() if m == "none"],
                    {m: d["states"][:, i] for m, d in traj["methods"].items()})
-        ax.set_ylabel(name)
+        ax.set_ylabel(label(name))
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
     if planar:
         ax = axes[len(names)]
         for m, d in traj["methods"].items():
-            ax.plot(d["states"][:, 0], d["states"][:, 1], color=color(m), linewidth=lw[m], label=m)
+            ax.plot(d["states"][:, 0], d["states"][:, 1], **line(m))
         ax.plot(tau[:, 0], tau[:, 1], **REFERENCE_STYLE)
         ax.set_xlabel(f"{names[0]} (m)")
         ax.set_ylabel(f"{names[1]} (m)")
@@ -132,15 +160,14 @@ def cruise_gap(path: Path, task, traj: dict) -> Path:
     tau = traj["tau_opt"]
     i_d, i_v = names.index("d_rel"), names.index("v_rel")
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    lw = _widths(traj["methods"])
     for m, d in traj["methods"].items():
         s = d["states"]
         t = _time(len(s), dt)
-        a1.plot(t, s[:, i_d], color=color(m), linewidth=lw[m], label=m)
+        a1.plot(t, s[:, i_d], **line(m))
         safe = d["extras"].get("safe_gap")
         if safe is not None:
             a1.plot(_time(len(safe), dt), safe, color=color(m), linewidth=0.9, linestyle=":")
-        a2.plot(t, s[:, i_v], color=color(m), linewidth=lw[m], label=m)
+        a2.plot(t, s[:, i_v], **line(m))
     a1.plot(_time(len(tau), dt), tau[:, i_d], **REFERENCE_STYLE)
     a2.plot(_time(len(tau), dt), tau[:, i_v], **REFERENCE_STYLE)
     none = traj["methods"].get("none")
@@ -165,7 +192,6 @@ def tracking_error(path: Path, task, trajs: dict[int, dict]) -> Path:
     """‖τ_opt(t) − s_t‖ over time per method: mean over seeds, shaded min–max."""
     fig, ax = plt.subplots(figsize=(9, 4))
     first = next(iter(trajs.values()))
-    lw = _widths(first["methods"])
     means = {}
     for m in first["methods"]:
         errs = [tr["methods"][m]["errors"] for tr in trajs.values() if m in tr["methods"]]
@@ -173,17 +199,20 @@ def tracking_error(path: Path, task, trajs: dict[int, dict]) -> Path:
         E = np.stack([e[:n] for e in errs])
         t = _time(n, first["dt"])
         means[m] = E.mean(0)
-        ax.plot(t, means[m], color=color(m), linewidth=lw[m], label=m)
+        ax.plot(t, means[m], **line(m))
         if len(E) > 1:
             ax.fill_between(t, E.min(0), E.max(0), color=color(m), alpha=0.15, linewidth=0)
-    if "none" in means:  # the view follows the unadapted policy's error
+    late = np.concatenate([v[1:] for v in means.values()]) if means else np.zeros(0)
+    _log_if_decades(ax, late, decades=2.0)
+    if ax.get_yscale() == "linear" and "none" in means:  # the view follows the unadapted policy's error
         _clip_view(ax, [means["none"], np.zeros(1)], means, room=2.0)
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("‖τ_opt(t) − s_t‖")
+    ax.set_ylabel(ERROR_LABEL)
     seeds = len(trajs)
-    ax.set_title(f"{task.id}: tracking error" + (f" (mean over {seeds} seeds, min–max shaded)" if seeds > 1 else ""))
-    ax.grid(alpha=0.3)
-    ax.legend(ncol=2, fontsize=8)
+    ax.set_title(f"{task.id}: tracking error, {seeds} seed{'s' if seeds > 1 else ''}"
+                 + (" (mean, min–max shaded)" if seeds > 1 else ""))
+    ax.grid(alpha=0.3, which="both")
+    _legend_right(ax)
     return _save(fig, path)
 
 
@@ -214,19 +243,24 @@ def solve_times(path: Path, task, trajs: dict[int, dict]) -> Path | None:
 
 
 def sweep(path: Path, task, param: str, rows: list[dict], deploy_value: float | None = None) -> Path:
-    """Mean tracking error versus the swept deployment parameter, per method."""
-    fig, ax = plt.subplots(figsize=(7, 4))
+    """Mean tracking error versus the swept deployment parameter, per method (seed count in the title)."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ys = []
     for m in dict.fromkeys(r["method"] for r in rows):
         pts = sorted((r["value"], r["tracking_error_mean"]) for r in rows if r["method"] == m)
         x, y = zip(*pts)
-        ax.plot(x, y, marker="o", color=color(m), label=m)
+        ys.extend(y)
+        ax.plot(x, y, **{**line(m), "marker": line(m).get("marker") or "o", "markevery": 1})
     if deploy_value is not None:
         ax.axvline(deploy_value, color="grey", linestyle=":", label="deploy (surrogates trained here)")
-    ax.set_xlabel(param)
-    ax.set_ylabel("mean tracking error")
-    ax.set_title(f"{task.id}: shift sweep of {param} (surrogates of the deploy variant)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    _log_if_decades(ax, ys, decades=1.0)
+    seeds = len({r.get("seed", 0) for r in rows})
+    ax.set_xlabel(label(param))
+    ax.set_ylabel(f"mean {ERROR_LABEL}")
+    ax.set_title(f"{task.id}: shift sweep of {param}, {seeds} seed{'s' if seeds > 1 else ''} "
+                 f"(surrogates of the deploy variant)", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    _legend_right(ax)
     return _save(fig, path)
 
 
@@ -243,24 +277,24 @@ def scaling(path: Path, rows: list[dict]) -> Path:
                 continue
             x, med, p95 = map(np.asarray, zip(*pts))
             ax.errorbar(x, med, yerr=[np.zeros_like(med), np.maximum(p95 - med, 0)], marker="o",
-                        capsize=3, color=color(m), label=m)
+                        capsize=3, color=color(m), linestyle=line(m).get("linestyle", "-"), label=m)
     a1.set_xscale("log", base=2)
     a1.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
     a1.set_xticks(sorted({r["width"] for r in rows if r["depth"] == 1}))
     a2.set_xticks(sorted({r["depth"] for r in rows if r["width"] == min_width}))
-    a1.set_xlabel("hidden width (one layer)")
-    a2.set_xlabel(f"depth (width {min_width})")
+    a1.set_xlabel("hidden width, one layer (neurons)")
+    a2.set_xlabel(f"depth, width {min_width} (hidden layers)")
     a1.set_ylabel("solve time per call (ms): median, bar to p95")
     for ax in (a1, a2):
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
-    a1.legend(fontsize=8)
+    _legend_right(a2)
     fig.suptitle("SDP solve time versus network size")
     fig.tight_layout()
     return _save(fig, path)
 
 
-__all__ = ["color", "trajectories", "cruise_gap", "tracking_error", "solve_times", "sweep", "scaling"]
+__all__ = ["color", "line", "label", "trajectories", "cruise_gap", "tracking_error", "solve_times", "sweep", "scaling"]
 
 
 def recording_preview(rrd: Path, out: Path) -> Path:
@@ -276,10 +310,12 @@ def recording_preview(rrd: Path, out: Path) -> Path:
     methods = info["methods"]
     states = sorted({int(p.split("/")[2]) for p in info["entities"] if p.startswith("series/state/")})
     names = info.get("meta", {}).get("state_names") or [f"s{i}" for i in states]
-    panels = [("series/state/%d" % i, names[i] if i < len(names) else f"s{i}") for i in states]
-    panels += [("series/error", "tracking error"), ("series/action", "action")]
+    dt = float(info.get("meta", {}).get("dt") or 1.0)
+    actions = info.get("meta", {}).get("action_names") or ["action"]
+    panels = [("series/state/%d" % i, label(names[i]) if i < len(names) else f"s{i}") for i in states]
+    panels += [("series/error", ERROR_LABEL), ("series/action", label(actions[0]))]
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 1.9 * len(panels)), sharex=True)
-    for ax, (prefix, label) in zip(axes, panels):
+    for ax, (prefix, name) in zip(axes, panels):
         for who in ["reference", *methods]:
             entity = f"{prefix}/{who}"
             if entity not in info["entities"]:
@@ -287,11 +323,10 @@ def recording_preview(rrd: Path, out: Path) -> Path:
             steps, values = read_scalar_series(rrd, entity)
             values = values if values.ndim == 1 else values[:, 0]
             ref = who == "reference"
-            ax.plot(steps, values, color=(0.15, 0.15, 0.15) if ref else color(who), lw=2.0 if ref else 1.2,
-                    ls="--" if ref else "-", label=who)
-        ax.set_ylabel(label, fontsize=8)
+            ax.plot(steps * dt, values, **(dict(REFERENCE_STYLE) if ref else line(who)))
+        ax.set_ylabel(name, fontsize=8)
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("step")
-    axes[0].legend(fontsize=7, ncol=min(5, len(methods) + 1), loc="upper left")
+    axes[-1].set_xlabel("t (s)" if dt != 1.0 else "step")
+    _legend_right(axes[0])
     fig.suptitle(f"{rrd.name}: {info['recording_id']} ({info['steps']} steps)", fontsize=10)
     return _save(fig, out)

@@ -44,9 +44,7 @@ Conventions (DESIGN.md §5, rerun-sdk 0.41):
 
 from __future__ import annotations
 
-import colorsys
 import contextlib
-import hashlib
 import json
 import os
 import signal
@@ -71,20 +69,15 @@ __all__ = [
     "read_scalar_series",
 ]
 
+from mjadapt.style import OPTIMISER_COLORS  # noqa: E402
+from mjadapt.style import rgb as style_rgb  # noqa: E402
+
 APPLICATION_ID = "mjadapt"
 FORMAT_VERSION = 1
 
-#: Fixed colours (RGB) per method id, shared by every view and every run.
-METHOD_COLORS: dict[str, tuple[int, int, int]] = {
-    "reference": (230, 230, 230),
-    "none": (214, 39, 40),
-    "paper-sdp": (31, 119, 180),
-    "lifted-sdp": (44, 160, 44),
-    "pso": (255, 127, 14),
-    "pso-deep": (148, 103, 189),
-    "grid": (140, 86, 75),
-    "sim-oracle": (227, 119, 194),
-}
+#: Fixed colours (RGB) per optimiser (mjadapt.style), shared by every view, run and plot;
+#: the reference is light for the viewer's dark background.
+METHOD_COLORS: dict[str, tuple[int, int, int]] = {"reference": (230, 230, 230), **OPTIMISER_COLORS}
 
 #: Chassis box drawn at ``world/<method>/car``: half extents (m) and the box centre in the
 #: chassis body frame (mjcf/car.xml deployment defaults: geom "body", size 1.85 0.7 0.25 at
@@ -104,13 +97,10 @@ class RecordingError(Exception):
 
 
 def method_color(method: str) -> tuple[int, int, int]:
-    """RGB colour of a method id: fixed for known ids, a stable hash-based hue otherwise."""
+    """RGB colour of a method id or spec: its optimiser's (mjadapt.style), stable for unknown ones."""
     if method in METHOD_COLORS:
         return METHOD_COLORS[method]
-    h = int.from_bytes(hashlib.sha1(method.encode()).digest()[:4], "big")
-    hue = (h % 360) / 360.0
-    r, g, b = colorsys.hsv_to_rgb(hue, 0.65, 0.9)
-    return (int(r * 255), int(g * 255), int(b * 255))
+    return style_rgb(method)
 
 
 def _rgba(method: str, alpha: int = 255) -> list[int]:

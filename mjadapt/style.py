@@ -1,0 +1,81 @@
+"""One look per method, everywhere (plots and recordings).
+
+The colour names the optimiser, from a fixed qualitative palette (matplotlib's
+tab10, colour-blind-safer than hash-picked hues); the components of a spec
+``OPTIMISER[@H][+cmp]`` change the line, never the colour: ``+cmp`` is dashed,
+a lookahead ``@H`` (H > 1, or the ``-lookahead`` ids) adds a marker and a
+thicker line. τ_opt is black and dotted. Unknown optimisers get a stable colour
+from the palette's spare entries.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass
+
+#: Optimiser -> RGB (0-255). Distinct entries of tab10; the reference is not a method.
+OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
+    "none": (214, 39, 40),          # red: the unadapted policy
+    "paper-sdp": (31, 119, 180),    # blue: the paper's method
+    "lifted-sdp": (44, 160, 44),    # green: the corrected convex adapter
+    "pso": (255, 127, 14),          # orange
+    "pso-deep": (148, 103, 189),    # purple
+    "pso-p95": (23, 190, 207),      # cyan: pso with the measured SDP p95 budget
+    "grid": (140, 86, 75),          # brown
+    "sim-oracle": (227, 119, 194),  # pink: the physical ceiling (reads the real model)
+}
+SPARE_COLORS = ((127, 127, 127), (188, 189, 34), (0, 0, 128), (128, 0, 0))
+REFERENCE_RGB = (0, 0, 0)
+LOOKAHEAD_SUFFIX = "-lookahead"
+_SPEC = re.compile(r"^(?P<opt>[^@+]+)(?:@(?P<h>\d+))?(?P<cmp>\+cmp)?$")
+
+
+@dataclass(frozen=True)
+class Style:
+    rgb: tuple[int, int, int]
+    linestyle: str
+    linewidth: float
+    marker: str | None
+
+    @property
+    def color(self) -> tuple[float, float, float]:
+        """matplotlib RGB in [0, 1]."""
+        return tuple(c / 255.0 for c in self.rgb)
+
+    def plot_kwargs(self) -> dict:
+        """Keyword arguments for ``Axes.plot`` (markers thinned to ~12 per line)."""
+        kw = dict(color=self.color, linestyle=self.linestyle, linewidth=self.linewidth)
+        if self.marker:
+            kw.update(marker=self.marker, markevery=0.08, markersize=5)
+        return kw
+
+
+def components(method: str) -> tuple[str, int, bool]:
+    """(optimiser, horizon, compare) of a method id or spec, e.g. ``grid@10+cmp``."""
+    m = _SPEC.match(method)
+    opt, h, cmp = (m["opt"], int(m["h"] or 1), bool(m["cmp"])) if m else (method, 1, False)
+    if opt.endswith(LOOKAHEAD_SUFFIX) and opt not in OPTIMISER_COLORS:
+        opt, h = opt[: -len(LOOKAHEAD_SUFFIX)], max(h, 10)
+    return opt, h, cmp
+
+
+def rgb(method: str) -> tuple[int, int, int]:
+    """The colour of a method: its optimiser's (``reference``: black)."""
+    if method == "reference":
+        return REFERENCE_RGB
+    opt = components(method)[0]
+    if opt in OPTIMISER_COLORS:
+        return OPTIMISER_COLORS[opt]
+    h = int.from_bytes(hashlib.sha1(opt.encode()).digest()[:4], "big")
+    return SPARE_COLORS[h % len(SPARE_COLORS)]
+
+
+def style(method: str) -> Style:
+    if method == "reference":
+        return REFERENCE
+    opt, h, cmp = components(method)
+    return Style(rgb(method), "--" if cmp else "-", 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
+
+
+REFERENCE = Style(REFERENCE_RGB, ":", 2.2, None)
