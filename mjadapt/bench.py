@@ -198,7 +198,9 @@ def _init_worker(quiet: bool) -> None:
     os.environ.setdefault("MUJOCO_GL", "disable")
     import torch
 
-    torch.set_num_threads(1)
+    from mjadapt.threads import count
+
+    torch.set_num_threads(count())  # mjadapt.threads: the one thread setting
     try:
         torch.set_num_interop_threads(1)
     except RuntimeError:
@@ -528,7 +530,9 @@ def _dispatch(pending: list[Job], runs_dir: Path, workers: int, progress: bool,
         import torch
 
         threads = torch.get_num_threads()
-        torch.set_num_threads(1)
+        from mjadapt.threads import count
+
+        torch.set_num_threads(count())
         quiet = warnings.catch_warnings()
         quiet.__enter__()
         if not progress:
