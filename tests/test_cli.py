@@ -119,3 +119,23 @@ def test_run_defaults_to_runs_under_the_working_directory(tmp_path):
     out = proc.stdout.strip().splitlines()[-1]
     assert out.startswith(str(tmp_path / "runs")), out
     assert json.loads((tmp_path / "runs").glob("*/metrics.json").__next__().read_text())["complete"] is True
+
+
+def test_task_search_path_and_task_files_by_path(tmp_path, monkeypatch):
+    from mjadapt.tasks import TASKS_DIR, load_task as load, task_ids
+
+    text = (TASKS_DIR / "linear-car.toml").read_text().replace('id = "linear-car"', 'id = "my-car"')
+    (tmp_path / "my-car.toml").write_text(text)
+    monkeypatch.setenv("MJADAPT_TASK_PATH", str(tmp_path))
+    assert "my-car" in task_ids() and "car" in task_ids()
+    task = load("my-car")
+    assert task.mjcf_path(task.deployment.mjcf) == (TASKS_DIR.parent / "mjcf" / "linear-car.xml").resolve()
+    (tmp_path / "mjcf").mkdir()  # a task's own mjcf/ folder wins over the built-in one
+    (tmp_path / "mjcf" / "linear-car.xml").write_text((TASKS_DIR.parent / "mjcf" / "linear-car.xml").read_text())
+    assert load(str(tmp_path / "my-car.toml")).mjcf_path("linear-car.xml") == (tmp_path / "mjcf" / "linear-car.xml").resolve()
+    (tmp_path / "bad.toml").write_text(text.replace('id = "my-car"', 'id = "bad"')
+                                       .replace('mjcf = "linear-car.xml"', 'mjcf = "../../my-car.toml"'))
+    with pytest.raises(TaskError, match="inside an mjcf/ folder"):
+        load("bad")
+    with pytest.raises(TaskError, match="no such task file"):
+        load("./nowhere.toml")
