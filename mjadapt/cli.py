@@ -185,7 +185,7 @@ def inspect_summary(path: Path, info: dict) -> str:
 def parser() -> argparse.ArgumentParser:
     from mjadapt import __version__
 
-    fmt = argparse.RawDescriptionHelpFormatter
+    fmt = argparse.HelpFormatter
     p = argparse.ArgumentParser(
         prog="mjadapt", formatter_class=fmt,
         description="MuJoCo benchmark for adapting a trained policy pi* to a shifted deployment "
@@ -219,7 +219,7 @@ def parser() -> argparse.ArgumentParser:
     r = add("run", "run methods on one task variant; metrics.json and recording.rrd",
             "Run one or more methods on a task variant with one seed. All methods share tau_opt and "
             "the seed and go into one folder: metrics.json (per-method tracking error, solve times, "
-            "fallbacks, certificate coverage) and recording.rrd (open it with `rerun FILE`).\n"
+            "fallbacks, certificate coverage) and recording.rrd (open it with `rerun FILE`). "
             "pi* and the surrogates are trained on first use and cached; the default variants ship "
             "trained. Ctrl-C keeps the finished methods (metrics.json with \"complete\": false).")
     task_args(r)

@@ -234,8 +234,11 @@ class Task:
                 raise TaskError(f"--set {item!r}: a variant changes parameters, not the model file")
             overrides[field_name] = _parse_value(raw.strip())
         where = f"{self.path.name}: --set deployment"
-        params = build(scenario_module(self.scenario).DeploymentParams,
-                       {**as_dict(base.deployment), **overrides}, where)
+        try:
+            params = build(scenario_module(self.scenario).DeploymentParams,
+                           {**as_dict(base.deployment), **overrides}, where)
+        except TaskError as err:  # "--set deployment speed = .." -> "--set deployment.speed = .."
+            raise TaskError(str(err).replace(f"{where} ", f"{where}.", 1)) from None
         pairs = []
         for key in sorted(overrides):
             text = _canonical(getattr(params, key))
