@@ -16,6 +16,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 
+from mjadapt.schema import TaskError  # noqa: E402 - light (no torch)
+
 SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
 
 
@@ -153,13 +155,22 @@ def fresh_bench_dir() -> Path:
 
 
 def _cmd_inspect(args) -> None:
-    from mjadapt.recording import inspect_recording
+    from mjadapt import recording  # owns the summary and --compare; the CLI only wires them
 
-    info = inspect_recording(Path(args.file))
+    if args.compare:
+        if not hasattr(recording, "compare_recordings"):
+            raise TaskError("inspect --compare is not available in this build")
+        cmp = recording.compare_recordings(Path(args.file), Path(args.compare))
+        print(json.dumps(cmp, indent=2, default=str) if args.json
+              else recording.compare_text(cmp, args.file, args.compare))
+        return
+    info = recording.inspect_recording(Path(args.file))
     if args.json:
         print(json.dumps(info, indent=2, default=str))
-        return
-    print(inspect_summary(Path(args.file), info))
+    elif hasattr(recording, "summary_text"):
+        print(recording.summary_text(info, args.file))
+    else:
+        print(inspect_summary(Path(args.file), info))
 
 
 def inspect_summary(path: Path, info: dict) -> str:
@@ -267,13 +278,13 @@ def parser() -> argparse.ArgumentParser:
             "the metrics table; --json prints everything (entities, metadata, metrics).")
     i.add_argument("file", metavar="FILE.rrd", help="a recording written by `mjadapt run`")
     i.add_argument("--json", action="store_true", help="the full summary as JSON")
+    i.add_argument("--compare", metavar="B.rrd", help="metrics side by side with another recording "
+                                                      "of the same task and variant")
     i.set_defaults(func=_cmd_inspect)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mjadapt.schema import TaskError
-
     try:
         args = parser().parse_args(argv)
         user_errors: tuple[type[BaseException], ...] = (TaskError, FileNotFoundError)
