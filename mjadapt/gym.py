@@ -73,8 +73,7 @@ class MjadaptEnv(gymnasium.Env):
         from mjadapt.tasks import load_task
 
         self.task = load_task(task)
-        self._make = lambda seed: make_env(self.task, env, variant, seed=seed, steps=steps)
-        self._env = self._make(0)
+        self._env = make_env(self.task, env, variant, seed=0, steps=steps)
         obs_spec = self._env.observation_spec()
         self.observation_space = spaces.Dict({k: _box(s) for k, s in obs_spec.items()})
         a = self._env.action_spec()
@@ -84,8 +83,12 @@ class MjadaptEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if seed is not None:  # the process noise of the episode follows the seed
-            self._env = self._make(int(seed))
+        # each episode's process noise: from ``seed``, else drawn from the seeded np_random
+        episode_seed = int(seed) if seed is not None else int(self.np_random.integers(2 ** 31 - 1))
+        if hasattr(self._env, "physics"):  # MuJoCo deployment: the task's noise stream
+            self._env.task.random = np.random.RandomState(episode_seed)
+        else:  # analytic training model: reset() seeds its generator from .seed
+            self._env.seed = episode_seed
         ts = self._env.reset()
         return self._obs(ts.observation), {}
 

@@ -56,3 +56,16 @@ def test_an_episode_truncates_at_the_horizon():
     for k in range(1, horizon + 1):
         *_, terminated, truncated, _ = env.step(np.zeros(1))
         assert truncated == (k == horizon) and not terminated
+
+
+@pytest.mark.parametrize("gid", ["mjadapt/car-deploy-v0", "mjadapt/car-training-v0"])
+def test_seeds_choose_the_noise_unseeded_episodes_differ(gid):
+    env = gymnasium.make(gid)
+
+    def episode(seed=None):
+        env.reset(seed=seed)
+        return np.array([env.step(np.zeros(1))[0]["state"] for _ in range(5)])
+
+    first = episode(seed=3)
+    np.testing.assert_array_equal(first, episode(seed=3))
+    assert not np.array_equal(episode(), episode())
