@@ -40,19 +40,22 @@ def _task_list() -> str:
 
 
 def method_names() -> list[str]:
-    """The optimisers/method ids a spec may name (the spec parser's list when it exists)."""
-    try:
-        from mjadapt.methods import optimisers  # the spec parser, OPTIMISER[@H][+cmp]
-        return list(optimisers())
-    except ImportError:
-        from mjadapt.adapters import available_methods
-        return available_methods()
+    """The optimisers a spec may name, in the tables' order (the adapter registry)."""
+    from mjadapt.adapters import OPTIMISERS
+
+    return list(OPTIMISERS)
 
 
 def _method_help(default: str) -> _Lazy:
-    return _Lazy(lambda: f"method spec {SPEC_GRAMMAR}, repeatable (one run shares tau_opt and the "
-                         f"seed). Known: {', '.join(method_names())}. @H scores a candidate H steps "
-                         f"ahead, +cmp adds the paper's comparison step eq. (12). Default: {default}")
+    def text() -> str:
+        from mjadapt.methods import ALIASES
+
+        aliases = ", ".join(f"{a} = {s}" for a, s in ALIASES.items())
+        return (f"method spec {SPEC_GRAMMAR}, repeatable (all methods of a run share tau_opt and the "
+                f"seed). OPTIMISER: {', '.join(method_names())}; @H scores a candidate H steps ahead "
+                f"(default 1, the paper's eq. mainopt); +cmp adds Algorithm 1's comparison step "
+                f"eq. (12); the paper's method is paper-sdp+cmp. Aliases: {aliases}. Default: {default}")
+    return _Lazy(text)
 
 
 def _task_help() -> _Lazy:
@@ -237,7 +240,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--env", default="deployment", choices=["deployment", "training"],
                    help="deployment: the MuJoCo model of the variant (default); training: the analytic "
                         "model pi* was trained in (only the 'none' method applies)")
-    r.add_argument("--method", action="append", metavar="SPEC", help=_method_help("every method"))
+    r.add_argument("--method", action="append", metavar="SPEC", help=_method_help("the default roster"))
     r.add_argument("--seed", type=int, default=0, help="process-noise seed of the episode (default: 0)")
     r.add_argument("--steps", type=int, help="episode length, 1..the task horizon (default: the horizon)")
     r.add_argument("--out", metavar="DIR",
@@ -263,7 +266,7 @@ def parser() -> argparse.ArgumentParser:
             "(resume); a new folder is used unless --out names one.")
     b.add_argument("--quick", action="store_true", help="short horizons, one seed (minutes)")
     b.add_argument("--tasks", nargs="+", metavar="TASK", help=_Lazy(lambda: f"task ids (default: all: {_task_list()})"))
-    b.add_argument("--method", action="append", metavar="SPEC", help=_method_help("every method"))
+    b.add_argument("--method", action="append", metavar="SPEC", help=_method_help("the default roster"))
     b.add_argument("--methods", nargs="+", help=argparse.SUPPRESS)  # deprecated alias of --method
     b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 (default: 3; --quick: 1)")
     b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")

@@ -14,7 +14,7 @@ import hashlib
 import re
 from dataclasses import dataclass
 
-#: Optimiser -> RGB (0-255). Distinct entries of tab10; the reference is not a method.
+#: Optimiser -> RGB (0-255): tab10, then tab20b for the rest; the reference is not a method.
 OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
     "none": (214, 39, 40),          # red: the unadapted policy
     "paper-sdp": (31, 119, 180),    # blue: the paper's method
@@ -24,8 +24,12 @@ OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
     "pso-p95": (23, 190, 207),      # cyan: pso with the measured SDP p95 budget
     "grid": (140, 86, 75),          # brown
     "sim-oracle": (227, 119, 194),  # pink: the physical ceiling (reads the real model)
+    "cem": (188, 189, 34),          # olive
+    "cem-deep": (140, 109, 49),     # dark olive-brown (tab20b)
+    "mppi": (127, 127, 127),        # grey
+    "mppi-deep": (82, 84, 163),     # indigo (tab20b)
 }
-SPARE_COLORS = ((127, 127, 127), (188, 189, 34), (0, 0, 128), (128, 0, 0))
+SPARE_COLORS = ((0, 0, 128), (128, 0, 0), (0, 100, 0), (255, 215, 0))
 REFERENCE_RGB = (0, 0, 0)
 LOOKAHEAD_SUFFIX = "-lookahead"
 _SPEC = re.compile(r"^(?P<opt>[^@+]+)(?:@(?P<h>\d+))?(?P<cmp>\+cmp)?$")
