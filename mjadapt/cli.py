@@ -8,10 +8,12 @@ Output piped into ``head`` ends quietly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "disable")
@@ -108,6 +110,8 @@ def metrics_table(runs: list[dict]) -> str:
         cols += [("min gap m", lambda r: num(r.get("min_gap_m"), "{:.2f}")),
                  ("collided", lambda r: str(r.get("collided"))),
                  ("gap<D_safe s", lambda r: num(r.get("safe_gap_violation_s"), "{:.1f}"))]
+    if any(r.get("diverged_at") is not None for r in runs):
+        cols.append(("diverged at", lambda r: num(r.get("diverged_at"), "{:d}")))
     cells = [[fn(r) for _, fn in cols] for r in runs]
     widths = [max([len(h)] + [len(row[j]) for row in cells]) for j, (h, _) in enumerate(cols)]
     fmt = lambda row: "  ".join(c.ljust(w) if j == 0 else c.rjust(w)  # noqa: E731
@@ -174,6 +178,67 @@ def _cmd_inspect(args) -> None:
         print(recording.summary_text(info, args.file))
     else:
         print(inspect_summary(Path(args.file), info))
+
+
+def _check_out(flag: str, value: str | None) -> None:
+    """``--out`` must be a folder we can create and write, checked before any model loads."""
+    if value is None:
+        return
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise TaskError(f"{flag} {value}: exists and is not a folder")
+    created = []
+    try:  # create the missing folders, then remove those we made: the only honest writability test
+        for parent in reversed([path, *path.parents]):
+            if not parent.exists():
+                parent.mkdir()
+                created.append(parent)
+        probe = path / f".mjadapt-write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as err:
+        raise TaskError(f"{flag} {value}: not a writable folder ({err.strerror or err})") from None
+    finally:
+        for folder in reversed(created):
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+
+
+def validate_cli_args(args) -> None:
+    """Reject bad names, steps, seeds and output folders before anything loads (one-line TaskError)."""
+    from mjadapt.schema import check_name
+    from mjadapt.tasks import MAX_SEED, MAX_STEPS, is_task_path
+
+    for attr, kind in (("task", "task"), ("variant", "variant")):
+        value = getattr(args, attr, None)
+        if value is not None and not (attr == "task" and is_task_path(value)):
+            check_name(kind, value)
+    for attr, kind in (("method", "method"), ("methods", "method"), ("tasks", "task")):
+        for name in getattr(args, attr, None) or ():
+            check_name(kind, name)
+    steps = getattr(args, "steps", None)
+    if steps is not None and not 1 <= steps <= MAX_STEPS:
+        raise TaskError(f"--steps {steps}: must be between 1 and the task horizon")
+    seed = getattr(args, "seed", None)
+    if seed is not None and not 0 <= seed <= MAX_SEED:
+        raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
+    for attr, low, high in (("seeds", 1, 1000), ("jobs", 1, 1024)):
+        value = getattr(args, attr, None)
+        if value is not None and not low <= value <= high:
+            raise TaskError(f"--{attr} {value}: must be in [{low}, {high}]")
+    _check_out("--out", getattr(args, "out", None))
+
+
+def _os_error_line(err: OSError) -> str:
+    """One line naming the path an OS error is about."""
+    where = ": ".join(str(f) for f in (err.filename, err.filename2) if f is not None)
+    if not where:
+        return str(err) or err.__class__.__name__
+    return f"{where}: {err.strerror or err.__class__.__name__}"
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    return f"mjadapt: warning: {str(message).splitlines()[0] if str(message) else category.__name__}\n"
 
 
 def inspect_summary(path: Path, info: dict) -> str:
@@ -290,16 +355,23 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
-        user_errors: tuple[type[BaseException], ...] = (TaskError, FileNotFoundError)
+        warnings.formatwarning = _one_line_warning
+        user_errors: tuple[type[BaseException], ...] = (TaskError,)
         try:
             from mjadapt.recording import RecordingError
             user_errors += (RecordingError,)
         except ImportError:
             pass
         try:
+            validate_cli_args(args)
             args.func(args)
         except user_errors as err:
             print(f"mjadapt: error: {err}", file=sys.stderr)
+            return 2
+        except BrokenPipeError:
+            raise
+        except OSError as err:  # a path at the boundary: one line naming it
+            print(f"mjadapt: error: {_os_error_line(err)}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
             print("mjadapt: interrupted", file=sys.stderr)

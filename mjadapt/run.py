@@ -19,7 +19,7 @@ from mjadapt.episode import metrics, run_method
 from mjadapt.methods import parse_spec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import load_task
+from mjadapt.tasks import MAX_SEED, load_task
 from mjadapt.threads import pinned
 
 
@@ -73,9 +73,11 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
     methods = resolve_methods(methods, task)
     horizon = task.episode.steps
-    steps = steps or horizon
+    steps = horizon if steps is None else steps
     if not 1 <= steps <= horizon:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
+    if not 0 <= seed <= MAX_SEED:
+        raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
     needs = [m for m in methods if parse_spec(m).needs_surrogates]
     if env == "training" and needs:
         raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "
@@ -100,6 +102,7 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
     context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
+    cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
     for stale in ("metrics.json", "recording.rrd"):  # an earlier run's files never sit beside ours
         (out / stale).unlink(missing_ok=True)
 
@@ -129,18 +132,21 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
                 context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
             runs.append(row)
             if progress:
-                print(f"  {label}: {task.id}/{v.name} {env}: tracking error mean "
-                      f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)"
+                what = (f"tracking error mean {row['tracking_error_mean']:.4g}"
+                        if row["tracking_error_mean"] is not None else "no finite step")
+                if row.get("diverged_at") is not None:
+                    what += f", diverged at step {row['diverged_at']}"
+                print(f"  {label}: {task.id}/{v.name} {env}: {what}  ({trace.wall_s:.1f} s)"
                       f"{_estimate(time.perf_counter() - t_start, i, len(methods))}", flush=True)
         complete = True
         result["complete"] = True
         if recorder is not None:
-            recorder.log_metrics(result)
+            recorder.log_metrics(cache.finite_or_null(result))
     finally:
         # finished methods are never lost: on an interrupt or error this writes what is done
         if recorder is not None:
             if not complete:
-                recorder.log_metrics(result)
+                recorder.log_metrics(cache.finite_or_null(result))
             recorder.close(complete=complete)
         cache.atomic_write_json(out / "metrics.json", result)
     return out, result
