@@ -277,7 +277,7 @@ def parser() -> argparse.ArgumentParser:
         return sub.add_parser(name, help=help, description=description, formatter_class=fmt)
 
     def task_args(q):
-        q.add_argument("task", metavar="TASK", help=_task_help())
+        q.add_argument("task", help=_task_help())
         q.add_argument("--variant", help="a variant the task file declares (see `mjadapt list`); "
                                          "default: deploy, the paper's deployment setting")
         q.add_argument("--set", action="append", metavar="deployment.KEY=VALUE",
@@ -344,7 +344,7 @@ def parser() -> argparse.ArgumentParser:
     i = add("inspect", "summary of a recording",
             "Print what a recording holds: task, variant, methods, steps, whether it is complete, and "
             "the metrics table; --json prints everything (entities, metadata, metrics).")
-    i.add_argument("file", metavar="FILE.rrd", help="a recording written by `mjadapt run`")
+    i.add_argument("file", help="a recording (.rrd) written by `mjadapt run`")
     i.add_argument("--json", action="store_true", help="the full summary as JSON")
     i.add_argument("--compare", metavar="B.rrd", help="metrics side by side with another recording "
                                                       "of the same task and variant")
