@@ -165,19 +165,12 @@ def _cmd_inspect(args) -> None:
     from mjadapt import recording  # owns the summary and --compare; the CLI only wires them
 
     if args.compare:
-        if not hasattr(recording, "compare_recordings"):
-            raise TaskError("inspect --compare is not available in this build")
         cmp = recording.compare_recordings(Path(args.file), Path(args.compare))
         print(json.dumps(cmp, indent=2, default=str) if args.json
               else recording.compare_text(cmp, args.file, args.compare))
         return
     info = recording.inspect_recording(Path(args.file))
-    if args.json:
-        print(json.dumps(info, indent=2, default=str))
-    elif hasattr(recording, "summary_text"):
-        print(recording.summary_text(info, args.file))
-    else:
-        print(inspect_summary(Path(args.file), info))
+    print(json.dumps(info, indent=2, default=str) if args.json else recording.summary_text(info, args.file))
 
 
 def _check_out(flag: str, value: str | None) -> None:
@@ -239,24 +232,6 @@ def _os_error_line(err: OSError) -> str:
 
 def _one_line_warning(message, category, filename, lineno, line=None) -> str:
     return f"mjadapt: warning: {str(message).splitlines()[0] if str(message) else category.__name__}\n"
-
-
-def inspect_summary(path: Path, info: dict) -> str:
-    """A few lines: what was run, how far it got, and the metrics table."""
-    meta = info.get("meta") or {}
-    metrics = info.get("metrics") or {}
-    complete = bool(meta.get("complete")) and metrics.get("complete", True) is not False
-    lines = [f"{path}: {meta.get('task', '?')}/{meta.get('variant', '?')} {meta.get('env', '?')} "
-             f"seed {meta.get('seed', '?')}, {info['steps']} steps, "
-             + ("complete" if complete else "INCOMPLETE (interrupted; only finished methods have metrics)"),
-             f"methods: {', '.join(info['methods'])}"]
-    runs = metrics.get("runs") or []
-    if runs:
-        lines.append(metrics_table(runs))
-    else:
-        lines.append("no metrics in this recording")
-    lines.append("(everything: mjadapt inspect --json FILE)")
-    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- parser

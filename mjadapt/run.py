@@ -159,17 +159,21 @@ def _estimate(elapsed: float, done: int, total: int) -> str:
     return f", ~{elapsed / done * (total - done):.0f} s left for {total - done} more"
 
 
-def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str]) -> dict:
+def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str],
+                    components: dict[str, dict] | None = None) -> dict:
+    """Recorder arguments of a run: names, the state-space projection, the car's size."""
     names = list(task.episode.state_names)
-    planar = {"car": (0, 1)}.get(task.scenario)
-    ellipsoid = tuple(range(3)) if len(names) >= 3 else None
-    if task.scenario == "cruise":
-        ellipsoid = (names.index("v_ego"), names.index("d_rel"), names.index("v_rel"))
-        planar = (names.index("d_rel"), names.index("v_rel"))
+    planar = {"cruise": ("d_rel", "v_rel"), "linear-car": ("position", "velocity")}.get(task.scenario)
+    planar = tuple(names.index(n) for n in planar) if planar and set(planar) <= set(names) else (0, 1)
+    try:
+        dep = task.variant(variant).deployment  # derived variants (deploy+wheelbase=1.9) resolve too
+    except TaskError:
+        dep = None
+    geometry = {k: getattr(dep, k) for k in ("wheelbase", "track", "wheel_radius") if hasattr(dep, k)}
     return dict(task=task.id, variant=variant, env=env, seed=seed, methods=methods,
                 state_names=names, action_names=list(task.episode.action_names),
                 dt=task.episode.dt, scene=task.scenario, planar_indices=planar,
-                ellipsoid_indices=ellipsoid)
+                components=components, geometry=geometry)
 
 
 def load_metrics(path: Path) -> dict:

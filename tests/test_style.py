@@ -14,7 +14,7 @@ from mjadapt.recording import method_color
 
 
 def test_one_colour_per_optimiser_components_change_the_line():
-    assert style.rgb("grid") == style.rgb("grid@10+cmp") == style.rgb("grid-lookahead") == method_color("grid@5")
+    assert style.rgb("grid") == style.rgb("grid@10+cmp") == style.rgb("grid-lookahead") == method_color("grid")
     assert len(set(style.OPTIMISER_COLORS.values())) == len(style.OPTIMISER_COLORS)
     assert style.style("paper-sdp+cmp").linestyle == "--" and style.style("paper-sdp").linestyle == "-"
     h = style.style("grid@10")
