@@ -198,7 +198,9 @@ def _init_worker(quiet: bool) -> None:
     os.environ.setdefault("MUJOCO_GL", "disable")
     import torch
 
-    torch.set_num_threads(1)
+    from mjadapt.threads import count
+
+    torch.set_num_threads(count())  # mjadapt.threads: the one thread setting
     try:
         torch.set_num_interop_threads(1)
     except RuntimeError:
@@ -427,6 +429,15 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     scaling_table arguments. record_first_seed: a recording.rrd for the first seed of each
     task (needs run.execute with ``on_trace``). fresh: discard finished runs.
     """
+    from mjadapt.threads import pinned
+
+    with pinned():
+        return _bench(tasks, methods, seeds, quick, out, jobs, progress, variants, steps, sweep,
+                      sweep_methods, scaling, record_first_seed, fresh)
+
+
+def _bench(tasks, methods, seeds, quick, out, jobs, progress, variants, steps, sweep, sweep_methods,
+           scaling, record_first_seed, fresh) -> Path:
     t_start = time.perf_counter()
     out = Path(out)
     runs_dir = out / "runs"
@@ -519,7 +530,9 @@ def _dispatch(pending: list[Job], runs_dir: Path, workers: int, progress: bool,
         import torch
 
         threads = torch.get_num_threads()
-        torch.set_num_threads(1)
+        from mjadapt.threads import count
+
+        torch.set_num_threads(count())
         quiet = warnings.catch_warnings()
         quiet.__enter__()
         if not progress:

@@ -97,7 +97,7 @@ def error_scale(tau: np.ndarray) -> np.ndarray:
 
 
 def run_method(context: Context, method: str | MethodSpec, env, steps: int, recorder=None,
-               certifier=None, progress: bool = False) -> Trace:
+               certifier=None, progress: bool | str = False) -> Trace:
     task = context.task
     adapter = build(context, method)
     spec = adapter.spec
@@ -131,7 +131,8 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
                           state_set=_confidence(state_set, rho_state))
     t_start = time.perf_counter()
     diverged = _non_finite("state", s, 0)
-    bar = tqdm(range(steps), desc=method, disable=not progress or diverged is not None, leave=False,
+    desc = progress if isinstance(progress, str) else method  # run.execute passes "method i/N ..."
+    bar = tqdm(range(steps), desc=desc, disable=not progress or diverged is not None, leave=False,
                mininterval=1.0)
     for k in bar:
         if diverged is not None:

@@ -93,6 +93,8 @@ __all__ = [
     "summary_text",
 ]
 
+from mjadapt.style import OPTIMISER_COLORS  # noqa: E402
+
 APPLICATION_PREFIX = "mjadapt"
 FORMAT_VERSION = 2
 
@@ -109,17 +111,9 @@ EVENT_KINDS: dict[str, str] = {
 _EVENT_MARKERS = {"kept_policy": "Circle", "fallback": "Cross", "certificate_failure": "Square",
                   "outside_state_set": "Down", "diverged": "Asterisk"}
 
-#: Fixed colours (RGB) per optimiser, shared by every view and every run.
-METHOD_COLORS: dict[str, tuple[int, int, int]] = {
-    "reference": (230, 230, 230),
-    "none": (214, 39, 40),
-    "paper-sdp": (31, 119, 180),
-    "lifted-sdp": (44, 160, 44),
-    "pso": (255, 127, 14),
-    "pso-deep": (148, 103, 189),
-    "grid": (140, 86, 75),
-    "sim-oracle": (227, 119, 194),
-}
+#: Fixed colours (RGB) per optimiser (mjadapt.style, the same in every plot), shared by
+#: every view and every run; the reference is light for the viewer's dark background.
+METHOD_COLORS: dict[str, tuple[int, int, int]] = {"reference": (230, 230, 230), **OPTIMISER_COLORS}
 
 #: Chassis box of the default car (mjcf/car.xml deployment defaults: geom "body", size
 #: 1.85 0.7 0.25 at pos 1.05 0 0.3 in the chassis frame, whose origin is the rear-axle
