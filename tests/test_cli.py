@@ -111,7 +111,7 @@ def test_interrupt_keeps_finished_methods_and_marks_the_recording(tmp_path, monk
     assert cli.main(["inspect", str(out / "recording.rrd")]) == 0
     summary = capsys.readouterr().out
     assert ("INCOMPLETE" in summary or "complete: NO" in summary) and "none" in summary
-    assert len(summary.splitlines()) < 40 and not summary.lstrip().startswith("{")
+    assert len(summary.splitlines()) < 60 and not summary.lstrip().startswith("{")   # ~15 truth fields per row (#12)
 
 
 def test_run_defaults_to_runs_under_the_working_directory(tmp_path):
