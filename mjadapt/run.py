@@ -46,13 +46,15 @@ def resolve_methods(methods: list[str] | None) -> list[str]:
 def execute(task_id: str, variant: str | None = None, env: str = "deployment",
             methods: list[str] | None = None, seed: int = 0, steps: int | None = None,
             out: Path | None = None, record: bool = True, progress: bool = True,
-            params=None, on_trace=None) -> tuple[Path, dict]:
+            params=None, on_trace=None, surrogate_variant=None) -> tuple[Path, dict]:
     """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
 
     params: explicit deployment parameters (e.g. ``task.sweep_variant(p, v).deployment``)
     replacing the variant's in the MuJoCo environment; the variant still names the
     surrogates (trained on its own parameters). on_trace: called with each method's
     :class:`mjadapt.episode.Trace` (states, actions, errors, solve times) as it finishes.
+    surrogate_variant: a variant name or :class:`mjadapt.tasks.Variant` whose surrogates
+    the adapters use instead of the variant's (e.g. retrained at a shift-map point).
     """
     from mjadapt import policy as policy_mod
 
@@ -79,7 +81,7 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
         from mjadapt import surrogates as sur_mod
         from mjadapt.sdp.certificate import ReachCertifier
 
-        sur = sur_mod.load_or_train(task, v.name, pi, progress=progress)
+        sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
         certifier = ReachCertifier(sur.relu_net)
     def new_env():
         if params is not None:

@@ -149,6 +149,17 @@ class Variant:
 
 
 @dataclass(frozen=True)
+class ShiftMap:
+    """A two-parameter grid of deployment shifts (``[sweep.maps.NAME]``): x by y values."""
+
+    name: str
+    x: str
+    y: str
+    x_values: tuple[float, ...]
+    y_values: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class Task:
     id: str
     scenario: str
@@ -164,6 +175,7 @@ class Task:
     variants: tuple[tuple[str, dict], ...]
     sweep: tuple[tuple[str, tuple[float, ...]], ...]
     raw: dict = field(repr=False, compare=False, hash=False)
+    maps: tuple[ShiftMap, ...] = ()
 
     @property
     def variant_names(self) -> list[str]:
@@ -181,6 +193,12 @@ class Task:
         """The default variant with one swept parameter set to ``value``."""
         base = self.variant(DEFAULT_VARIANT).deployment
         return Variant(f"sweep-{parameter}={value:g}", dataclasses.replace(base, **{parameter: value}))
+
+    def point_variant(self, point: tuple[tuple[str, float], ...]) -> Variant:
+        """The default variant with several parameters set (a point of a shift map)."""
+        base = self.variant(DEFAULT_VARIANT).deployment
+        name = "map-" + "-".join(f"{p}={v:g}" for p, v in point)
+        return Variant(name, dataclasses.replace(base, **dict(point)))
 
     def fingerprint(self, *parts: Any) -> str:
         """Stable hash of the task id and the parts an artifact depends on (for caches)."""
@@ -281,7 +299,10 @@ def load_task_file(path: Path) -> Task:
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
-    raw_sweep = data.get("sweep", {})
+    raw_sweep, raw_maps = data.get("sweep", {}), {}
+    if isinstance(raw_sweep, dict):   # [sweep.maps.NAME]: two-parameter grids, parsed below
+        raw_maps = raw_sweep.get("maps", {})
+        raw_sweep = {k: v for k, v in raw_sweep.items() if k != "maps"}
     if not isinstance(raw_sweep, dict) or not raw_sweep:
         raise TaskError(f"{name}: [sweep]: declare at least one swept deployment parameter")
     sweep = []
@@ -296,8 +317,41 @@ def load_task_file(path: Path) -> Task:
         for v in values:
             build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} value")
         sweep.append((param, tuple(float(v) for v in values)))
+    maps = _shift_maps(name, raw_maps, dict(sweep), scenario, deployment_table)
 
     return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
-                variants=tuple(variants), sweep=tuple(sweep), raw=data)
+                variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps)
+
+
+def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: dict) -> tuple[ShiftMap, ...]:
+    """``[sweep.maps.NAME] x = "p", y = "q"`` (values: the [sweep] lists of p and q, or
+    ``x_values`` / ``y_values``), checked like the one-parameter sweep."""
+    if not isinstance(raw, dict):
+        raise TaskError(f"{name}: [sweep] maps = {raw!r}: expected tables [sweep.maps.NAME]")
+    out = []
+    for mname, spec in raw.items():
+        where = f"{name}: [sweep.maps.{mname}]"
+        if not isinstance(spec, dict):
+            raise TaskError(f"{where} = {spec!r}: expected a table with x and y")
+        unknown = set(spec) - {"x", "y", "x_values", "y_values"}
+        if unknown:
+            raise TaskError(f"{where}: unknown key {sorted(unknown)[0]!r} (known: x, x_values, y, y_values)")
+        axes = []
+        for axis in ("x", "y"):
+            param = spec.get(axis)
+            if param not in sweep:
+                raise TaskError(f"{where} {axis} = {param!r}: must name a swept parameter "
+                                f"(known: {', '.join(sweep)})")
+            values = spec.get(f"{axis}_values", list(sweep[param]))
+            if not isinstance(values, list) or len(values) < 2 or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+                raise TaskError(f"{where} {axis}_values = {values!r}: expected a list of at least two numbers")
+            for v in values:
+                build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} {axis}_values")
+            axes.append((param, tuple(sorted(float(v) for v in values))))
+        if axes[0][0] == axes[1][0]:
+            raise TaskError(f"{where}: x and y name the same parameter {axes[0][0]!r}")
+        out.append(ShiftMap(mname, axes[0][0], axes[1][0], axes[0][1], axes[1][1]))
+    return tuple(out)

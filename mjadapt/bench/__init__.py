@@ -1,0 +1,227 @@
+"""``mjadapt bench``: every task x variant x method x seed, a shift sweep, two-dimensional
+shift maps and the SDP scaling curve, written as tables (README.md), CSV files and plots.
+
+The package follows the bench's seams: :mod:`~mjadapt.bench.plan` (jobs, config keys,
+resume), :mod:`~mjadapt.bench.work` (what a worker does), :mod:`~mjadapt.bench.backends`
+(where it runs: this process, a process pool, Ray), :mod:`~mjadapt.bench.tables` and
+:mod:`~mjadapt.bench.report` (CSV, tables, readings, plots, README) and
+:mod:`~mjadapt.bench.maps` (the shift maps' ratios and heatmaps).
+
+Layout of ``out/``::
+
+    runs/<task>-<variant>-s<seed>/                  one run.execute call: all methods share tau_opt
+    runs/<task>-sweep-<param>=<value>-s0/           the same at one shift-sweep value
+    runs/<task>-map-<x>=<vx>-<y>=<vy>[-retrained]-s<seed>/   one shift-map point
+    scaling.json              rows of mjadapt.sdp.scaling.scaling_table (cached by its config)
+    summary.csv, sweep.csv, maps.csv, README.md, bench_status.json, plots/*.png
+
+**Resuming.** A run folder counts as finished iff its ``bench_config.json`` holds the
+run's config key and the SHA-256 of the files beside it (:func:`is_finished`); anything
+else is deleted and run again, whichever backend ran it. Code changes of adapters do
+not change the key: pass ``fresh=True`` (or delete ``out/runs``) after changing a
+method; every ``bench_config.json`` records the git commit and ``code_sha``.
+
+**Order of work.** pi* of each task, then the surrogates of each variant or retrained map
+point (in parallel), then the runs, longest first (the last measured wall time of the
+same run, else an estimate), then the scaling table alone. Runs only read the cache:
+nothing shared is trained twice. Each run is deterministic given its seed, except
+methods with a wall-clock budget (``pso*``).
+
+**Shifts.** Surrogates are trained per variant. The one-parameter sweep and the maps
+(unless ``retrain``) use the surrogates of ``deploy``: the MuJoCo deployment (and so
+``sim-oracle``) uses the shifted values, the learned adapters face a model mismatch.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Iterable
+
+from mjadapt import cache
+from mjadapt.bench import work
+from mjadapt.bench.backends import BACKENDS, make_backend
+from mjadapt.bench.plan import (MAP_METHODS, ORACLES, QUICK_STEPS, QUICK_STEPS_DEFAULT, SWEEP_METHODS, Job,
+                                Plan, config_key, is_finished, order, plan)
+from mjadapt.bench.plan import resolve as _methods  # noqa: F401 - the old private name
+from mjadapt.bench.report import write_report
+from mjadapt.bench.tables import aggregate, first_collisions, fmt, load_rows, markdown_table, reading
+from mjadapt.bench.work import code_hash, read_trajectories, run_job, write_trajectories
+from mjadapt.tasks import load_task
+
+SCALING_QUICK = dict(repeats=3, widths=(8, 16, 32), depths=(1, 2), seed=0)
+SCALING_FULL = dict(repeats=20, widths=(8, 16, 32, 64), depths=(1, 2, 3), seed=0)
+
+
+def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
+          seeds: int | Iterable[int] | None = None, quick: bool = False, out: Path = Path("results"),
+          jobs: int | None = None, progress: bool = True, *, variants: list[str] | None = None,
+          steps: int | dict | None = None, sweep: bool = True, sweep_methods: list[str] | None = None,
+          maps: bool = True, map_methods: list[str] | None = None, map_seeds=None, retrain: bool = False,
+          scaling: bool | dict = True, record_first_seed: bool = False, fresh: bool = False,
+          backend: str = "local", address: str | None = None) -> Path:
+    """Run (or resume) the benchmark into ``out`` and write its tables and plots; returns ``out``.
+
+    tasks/methods: ids (default: all tasks; every available method). seeds: a count K
+    (seeds 0..K-1) or a list (default 3, quick 1). quick: one seed, short horizons
+    (QUICK_STEPS), a 2-value sweep, the 4 corners of one map and a small scaling table.
+    jobs: parallel workers of the local backend (default os.cpu_count(); 1 = in this
+    process). variants: default ["deploy"]. steps: override the horizon (int, or
+    {task: int}). maps: run the tasks' ``[sweep.maps]`` with ``none`` + map_methods
+    (default MAP_METHODS) over map_seeds (default: seeds); retrain: train surrogates at
+    every map point instead of using deploy's. scaling: False, True, or a dict of
+    scaling_table arguments. record_first_seed: a recording.rrd for the first seed of
+    each task. fresh: discard finished runs. backend: "local" or "ray" (address: a Ray
+    cluster; default a local Ray instance of ``jobs`` CPUs).
+    """
+    t_start = time.perf_counter()
+    out = Path(out)
+    runs_dir = out / "runs"
+    if fresh:
+        shutil.rmtree(runs_dir, ignore_errors=True)
+        (out / "scaling.json").unlink(missing_ok=True)
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    p = plan(tasks, methods, seeds, quick, variants, steps, sweep, sweep_methods, record_first_seed,
+             maps, map_methods, map_seeds, retrain)
+    for m, why in p.skipped_methods.items():
+        print(f"mjadapt bench: method {m!r} skipped: it does not import ({why})", file=sys.stderr)
+    pending = order([j for j in p.jobs if not is_finished(runs_dir / j.name, j.key)], runs_dir)
+    reused = len(p.jobs) - len(pending)
+    if progress and reused:
+        print(f"bench: {reused} of {len(p.jobs)} runs already finished in {runs_dir}; resuming")
+
+    scaling_conf = None
+    if scaling:
+        scaling_conf = dict(scaling) if isinstance(scaling, dict) else dict(SCALING_QUICK if quick else SCALING_FULL)
+    scaling_path = out / "scaling.json"
+    scaling_key = config_key({"scaling": scaling_conf, "code": work.sdp_source_hash()}) if scaling_conf else None
+    need_scaling = scaling_conf is not None and not _scaling_cached(scaling_path, scaling_key)
+
+    ncores = os.cpu_count() or 1
+    workers = max(1, min(jobs or ncores, max(1, len(pending))))
+    results, scaling_result, workers = {}, None, workers
+    if pending or need_scaling:
+        be = make_backend(backend, workers, address, quiet=not progress)
+        try:
+            workers = be.workers
+            results = _dispatch(be, pending, runs_dir, progress)
+            if need_scaling:   # alone, so other runs do not disturb its timings
+                scaling_result = next(iter(be.map(work.scaling, [scaling_conf])))[1]
+        finally:
+            be.close()
+    if scaling_result is not None:
+        if "error" in scaling_result:
+            scaling_result = {"key": scaling_key, "config": scaling_conf, "error": scaling_result["error"]}
+        else:
+            scaling_result = {"key": scaling_key, "config": scaling_conf, **scaling_result}
+            cache.atomic_write_json(scaling_path, scaling_result)
+    elif scaling_conf is not None:
+        scaling_result = json.loads(scaling_path.read_text())
+
+    failures = {name: r for name, r in results.items() if not r["ok"]}
+    for name, r in failures.items():
+        print(f"mjadapt bench: run {name} failed: {r['error']}", file=sys.stderr)
+    status = {
+        "quick": quick, "jobs": workers, "cores": ncores, "git": work.git_revision(),
+        "backend": backend, "address": address,
+        "wall_s": time.perf_counter() - t_start, "runs_total": len(p.jobs),
+        "runs_executed": len(pending), "runs_reused": reused,
+        "run_wall_s": {name: r["wall_s"] for name, r in results.items()},
+        "failures": {name: {"error": r["error"], "traceback": r.get("traceback")} for name, r in failures.items()},
+        "skipped_methods": p.skipped_methods, "methods": p.methods, "notes": p.notes,
+    }
+    write_report(out, p, status, scaling_result, t_start)
+    cache.atomic_write_json(out / "bench_status.json", status)
+    return out
+
+
+def _scaling_cached(path: Path, key: str) -> bool:
+    try:
+        data = json.loads(Path(path).read_text())
+        return data.get("key") == key and isinstance(data.get("rows"), list)
+    except (OSError, ValueError):
+        return False
+
+
+def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[str, dict]:
+    """Train what the pending runs share (pi*, then surrogates), then run them. name -> result."""
+    from tqdm.auto import tqdm
+
+    results: dict[str, dict] = {}
+    ship = not be.shares_files
+    by_task: dict[str, list[Job]] = {}
+    for j in pending:
+        by_task.setdefault(j.task, []).append(j)
+    tasks = {t: load_task(t) for t in by_task}
+    needs = {t: list(dict.fromkeys(_unit_variant(j, tasks[t]) for j in js)) for t, js in by_task.items()}
+    broken: dict[tuple[str, object], str] = {}   # (task, variant or None: pi*) -> error
+
+    def train(units: list[dict]) -> None:
+        shared = _shared([(u["task"], []) for u in units]) if ship else None
+        for unit, r in be.map(work.train, units, shared):
+            if not r.get("ok"):
+                for v in unit.get("variants") or [None]:
+                    broken[(unit["task"], v)] = r.get("error", "unknown error")
+            elif ship:
+                work.install_files(r.get("files"))
+
+    state = {t: work.trained(t, needs[t]) for t in by_task}
+    if progress and any(not pol or not all(sur) for pol, sur in state.values()):
+        print("bench: training pi* and surrogates that are not cached yet", file=sys.stderr)
+    train([{"task": t, "ship": ship} for t, (pol, _) in state.items() if not pol])
+    train([{"task": t, "variants": [v], "ship": ship, "needs": _needs(t, [])}
+           for t, (pol, sur) in state.items() if (t, None) not in broken
+           for v, ok in zip(needs[t], sur) if not ok])
+
+    runnable = []
+    for j in pending:
+        err = broken.get((j.task, None)) or broken.get((j.task, _unit_variant(j, tasks[j.task])))
+        if err is not None:
+            results[j.name] = {"name": j.name, "ok": False, "wall_s": 0.0,
+                               "error": f"training {j.task} failed: {err}"}
+        else:
+            runnable.append(j)
+    items = [{"job": j, "runs_dir": None if ship else str(runs_dir), "concurrency": be.workers,
+              "needs": _needs(j.task, [_unit_variant(j, tasks[j.task])]) if ship else []} for j in runnable]
+    shared = _shared([(j.task, [_unit_variant(j, tasks[j.task])]) for j in runnable]) if ship else None
+    bar = tqdm(total=len(runnable), desc="bench runs", unit="run", disable=not progress or not runnable,
+               dynamic_ncols=True)
+    try:
+        for item, r in be.map(work.run, items, shared):
+            name = item["job"].name
+            files = r.pop("files", None)
+            if files:
+                work.store_files(runs_dir / name, files)
+            results[name] = {"name": name, **r}
+            bar.update(1)
+            bar.set_postfix_str(name)
+    finally:
+        bar.close()
+    return results
+
+
+def _unit_variant(job: Job, task):
+    """What a job's surrogates are keyed by, in a picklable form: a variant name or a map point."""
+    return job.grid if job.retrain and job.grid is not None else job.variant
+
+
+def _needs(task_id: str, variants: list) -> list[str]:
+    return work.artifact_files(task_id, variants)
+
+
+def _shared(pairs: list[tuple[str, list]]) -> dict[str, bytes]:
+    """The cache files these (task, surrogate variants) read, each once."""
+    rels: dict[str, None] = {}
+    for task_id, variants in pairs:
+        rels.update(dict.fromkeys(_needs(task_id, variants)))
+    return work.read_files(rels)
+
+
+__all__ = ["bench", "plan", "Plan", "Job", "run_job", "is_finished", "config_key", "write_trajectories",
+           "read_trajectories", "load_rows", "aggregate", "first_collisions", "markdown_table", "reading", "fmt",
+           "write_report", "code_hash", "QUICK_STEPS", "QUICK_STEPS_DEFAULT", "SWEEP_METHODS", "MAP_METHODS",
+           "ORACLES", "BACKENDS"]

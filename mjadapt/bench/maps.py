@@ -1,0 +1,159 @@
+"""Two-dimensional shift maps: where does adaptation stop helping?
+
+Each map point is a deployment with two parameters shifted from the ``deploy``
+variant (``[sweep.maps.NAME]`` of the task file). A method's cell is its mean tracking
+error over seeds divided by that of ``none`` (pi* unchanged) at the same point: below 1
+adaptation helps, above 1 it hurts. The heatmaps share one logarithmic colour scale
+centred at 1 and draw the ratio-1 contour.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mjadapt.bench.tables import fmt, method_order
+
+#: Units of the deployment parameters a map may sweep (axis labels, tables).
+UNITS = {"wheelbase": "m", "speed": "m/s", "v_set": "m/s", "ego_lag": "s", "lead_lag": "s", "lag": "s",
+         "mass": "kg", "friction": "", "wheel_radius": "m", "track": "m"}
+
+
+def label(param: str) -> str:
+    unit = UNITS.get(param, "")
+    return f"{param} ({unit})" if unit else param
+
+
+def ratio_grids(rows: list[dict]) -> dict[tuple[str, str, bool], dict]:
+    """(task, map, retrained) -> {"x", "y", "xs", "ys", "seeds", "methods",
+    "error": {m: {(vx, vy): mean}}, "ratio": {m: {(vx, vy): mean / mean of none}}}."""
+    import numpy as np
+
+    out: dict[tuple[str, str, bool], dict] = {}
+    for r in rows:
+        k = (r["task"], r["map"], r["surrogate_variant"] != "deploy")
+        g = out.setdefault(k, {"x": r["x"], "y": r["y"], "xs": set(), "ys": set(), "seeds": set(),
+                               "samples": {}})
+        g["xs"].add(r["x_value"]), g["ys"].add(r["y_value"]), g["seeds"].add(r["seed"])
+        if r.get("tracking_error_mean") is not None:
+            g["samples"].setdefault(r["method"], {}).setdefault((r["x_value"], r["y_value"]), []).append(
+                r["tracking_error_mean"])
+    for g in out.values():
+        g["xs"], g["ys"], g["seeds"] = sorted(g["xs"]), sorted(g["ys"]), sorted(g["seeds"])
+        g["methods"] = method_order(g["samples"])
+        g["error"] = {m: {p: float(np.mean(v)) for p, v in pts.items()} for m, pts in g.pop("samples").items()}
+        none = g["error"].get("none", {})
+        g["ratio"] = {m: {p: e / none[p] for p, e in pts.items() if none.get(p)}
+                      for m, pts in g["error"].items() if m != "none"}
+    return out
+
+
+def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
+    """One heatmap per method of its error ratio to ``none``; shared log colour scale,
+    ratio-1 contour, the deploy (★) and training (○) parameters marked."""
+    import matplotlib.colors as mcolors
+    import numpy as np
+
+    from mjadapt import plots
+
+    methods = [m for m in grid["methods"] if m != "none" and grid["ratio"].get(m)]
+    if not methods:
+        return None
+    xs, ys = grid["xs"], grid["ys"]
+    cubes = {m: np.array([[grid["ratio"][m].get((x, y), np.nan) for x in xs] for y in ys]) for m in methods}
+    finite = np.concatenate([c[np.isfinite(c) & (c > 0)] for c in cubes.values()])
+    if not finite.size:
+        return None
+    span = max(1.05, float(np.exp(np.abs(np.log(finite)).max())))
+    norm = mcolors.LogNorm(vmin=1 / span, vmax=span)   # symmetric in log: 1 sits in the middle
+    fig, axes = plots.plt.subplots(1, len(methods), figsize=(4.2 * len(methods) + 1.2, 3.8), squeeze=False)
+    deploy = task.variant("deploy").deployment
+    for ax, m in zip(axes[0], methods):
+        c = cubes[m]
+        mesh = ax.pcolormesh(_edges(xs), _edges(ys), np.ma.masked_invalid(c), cmap="RdBu_r", norm=norm,
+                             shading="flat")
+        if np.isfinite(c).all() and c.min() < 1 < c.max() and len(xs) > 1 and len(ys) > 1:
+            ax.contour(xs, ys, c, levels=[1.0], colors="black", linewidths=1.8)
+        for i, y in enumerate(ys):
+            for j, x in enumerate(xs):
+                if np.isfinite(c[i, j]):
+                    ax.text(x, y, f"{c[i, j]:.2f}", ha="center", va="center", fontsize=8)
+        ax.plot(getattr(deploy, grid["x"]), getattr(deploy, grid["y"]), marker="*", color="gold",
+                markersize=14, markeredgecolor="black", linestyle="none", label="deploy")
+        tx, ty = getattr(task.training, grid["x"], None), getattr(task.training, grid["y"], None)
+        if tx is not None and ty is not None:
+            ax.plot(tx, ty, marker="o", markerfacecolor="none", markeredgecolor="black", markersize=10,
+                    linestyle="none", label="training")
+        ax.set_xlabel(label(grid["x"]))
+        ax.set_ylabel(label(grid["y"]))
+        ax.set_title(f"{m} / none")
+    axes[0][0].legend(loc="upper left", fontsize=7, framealpha=0.8)
+    cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.9)
+    cb.set_label("tracking error ratio to none (log scale; black line: 1)")
+    surro = "retrained at each point" if retrained else "fixed at deploy (model mismatch)"
+    n = len(grid["seeds"])
+    fig.suptitle(f"{task.id}: {grid['x']} × {grid['y']}, surrogates {surro}, "
+                 f"mean over {n} seed{'s' if n != 1 else ''}", fontsize=10)
+    return plots._save(fig, path)
+
+
+def _edges(values: list[float]):
+    """Cell edges around (possibly unevenly spaced) grid values."""
+    import numpy as np
+
+    v = np.asarray(values, float)
+    mid = (v[1:] + v[:-1]) / 2
+    first, last = v[0] - (mid[0] - v[0]), v[-1] + (v[-1] - mid[-1])
+    return np.concatenate([[first], mid, [last]])
+
+
+def section(grids: dict, tasks: dict, figures: dict) -> list[str]:
+    """README lines: per map a ratio table per method and its reading."""
+    L = ["## Two-dimensional shift maps", ""]
+    if not grids:
+        return L + ["Not run (maps disabled, or no task declares `[sweep.maps]`).", ""]
+    L += ["Each cell shifts two deployment parameters of the `deploy` variant at once; the number is "
+          "the method's mean tracking error over seeds divided by that of `none` at the same point "
+          "(< 1: adaptation helps; > 1: it hurts). All rows in `maps.csv`.", ""]
+    for (tid, mname, retrained), g in grids.items():
+        task = tasks[tid]
+        deploy = task.variant("deploy").deployment
+        dx, dy = getattr(deploy, g["x"]), getattr(deploy, g["y"])
+        n = len(g["seeds"])
+        L += [f"### `{tid}`: `{g['x']}` × `{g['y']}`"
+              + (" (surrogates retrained per point)" if retrained else ""), "",
+              f"Surrogates {'retrained at every point' if retrained else 'fixed at the `deploy` variant: away from the deploy point the learned model is wrong'}; "
+              f"{n} seed{'s' if n != 1 else ''} ({', '.join(map(str, g['seeds']))}); deploy point "
+              f"{g['x']} = {dx:g}, {g['y']} = {dy:g}.", ""]
+        for m, ratio in g["ratio"].items():
+            L += [f"`{m}` / `none`:", "",
+                  f"| {label(g['y'])} \\ {label(g['x'])} | " + " | ".join(f"{x:g}" for x in g["xs"]) + " |",
+                  "|---:|" + "---:|" * len(g["xs"])]
+            for y in g["ys"]:
+                cells = []
+                for x in g["xs"]:
+                    r = ratio.get((x, y))
+                    c = fmt(r) + (" ★" if (x, y) == (dx, dy) else "")
+                    cells.append(f"**{c}**" if r is not None and r < 1 else c)
+                L.append(f"| {y:g} | " + " | ".join(cells) + " |")
+            L.append("")
+        L += ["**Reading.** " + " ".join(reading(g)), ""]
+        for title, rel in figures.get(f"map {tid}/{mname}/{retrained}", []):
+            L.append(f"* [{title}]({rel})")
+        L.append("")
+    return L
+
+
+def reading(g: dict) -> list[str]:
+    """Where each method helps (ratio < 1), its best and worst points: computed, not canned."""
+    out = []
+    for m, ratio in g["ratio"].items():
+        if not ratio:
+            continue
+        helps = sorted(p for p, r in ratio.items() if r < 1)
+        (bx, by), best = min(ratio.items(), key=lambda t: t[1])
+        (wx, wy), worst = max(ratio.items(), key=lambda t: t[1])
+        where = (f"at {len(helps)} of {len(ratio)} points" if 0 < len(helps) < len(ratio)
+                 else "at every point" if helps else "at no point")
+        out.append(f"`{m}` beats `none` {where}; best {fmt(best)}× at {g['x']} = {bx:g}, {g['y']} = {by:g}; "
+                   f"worst {fmt(worst)}× at {g['x']} = {wx:g}, {g['y']} = {wy:g}.")
+    return out

@@ -1,0 +1,288 @@
+"""What the bench runs: jobs, their config keys, and which finished runs can be reused.
+
+A :class:`Job` is one ``run.execute`` call (task, variant or shift point, seed, all its
+methods). Its config key hashes everything its numbers depend on (task-file
+fingerprint, deployment parameters, methods, seed, steps, the keys of the cached
+policy and surrogates); a run folder is reused iff its ``bench_config.json`` holds
+that key and the hashes of the files beside it (:func:`is_finished`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Iterable
+
+from mjadapt.schema import TaskError, as_dict
+from mjadapt.tasks import DEFAULT_VARIANT, load_task, task_ids
+
+BENCH_VERSION = 1
+DEFAULT_SEEDS = 3
+#: Quick-mode horizons (steps): short, but long enough for every method to act.
+QUICK_STEPS = {"car": 150, "linear-car": 60, "cruise": 400}
+QUICK_STEPS_DEFAULT = 60
+#: Methods of the shift sweep (those available and requested).
+SWEEP_METHODS = ("none", "grid", "lifted-sdp", "grid-lookahead")
+#: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
+#: ratios): the fair method grid's best convex method and its best planner. The one
+#: place to change them; ``bench(map_methods=...)`` overrides per call.
+MAP_METHODS = ("lifted-sdp", "grid-lookahead")
+#: Methods that read the real deployment model: physical limits, not adapters.
+ORACLES = ("sim-oracle", "sim-oracle-lookahead")
+#: Rough per-step cost of a method (ms) for ordering jobs that have never run.
+METHOD_COST_MS = {"none": 0.3, "grid": 3.0, "lifted-sdp": 6.0, "paper-sdp": 30.0, "pso": 30.0,
+                  "pso-deep": 30.0, "pso-p95": 30.0, "sim-oracle": 20.0, "grid-lookahead": 40.0,
+                  "sim-oracle-lookahead": 120.0}
+DEFAULT_COST_MS = 20.0
+
+RUN_FILES = ("metrics.json", "trajectories.npz")
+CONFIG_FILE = "bench_config.json"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (task, variant or shift point, seed) run with all its methods.
+
+    sweep: (parameter, value) of a one-parameter sweep run. grid: ((x, vx), (y, vy)) of a
+    shift-map run, with ``retrain`` saying whether its surrogates are trained at that
+    point (else those of ``variant``)."""
+
+    task: str
+    variant: str                      # the variant (its surrogates; its parameters unless shifted)
+    seed: int
+    steps: int
+    methods: tuple[str, ...]
+    sweep: tuple[str, float] | None = None
+    record: bool = False
+    key: str = ""
+    grid: tuple[tuple[str, float], ...] | None = None
+    map_name: str = ""
+    retrain: bool = False
+
+    @property
+    def name(self) -> str:
+        if self.grid is not None:
+            point = "-".join(f"{p}={v:g}" for p, v in self.grid)
+            return f"{self.task}-map-{point}{'-retrained' if self.retrain else ''}-s{self.seed}"
+        if self.sweep is not None:
+            return f"{self.task}-sweep-{self.sweep[0]}={self.sweep[1]:g}-s{self.seed}"
+        return f"{self.task}-{self.variant}-s{self.seed}"
+
+    @property
+    def label(self) -> str:
+        """The variant column of the CSV files."""
+        if self.grid is not None:
+            return "map-" + "-".join(f"{p}={v:g}" for p, v in self.grid)
+        return self.variant if self.sweep is None else f"sweep-{self.sweep[0]}={self.sweep[1]:g}"
+
+    def params(self, task):
+        """Explicit deployment parameters (sweep and map runs), or None: the variant's own."""
+        if self.grid is not None:
+            return task.point_variant(self.grid).deployment
+        if self.sweep is not None:
+            return task.sweep_variant(*self.sweep).deployment
+        return None
+
+    def surrogate_variant(self, task):
+        """The variant whose surrogates the adapters use: the grid point when retrained."""
+        return task.point_variant(self.grid) if self.grid is not None and self.retrain else self.variant
+
+    def config(self, task) -> dict:
+        params = self.params(task)
+        deployment = params if params is not None else task.variant(self.variant).deployment
+        conf = {"bench_version": BENCH_VERSION, "task": self.task,
+                "task_fingerprint": task.fingerprint(task.raw), "variant": self.variant,
+                "deployment": as_dict(deployment),
+                "sweep": list(self.sweep) if self.sweep else None,
+                "methods": sorted(self.methods), "seed": self.seed, "steps": self.steps,
+                "artifacts": artifact_keys(task, self.surrogate_variant(task))}
+        if self.grid is not None:   # only then: keys of the other runs stay as they were
+            conf.update(grid=[list(p) for p in self.grid], retrain=self.retrain)
+        return conf
+
+    def cost(self, runs_dir: Path | None = None) -> float:
+        """Seconds this job is expected to take: its last measured wall time, else an estimate."""
+        if runs_dir is not None:
+            try:
+                return float(json.loads((Path(runs_dir) / self.name / CONFIG_FILE).read_text())["wall_s"])
+            except (OSError, ValueError, KeyError, TypeError):
+                pass
+        return self.steps * sum(METHOD_COST_MS.get(m, DEFAULT_COST_MS) for m in self.methods) / 1000.0
+
+
+def artifact_keys(task, variant) -> dict:
+    """Keys of the cached pi* and surrogates (they embed the training code versions)."""
+    out = {}
+    try:
+        from mjadapt.policy import policy_key
+        out["policy"] = policy_key(task)
+        from mjadapt.surrogates import surrogate_key
+        out["surrogates"] = surrogate_key(task, variant)
+    except Exception as err:  # a broken module: the run will fail and say why
+        out["error"] = f"{err.__class__.__name__}: {err}"
+    return out
+
+
+def config_key(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def is_finished(folder: Path, key: str) -> bool:
+    """True iff ``folder`` holds a complete run of config ``key`` (see the module doc)."""
+    folder = Path(folder)
+    try:
+        conf = json.loads((folder / CONFIG_FILE).read_text())
+        if conf.get("key") != key:
+            return False
+        for name in RUN_FILES:
+            if conf.get("sha256", {}).get(name) != sha256(folder / name):
+                return False
+        metrics = json.loads((folder / "metrics.json").read_text())
+        return sorted(r["method"] for r in metrics["runs"]) == sorted(conf["config"]["methods"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
+@dataclass
+class Plan:
+    main: list[Job]
+    sweep: list[Job]
+    methods: list[str]
+    skipped_methods: dict[str, str]
+    notes: list[str] = field(default_factory=list)
+    maps: list[Job] = field(default_factory=list)
+
+    @property
+    def jobs(self) -> list[Job]:
+        return self.main + self.sweep + self.maps
+
+
+def resolve(methods: list[str] | None) -> tuple[list[str], dict[str, str]]:
+    """Requested methods (must all work), or every available method that imports."""
+    from mjadapt.adapters import adapter_class, available_methods
+    from mjadapt.run import resolve_methods
+
+    if methods:
+        return resolve_methods(list(methods)), {}
+    ok, skipped = [], {}
+    for m in available_methods():
+        try:
+            adapter_class(m)
+            ok.append(m)
+        except Exception as err:  # noqa: BLE001 - a broken module must not stop the bench
+            skipped[m] = f"{err.__class__.__name__}: {err}"
+    return resolve_methods(ok), skipped
+
+
+def seed_list(seeds: int | Iterable[int] | None, quick: bool) -> list[int]:
+    if seeds is None:
+        return [0] if quick else list(range(DEFAULT_SEEDS))
+    if isinstance(seeds, int):
+        if seeds < 1:
+            raise TaskError(f"--seeds {seeds}: must be >= 1")
+        return list(range(seeds))
+    return sorted({int(s) for s in seeds})
+
+
+def steps_for(task, quick: bool, steps: int | dict | None) -> int:
+    horizon = task.episode.steps
+    if isinstance(steps, dict):
+        steps = steps.get(task.id)
+    if steps is None:
+        steps = QUICK_STEPS.get(task.id, QUICK_STEPS_DEFAULT) if quick else horizon
+    if steps < 1:
+        raise TaskError(f"{task.id}: steps {steps}: must be >= 1")
+    return int(min(steps, horizon))  # never past the task horizon (tau_opt ends there)
+
+
+def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps=None,
+         sweep=True, sweep_methods=None, record_first_seed=False, maps=True, map_methods=None,
+         map_seeds=None, retrain=False) -> Plan:
+    """The jobs of one bench invocation (see :func:`mjadapt.bench.bench` for the arguments)."""
+    task_list = [load_task(t) for t in (tasks or task_ids())]
+    mlist, skipped = resolve(methods)
+    seeds_ = seed_list(seeds, quick)
+    main, sweep_jobs, map_jobs, notes = [], [], [], []
+    for task in task_list:
+        n = steps_for(task, quick, steps)
+        for vname in variants or [DEFAULT_VARIANT]:
+            task.variant(vname)  # validates
+            for i, s in enumerate(seeds_):
+                main.append(Job(task.id, vname, s, n, tuple(mlist), record=record_first_seed and i == 0))
+
+    def cheapest(ts):  # quick mode: the task with the fewest quick steps
+        return [min(ts, key=lambda t: steps_for(t, quick, steps))] if quick and ts else ts
+
+    if sweep:
+        wanted = sweep_methods or [m for m in SWEEP_METHODS if m in mlist]
+        wanted = [m for m in mlist if m in wanted]
+        swept = cheapest([t for t in task_list if t.sweep])
+        for task in swept:
+            n = steps_for(task, quick, steps)
+            for param, values in (task.sweep[:1] if quick else task.sweep):
+                for value in ((values[0], values[-1]) if quick else values):
+                    sweep_jobs.append(Job(task.id, DEFAULT_VARIANT, 0, n, tuple(wanted),
+                                          sweep=(param, float(value))))
+        if quick and swept:
+            p, vals = swept[0].sweep[0]
+            notes.append(f"Quick mode: the shift sweep covers only `{swept[0].id}` / `{p}` at its two "
+                         f"extreme values ({vals[0]:g}, {vals[-1]:g}); run without --quick for all.")
+    else:
+        notes.append("The shift sweep was not run (sweep disabled).")
+
+    if maps:
+        wanted, missing = map_method_list(map_methods)
+        if missing:
+            notes.append("Shift maps: methods not available in this checkout, left out: "
+                         + ", ".join(f"`{m}`" for m in missing) + ".")
+        mapped = cheapest([t for t in task_list if t.maps])
+        mseeds = seed_list(map_seeds, quick) if map_seeds is not None else seeds_
+        for task in mapped:
+            n = steps_for(task, quick, steps)
+            for smap in task.maps[:1] if quick else task.maps:
+                xs = (smap.x_values[0], smap.x_values[-1]) if quick else smap.x_values
+                ys = (smap.y_values[0], smap.y_values[-1]) if quick else smap.y_values
+                for s in mseeds:
+                    for vy in ys:
+                        for vx in xs:
+                            map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, tuple(wanted),
+                                                grid=((smap.x, vx), (smap.y, vy)), map_name=smap.name,
+                                                retrain=retrain))
+        if quick and mapped:
+            notes.append(f"Quick mode: the shift map covers only `{mapped[0].id}` / "
+                         f"`{mapped[0].maps[0].name}` at its four corners; run without --quick for all.")
+    else:
+        notes.append("The two-dimensional shift maps were not run (maps disabled).")
+
+    by_id = {t.id: t for t in task_list}
+    keyed = [[replace(j, key=config_key(j.config(by_id[j.task]))) for j in js]
+             for js in (main, sweep_jobs, map_jobs)]
+    return Plan(keyed[0], keyed[1], mlist, skipped, notes, keyed[2])
+
+
+def map_method_list(methods: Iterable[str] | None) -> tuple[list[str], list[str]]:
+    """``none`` plus the map methods that resolve here, and those that do not."""
+    from mjadapt.run import resolve_methods
+
+    ok, missing = ["none"], []
+    for m in methods if methods is not None else MAP_METHODS:
+        if m in ok:
+            continue
+        try:
+            resolve_methods([m])
+            ok.append(m)
+        except TaskError:
+            missing.append(m)
+    return ok, missing
+
+
+def order(jobs: list[Job], runs_dir: Path | None = None) -> list[Job]:
+    """Longest first (measured wall time of an earlier run, else the estimate), so the
+    last jobs to start are short and the workers finish together."""
+    return sorted(jobs, key=lambda j: -j.cost(runs_dir))

@@ -1,0 +1,259 @@
+"""The bench's results folder: summary.csv, sweep.csv, maps.csv, plots/ and README.md,
+all rebuilt from the finished run folders (so a resumed bench reports every run)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Iterable
+
+from mjadapt import cache
+from mjadapt.bench import maps as maps_mod
+from mjadapt.bench.plan import CONFIG_FILE, Job, Plan, is_finished
+from mjadapt.bench.tables import (LOWER, _best, aggregate, first_collisions, fmt, load_rows,
+                                  markdown_table, method_order, reading, write_csv)
+from mjadapt.bench.work import read_trajectories
+from mjadapt.tasks import DEFAULT_VARIANT, load_task
+
+
+def write_report(out: Path, p: Plan, status: dict, scaling_result: dict | None,
+                 t_start: float | None = None) -> None:
+    """summary.csv, sweep.csv, maps.csv, plots/ and README.md from the finished run folders."""
+    runs_dir = out / "runs"
+    main_rows = load_rows(runs_dir, p.main)
+    sweep_rows = load_rows(runs_dir, p.sweep)
+    map_rows = load_rows(runs_dir, p.maps)
+    write_csv(out / "summary.csv", main_rows)
+    if p.sweep:
+        write_csv(out / "sweep.csv", sweep_rows)
+    if p.maps:
+        write_csv(out / "maps.csv", map_rows)
+    grids = maps_mod.ratio_grids(map_rows)
+    figures, plot_errors = _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result)
+    if t_start is not None:
+        status["wall_s"] = time.perf_counter() - t_start
+    text = _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors)
+    cache.atomic_write_text(out / "README.md", text)
+
+
+def _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result):
+    figures: dict[str, list[tuple[str, str]]] = {}
+    errors: list[str] = []
+    try:
+        from mjadapt import plots
+    except Exception as err:  # noqa: BLE001
+        return figures, [f"plots unavailable: {err.__class__.__name__}: {err}"]
+    pdir = out / "plots"
+    pdir.mkdir(parents=True, exist_ok=True)
+
+    def attempt(group: str, title: str, fn, *args):
+        try:
+            path = fn(*args)
+            if path is not None:
+                figures.setdefault(group, []).append((title, Path(path).relative_to(out).as_posix()))
+        except Exception as err:  # noqa: BLE001 - a broken plot must not lose the tables
+            errors.append(f"{title}: {err.__class__.__name__}: {err}")
+
+    for (tid, variant), jobs in _group_main(p).items():
+        task = load_task(tid)
+        trajs = {}
+        for j in jobs:
+            if is_finished(out / "runs" / j.name, j.key):
+                trajs[j.seed] = read_trajectories(out / "runs" / j.name / "trajectories.npz")
+        if not trajs:
+            continue
+        group = f"{tid}/{variant}"
+        stem = f"{tid}-{variant}"
+        first = trajs[min(trajs)]
+        attempt(group, f"τ_opt and trajectories (seed {min(trajs)})", plots.trajectories,
+                pdir / f"{stem}-trajectories.png", task, first)
+        if task.scenario == "cruise":
+            attempt(group, f"gap and relative speed with D_safe (seed {min(trajs)})", plots.cruise_gap,
+                    pdir / f"{stem}-gap.png", task, first)
+        attempt(group, "tracking error over time", plots.tracking_error, pdir / f"{stem}-error.png", task, trajs)
+        attempt(group, "per-step solve time", plots.solve_times, pdir / f"{stem}-solve-ms.png", task, trajs)
+    for (tid, param), rows in _group_sweep(sweep_rows).items():
+        task = load_task(tid)
+        attempt(f"sweep {tid}/{param}", f"tracking error vs {param}", plots.sweep,
+                pdir / f"sweep-{tid}-{param}.png", task, param, rows,
+                getattr(task.variant(DEFAULT_VARIANT).deployment, param))
+    for (tid, mname, retrained), g in grids.items():
+        attempt(f"map {tid}/{mname}/{retrained}", "tracking error relative to `none` (heatmaps)",
+                maps_mod.heatmaps, pdir / f"map-{tid}-{mname}{'-retrained' if retrained else ''}.png",
+                load_task(tid), g, retrained)
+    if scaling_result and scaling_result.get("rows"):
+        attempt("scaling", "SDP solve time vs network size", plots.scaling, pdir / "scaling.png",
+                scaling_result["rows"])
+    return figures, errors
+
+
+def _group_main(p: Plan) -> dict[tuple[str, str], list[Job]]:
+    groups: dict[tuple[str, str], list[Job]] = {}
+    for j in p.main:
+        groups.setdefault((j.task, j.variant), []).append(j)
+    return groups
+
+
+def _group_sweep(rows: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["task"], r["parameter"]), []).append(r)
+    return groups
+
+
+def _finished_runs_info(runs_dir: Path, jobs: Iterable[Job]) -> tuple[float, int]:
+    """Summed wall time of the finished runs and the largest concurrency they ran at."""
+    total, conc = 0.0, 1
+    for j in jobs:
+        try:
+            conf = json.loads((runs_dir / j.name / CONFIG_FILE).read_text())
+            total += float(conf["wall_s"])
+            conc = max(conc, int(conf.get("concurrency", 1)))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return total, conc
+
+
+def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors) -> str:
+    L: list[str] = []
+    mode = "quick" if status["quick"] else "full"
+    seeds = sorted({j.seed for j in p.main})
+    compute_s, concurrency = _finished_runs_info(out / "runs", p.jobs)
+    L += ["# mjadapt benchmark results", "",
+          f"`mjadapt bench{' --quick' if status['quick'] else ''}` ({mode} mode), written "
+          f"{time.strftime('%Y-%m-%d %H:%M')}, code at git `{status.get('git') or 'unknown'}`.", "",
+          f"* Tasks: {', '.join(f'`{t}`' for t in dict.fromkeys(j.task for j in p.main))}; "
+          f"variants: {', '.join(f'`{v}`' for v in dict.fromkeys(j.variant for j in p.main))}; "
+          f"seeds: {', '.join(map(str, seeds))}.",
+          f"* Methods: {', '.join(f'`{m}`' for m in method_order(p.methods))}.",
+          f"* Wall time of this invocation: {status['wall_s']:.0f} s on {status['cores']} cores with "
+          f"{status['jobs']} parallel run(s) ({_backend(status)}); {status['runs_executed']} run(s) executed, "
+          f"{status['runs_reused']} reused from an earlier invocation. Compute time of all "
+          f"{status['runs_total']} runs in this folder: {compute_s:.0f} s.",
+          f"* Solve times are wall-clock per step, measured while up to {concurrency} runs shared "
+          f"{status['cores']} cores: contention inflates them. `pso*` methods have a wall-clock "
+          "budget, so their results depend on load; every other method is deterministic given the seed.",
+          "* Tracking error at step t is ‖τ_opt(t) − s_t‖₂ over the task's state vector (DESIGN §2), "
+          "averaged over the episode; **bold** marks the best value of a column (none when all are equal).",
+          "* Per-run data: `summary.csv` (one row per run × method, every metrics field), "
+          "`runs/*/metrics.json`, `runs/*/trajectories.npz`.", ""]
+    for note in p.notes:
+        L.append(f"> {note}")
+        L.append("")
+    if p.skipped_methods:
+        L += ["**Methods skipped because they do not import in this checkout:**", ""]
+        L += [f"* `{m}`: {why}" for m, why in p.skipped_methods.items()] + [""]
+    if status["failures"]:
+        L += ["**Failed runs (not in the tables):**", ""]
+        L += [f"* `{n}`: {f['error']}" for n, f in status["failures"].items()] + [""]
+    if plot_errors:
+        L += ["**Plots that failed:**", ""] + [f"* {e}" for e in plot_errors] + [""]
+
+    for (tid, variant), jobs in _group_main(p).items():
+        task = load_task(tid)
+        rows = [r for r in main_rows if r["task"] == tid and r["variant"] == variant]
+        steps = jobs[0].steps
+        L += [f"## `{tid}` — {task.title}", "",
+              f"Variant `{variant}`, {steps} steps of {task.episode.dt:g} s, "
+              f"{len({r['seed'] for r in rows})} seed(s).", ""]
+        if not rows:
+            L += ["No finished runs.", ""]
+            continue
+        agg = aggregate(rows)
+        L += [markdown_table(agg), "",
+              "Mean ± std over seeds of the per-run mean error; max error, min gap: worst seed; "
+              "gap < D_safe, fallbacks, coverage: mean over seeds (coverage: fraction of Monte-Carlo "
+              "samples inside the certified reach ellipsoid); solve ms: median of per-seed medians, "
+              "largest per-seed p95.", ""]
+        hits = first_collisions(out / "runs", jobs) if any(a["collisions"] for a in agg) else {}
+        L += ["**Reading.** " + " ".join(reading(agg, task, steps, hits)), ""]
+        for title, rel in figures.get(f"{tid}/{variant}", []):
+            L.append(f"* [{title}]({rel})")
+        L.append("")
+
+    L += ["## Shift sweep", ""]
+    if not p.sweep:
+        L += ["Not run (quick mode without a sweep, or sweep disabled).", ""]
+    else:
+        L += ["Each value changes one deployment parameter of the `deploy` variant (seed 0). "
+              "**The surrogates stay those trained on the `deploy` variant**, so away from the deploy "
+              "value the surrogate-based adapters face a model mismatch (that is the point: how does "
+              "adaptation degrade when the learned model is wrong?); the MuJoCo environment, and hence "
+              "`sim-oracle`, uses the swept value. Cells: mean tracking error; bold: best per row. "
+              "All rows in `sweep.csv`.", ""]
+        for (tid, param), rows in _group_sweep(sweep_rows).items():
+            task = load_task(tid)
+            dv = getattr(task.variant(DEFAULT_VARIANT).deployment, param)
+            methods = method_order(r["method"] for r in rows)
+            values = sorted({r["value"] for r in rows})
+            L += [f"### `{tid}`: `{param}` (deploy value {dv:g})", "",
+                  "| " + param + " | " + " | ".join(f"`{m}`" for m in methods) + " |",
+                  "|---:|" + "---:|" * len(methods)]
+            best_at = {}
+            for v in values:
+                errs = [next((r["tracking_error_mean"] for r in rows if r["value"] == v and r["method"] == m),
+                             None) for m in methods]
+                b = _best(errs, LOWER)
+                cells = [f"**{fmt(e)}**" if i in b else fmt(e) for i, e in enumerate(errs)]
+                L.append(f"| {v:g}{' (deploy)' if v == dv else ''} | " + " | ".join(cells) + " |")
+                scored = [(e, m) for e, m in zip(errs, methods) if e is not None]
+                if scored:
+                    best_at[v] = min(scored)[1]
+            L.append("")
+            if best_at:
+                L += ["**Reading.** Best method per value: "
+                      + ", ".join(f"{v:g}: `{m}`" for v, m in best_at.items()) + ".", ""]
+                for m in methods:
+                    pts = sorted((r["value"], r["tracking_error_mean"]) for r in rows if r["method"] == m)
+                    if len(pts) > 1:
+                        lo, hi = min(pts, key=lambda t: t[1]), max(pts, key=lambda t: t[1])
+                        L.append(f"* `{m}`: error {fmt(lo[1])} at {param} = {lo[0]:g} to {fmt(hi[1])} "
+                                 f"at {hi[0]:g}.")
+                L.append("")
+            for title, rel in figures.get(f"sweep {tid}/{param}", []):
+                L.append(f"* [{title}]({rel})")
+            L.append("")
+
+    L += maps_mod.section(grids, {t: load_task(t) for t, _, _ in grids}, figures)
+
+    L += ["## SDP solve time versus network size", ""]
+    if not scaling_result:
+        L += ["Not run.", ""]
+    elif scaling_result.get("error"):
+        L += [f"Not available: {scaling_result['error']}", ""]
+    else:
+        rows = scaling_result["rows"]
+        conf = scaling_result["config"]
+        L += [f"`mjadapt.sdp.scaling.scaling_table(repeats={conf['repeats']}, widths={tuple(conf['widths'])}, "
+              f"depths={tuple(conf['depths'])}, seed={conf['seed']})`: random ReLU nets [5, width × depth, 4], "
+              "measured alone (no other run in parallel) in "
+              f"{scaling_result.get('wall_s', float('nan')):.0f} s. ms per call after the first "
+              "(first_ms: the call that compiles the program).", "",
+              "| method | width | depth | median ms | p95 ms | solver median ms | first ms | ok rate | timed calls |",
+              "|:---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in rows:
+            L.append(f"| `{r['method']}` | {r['width']} | {r['depth']} | {fmt(r.get('median_ms'))} | "
+                     f"{fmt(r.get('p95_ms'))} | {fmt(r.get('solver_median_ms'))} | {fmt(r.get('first_ms'))} | "
+                     f"{fmt(r.get('ok_rate'))} | {r.get('n_timed', '—')} |")
+        L.append("")
+        facts = []
+        for m in dict.fromkeys(r["method"] for r in rows):
+            rs = [r for r in rows if r["method"] == m]
+            small, large = min(rs, key=lambda r: r["hidden"]), max(rs, key=lambda r: r["hidden"])
+            if small is not large:
+                facts.append(f"`{m}` {fmt(small['median_ms'])} ms at {small['width']}×{small['depth']} → "
+                             f"{fmt(large['median_ms'])} ms at {large['width']}×{large['depth']}")
+        if facts:
+            L += ["**Reading.** Median solve time from the smallest to the largest net: " + "; ".join(facts) + ".", ""]
+        for title, rel in figures.get("scaling", []):
+            L.append(f"* [{title}]({rel})")
+        L.append("")
+    return "\n".join(L).rstrip() + "\n"
+
+
+def _backend(status: dict) -> str:
+    b = status.get("backend", "local")
+    if b == "ray":
+        return "Ray backend" + (f" at {status['address']}" if status.get("address") else ", local Ray instance")
+    return "local process pool" if status["jobs"] > 1 else "in one process"

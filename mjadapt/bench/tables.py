@@ -1,0 +1,282 @@
+"""Numbers into tables: rows of finished runs, CSV, per-method aggregates over seeds,
+markdown tables and the plain-language readings computed from them."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any, Iterable
+
+from mjadapt import cache
+from mjadapt.bench.plan import ORACLES, Job, is_finished
+
+#: The paper's collision time without adaptation (s), for the reading of the tables.
+PAPER_COLLISION_S = {"cruise": 183.0}
+
+LOWER, HIGHER, NEAR_ONE = "lower", "higher", "near-one"
+
+
+def load_rows(runs_dir: Path, jobs: Iterable[Job]) -> list[dict]:
+    """One row per finished run x method: task, variant, seed, steps (+ sweep), then metrics."""
+    rows = []
+    for j in jobs:
+        folder = Path(runs_dir) / j.name
+        if not is_finished(folder, j.key):
+            continue
+        result = json.loads((folder / "metrics.json").read_text())
+        lead = {"task": j.task, "variant": j.label, "seed": j.seed, "steps": result["steps"]}
+        if j.sweep is not None:
+            lead.update(surrogate_variant=j.variant, parameter=j.sweep[0], value=j.sweep[1])
+        if j.grid is not None:
+            (x, vx), (y, vy) = j.grid
+            lead.update(surrogate_variant=j.label if j.retrain else j.variant, map=j.map_name,
+                        x=x, x_value=vx, y=y, y_value=vy)
+        for r in result["runs"]:
+            rows.append({**lead, **r, "run": j.name})
+    return rows
+
+
+def _csv_value(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (dict, list)):
+        return json.dumps(v, sort_keys=True)
+    return str(v)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_csv_value(r.get(c)) for c in columns])
+    cache.atomic_write_text(path, buf.getvalue())
+
+
+def _vals(rows, key):
+    return [r[key] for r in rows if r.get(key) is not None]
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """Per method over seeds (rows of one task and variant), in the order methods appear.
+
+    tracking error: mean and sample std of the per-seed means; max error, min gap and
+    lowest coverage: the worst seed; collisions: seeds that collided; gap < D_safe,
+    fallbacks, coverage: means; solve ms: median of the per-seed medians and the
+    largest per-seed p95.
+    """
+    import numpy as np
+
+    out = []
+    for m in method_order(r["method"] for r in rows):
+        rs = [r for r in rows if r["method"] == m]
+        err = _vals(rs, "tracking_error_mean")
+        pick = {
+            "tracking_error_max": max, "min_gap_m": min, "safe_gap_violation_s": np.mean,
+            "solve_ms_median": np.median, "solve_ms_p95": max, "fallback_steps": np.mean,
+            "certificate_coverage": np.mean, "certificate_coverage_min": min,
+        }
+        agg = {"method": m, "seeds": len(rs), "steps": rs[0]["steps"],
+               "tracking_error_mean": float(np.mean(err)) if err else None,
+               "tracking_error_std": float(np.std(err, ddof=1)) if len(err) > 1 else None}
+        for key, fn in pick.items():
+            v = _vals(rs, key)
+            agg[key] = float(fn(v)) if v else None
+        col = _vals(rs, "collided")
+        agg["collisions"] = int(sum(bool(c) for c in col)) if col else None
+        out.append(agg)
+    return out
+
+
+def method_order(methods: Iterable[str]) -> list[str]:
+    """Distinct methods in registry order (``none`` first), unknown ids after them."""
+    from mjadapt.adapters import METHODS
+
+    rank = {m: i for i, m in enumerate(METHODS)}
+    seen = list(dict.fromkeys(methods))
+    return sorted(seen, key=lambda m: (rank.get(m, len(rank)), seen.index(m)))
+
+
+def fmt(x: Any) -> str:
+    """How numbers appear in the tables (4 significant digits; '—' for null)."""
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int):
+        return str(x)
+    return f"{x:.4g}"
+
+
+def _best(values: list, better: str) -> set[int]:
+    """Indices of the best values (ties included); empty when all values are equal."""
+    idx = [i for i, v in enumerate(values) if v is not None]
+    if len(idx) < 2 or len({values[i] for i in idx}) == 1:
+        return set()
+    score = {LOWER: lambda v: v, HIGHER: lambda v: -v, NEAR_ONE: lambda v: abs(v - 1.0)}[better]
+    top = min(score(values[i]) for i in idx)
+    return {i for i in idx if score(values[i]) <= top + 1e-12 * max(1.0, abs(top))}
+
+
+def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
+    """(header, key, better) of a task table; cruise columns only where they apply."""
+    steps = agg[0]["steps"] if agg else 0
+    cols = [("method", "method", None),
+            ("tracking error (mean ± std)", "tracking_error_mean", LOWER),
+            ("max error", "tracking_error_max", LOWER)]
+    if any(a["min_gap_m"] is not None for a in agg):
+        cols += [("min gap (m)", "min_gap_m", HIGHER), ("collisions (seeds)", "collisions", LOWER),
+                 ("gap < D_safe (s)", "safe_gap_violation_s", LOWER)]
+    cols += [("solve ms median", "solve_ms_median", LOWER), ("solve ms p95", "solve_ms_p95", LOWER),
+             (f"fallbacks (of {steps} steps)", "fallback_steps", LOWER),
+             ("certificate coverage", "certificate_coverage", NEAR_ONE)]
+    return cols
+
+
+def _cell(a: dict, key: str) -> str:
+    if key == "method":
+        return f"`{a['method']}`"
+    if key == "tracking_error_mean" and a["tracking_error_std"] is not None:
+        return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
+    if key == "collisions" and a[key] is not None:
+        return f"{a[key]}/{a['seeds']}"
+    if key == "certificate_coverage" and a[key] is not None and a["certificate_coverage_min"] is not None \
+            and fmt(a["certificate_coverage_min"]) != fmt(a[key]):
+        return f"{fmt(a[key])} (min {fmt(a['certificate_coverage_min'])})"
+    return fmt(a[key])
+
+
+def markdown_table(agg: list[dict]) -> str:
+    cols = task_columns(agg)
+    lines = ["| " + " | ".join(h for h, _, _ in cols) + " |",
+             "|" + "|".join(":---" if k == "method" else "---:" for _, k, _ in cols) + "|"]
+    best = {k: _best([a[k] for a in agg], b) for _, k, b in cols if b}
+    for i, a in enumerate(agg):
+        cells = []
+        for _, k, b in cols:
+            c = _cell(a, k)
+            cells.append(f"**{c}**" if b and i in best[k] else c)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
+    """Earliest time (s, over seeds) at which each method's gap reached 0, from trajectories."""
+    import numpy as np
+
+    from mjadapt.bench.work import read_trajectories
+
+    out: dict[str, float] = {}
+    for j in jobs:
+        path = Path(runs_dir) / j.name / "trajectories.npz"
+        if not is_finished(path.parent, j.key):
+            continue
+        tr = read_trajectories(path)
+        for m, d in tr["methods"].items():
+            gap = d["extras"].get("gap")
+            if gap is not None and (gap <= 0).any():
+                t = float(np.argmax(gap <= 0) * tr["dt"])
+                out[m] = min(out.get(m, t), t)
+    return out
+
+
+def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] | None = None) -> list[str]:
+    """Plain-language facts computed from the aggregated table (no canned claims)."""
+    by = {a["method"]: a for a in agg}
+    scored = [a for a in agg if a["tracking_error_mean"] is not None]
+    if not scored:
+        return ["No finished runs."]
+    out = []
+    best = min(scored, key=lambda a: a["tracking_error_mean"])
+    out.append(f"`{best['method']}` tracks τ_opt best: mean tracking error {fmt(best['tracking_error_mean'])}.")
+    if best["method"] in ORACLES:
+        adapters = [a for a in scored if a["method"] not in ORACLES]
+        if adapters:
+            b2 = min(adapters, key=lambda a: a["tracking_error_mean"])
+            if b2["method"] == "none":
+                out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); no method on the "
+                           f"learned surrogates beats `none` ({fmt(b2['tracking_error_mean'])}).")
+            else:
+                out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); the best method on "
+                           f"the learned surrogates is `{b2['method']}` ({fmt(b2['tracking_error_mean'])}).")
+    elif best["method"] == "none" and len(scored) > 1:
+        out.append("No adaptation method improves on π* unchanged here.")
+    none = by.get("none")
+    if none and none["tracking_error_mean"]:
+        ratios = sorted((a["tracking_error_mean"] / none["tracking_error_mean"], a["method"])
+                        for a in scored if a["method"] != "none")
+        if ratios:
+            out.append("Mean tracking error relative to `none` (π* unchanged, "
+                       f"{fmt(none['tracking_error_mean'])}): "
+                       + ", ".join(f"`{m}` {r:.3g}×" for r, m in ratios) + ".")
+        paper = by.get("paper-sdp")
+        if paper and paper["tracking_error_mean"] is not None:
+            d = (paper["tracking_error_mean"] - none["tracking_error_mean"]) / none["tracking_error_mean"]
+            if abs(d) < 0.01:
+                verdict = "does not change the tracking error of `none` (difference below 1 %)"
+            elif d < 0:
+                verdict = f"improves on `none` by {-100 * d:.3g} %"
+            else:
+                verdict = f"is worse than `none` by {100 * d:.3g} %"
+            spread = [x for x in (paper["tracking_error_std"], none["tracking_error_std"]) if x is not None]
+            if spread:
+                gap = abs(paper["tracking_error_mean"] - none["tracking_error_mean"])
+                verdict += (" — more than" if gap > max(spread) else " — within") + " the spread over seeds"
+            fb = paper["fallback_steps"]
+            tail = "" if fb is None else (f"; its comparison step kept π* (or its solver failed) in "
+                                          f"{fmt(fb)} of {steps} steps on average")
+            out.append(f"`paper-sdp` {verdict}{tail}.")
+    if any(a["collisions"] is not None for a in agg):
+        n = agg[0]["seeds"]
+        hit = [a["method"] for a in agg if a["collisions"]]
+        safe = [a["method"] for a in agg if a["collisions"] == 0]
+        when = collisions_at or {}
+        if none and none["collisions"]:
+            out.append(f"`none` collided with the lead car in {none['collisions']} of {n} seeds"
+                       + (f" (first at t = {when['none']:g} s)" if "none" in when else "")
+                       + "; collision-free in every seed: "
+                       + (", ".join(f"`{m}`" for m in safe) or "no method") + ".")
+            others = [m for m in hit if m != "none"]
+            if others:
+                out.append("Also collided: " + ", ".join(
+                    f"`{m}`" + (f" (t = {when[m]:g} s)" if m in when else "") for m in others) + ".")
+        elif hit:
+            out.append("Collisions in some seed: " + ", ".join(
+                f"`{m}`" + (f" (t = {when[m]:g} s)" if m in when else "") for m in hit) + ".")
+        else:
+            out.append(f"No method collided in this horizon ({steps} steps = {steps * task.episode.dt:g} s); "
+                       f"smallest gap {fmt(min(a['min_gap_m'] for a in agg if a['min_gap_m'] is not None))} m.")
+        paper_t = PAPER_COLLISION_S.get(task.id)
+        if paper_t is not None and steps * task.episode.dt < paper_t:
+            out.append(f"The horizon ({steps * task.episode.dt:g} s) ends before the paper's collision "
+                       f"without adaptation (t = {paper_t:g} s), so collisions cannot be compared with it here.")
+        elif paper_t is not None:
+            out.append(f"(The paper reports a collision without adaptation at t = {paper_t:g} s.)")
+    cov = [(a["certificate_coverage_min"], a["method"]) for a in agg if a["certificate_coverage_min"] is not None]
+    if cov:
+        low, m = min(cov)
+        if low >= 1.0:
+            out.append("Certificate coverage is 1 at every certified step of every run, as a sound "
+                       "reach certificate requires.")
+        elif low >= 0.99:
+            out.append(f"Certificate coverage is ≥ {fmt(low)} at every certified step (lowest: `{m}`): "
+                       "1 up to Monte-Carlo and solver tolerance.")
+        else:
+            out.append(f"**Certificate coverage falls to {fmt(low)}** (`{m}`): some Monte-Carlo samples left "
+                       "the certified ellipsoid; the certificate is wrong there.")
+    timed = [(a["solve_ms_median"], a["method"]) for a in agg if a["solve_ms_median"] is not None]
+    if len(timed) > 1:
+        (lo, mlo), (hi, mhi) = min(timed), max(timed)
+        out.append(f"Per-step decision time (median): fastest `{mlo}` {fmt(lo)} ms, slowest `{mhi}` {fmt(hi)} ms.")
+    if steps < task.episode.steps:
+        out.append(f"Horizon shortened to {steps} of {task.episode.steps} steps "
+                   f"({steps * task.episode.dt:g} s of {task.episode.steps * task.episode.dt:g} s).")
+    return out
+
