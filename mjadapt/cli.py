@@ -65,7 +65,8 @@ def _cmd_bench(args) -> None:
     from mjadapt.bench import bench
 
     out = bench(tasks=args.tasks, methods=args.methods, seeds=args.seeds, quick=args.quick,
-                out=Path(args.out), jobs=args.jobs, progress=not args.quiet)
+                out=Path(args.out), jobs=args.jobs, progress=not args.quiet,
+                backend=args.backend, address=args.address, retrain=args.retrain)
     print(f"wrote {out / 'README.md'}")
 
 
@@ -114,6 +115,11 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--seeds", type=int)
     b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")
     b.add_argument("--out", default="results")
+    b.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local process pool (default) or Ray tasks (pip install -e '.[ray]')")
+    b.add_argument("--address", help="Ray cluster address (default: a local Ray instance of --jobs CPUs)")
+    b.add_argument("--retrain", action="store_true",
+                   help="shift maps: train surrogates at every grid point (default: deploy's, a model mismatch)")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=_cmd_bench)
 

@@ -1,7 +1,7 @@
 """``mjadapt bench``: every task x variant x method x seed, a shift sweep, two-dimensional
 shift maps and the SDP scaling curve, written as tables (README.md), CSV files and plots.
 
-The package follows the bench's seams: :mod:`~mjadapt.bench.plan` (jobs, config keys,
+The package follows the bench's seams: :mod:`~mjadapt.bench.jobs` (jobs, config keys,
 resume), :mod:`~mjadapt.bench.work` (what a worker does), :mod:`~mjadapt.bench.backends`
 (where it runs: this process, a process pool, Ray), :mod:`~mjadapt.bench.tables` and
 :mod:`~mjadapt.bench.report` (CSV, tables, readings, plots, README) and
@@ -45,9 +45,9 @@ from typing import Iterable
 from mjadapt import cache
 from mjadapt.bench import work
 from mjadapt.bench.backends import BACKENDS, make_backend
-from mjadapt.bench.plan import (MAP_METHODS, ORACLES, QUICK_STEPS, QUICK_STEPS_DEFAULT, SWEEP_METHODS, Job,
+from mjadapt.bench.jobs import (MAP_METHODS, ORACLES, QUICK_STEPS, QUICK_STEPS_DEFAULT, SWEEP_METHODS, Job,
                                 Plan, config_key, is_finished, order, plan)
-from mjadapt.bench.plan import resolve as _methods  # noqa: F401 - the old private name
+from mjadapt.bench.jobs import resolve as _methods  # noqa: F401 - the old private name
 from mjadapt.bench.report import write_report
 from mjadapt.bench.tables import aggregate, first_collisions, fmt, load_rows, markdown_table, reading
 from mjadapt.bench.work import code_hash, read_trajectories, run_job, write_trajectories

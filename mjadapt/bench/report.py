@@ -10,7 +10,7 @@ from typing import Iterable
 
 from mjadapt import cache
 from mjadapt.bench import maps as maps_mod
-from mjadapt.bench.plan import CONFIG_FILE, Job, Plan, is_finished
+from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished
 from mjadapt.bench.tables import (LOWER, _best, aggregate, first_collisions, fmt, load_rows,
                                   markdown_table, method_order, reading, write_csv)
 from mjadapt.bench.work import read_trajectories

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from mjadapt import cache
-from mjadapt.bench.plan import ORACLES, Job, is_finished
+from mjadapt.bench.jobs import ORACLES, Job, is_finished
 
 #: The paper's collision time without adaptation (s), for the reading of the tables.
 PAPER_COLLISION_S = {"cruise": 183.0}

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Iterable
 
 from mjadapt import cache
-from mjadapt.bench.plan import CONFIG_FILE, RUN_FILES, Job, sha256
+from mjadapt.bench.jobs import CONFIG_FILE, RUN_FILES, Job, sha256
 from mjadapt.tasks import ROOT, load_task
 
 #: Thread counts fixed to one per worker: two workers on two cores, not two times N threads.
