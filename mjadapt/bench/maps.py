@@ -88,6 +88,10 @@ def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
         ax.set_title(f"{m} / none")
     axes[0][0].legend(loc="upper left", fontsize=7, framealpha=0.8)
     cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.9)
+    ticks = np.geomspace(1 / span, span, 5)
+    cb.ax.yaxis.set_major_locator(plots.matplotlib.ticker.FixedLocator(ticks))
+    cb.ax.yaxis.set_major_formatter(plots.matplotlib.ticker.FixedFormatter([f"{t:.3g}×" for t in ticks]))
+    cb.ax.yaxis.set_minor_locator(plots.matplotlib.ticker.NullLocator())
     cb.set_label("tracking error ratio to none (log scale; black line: 1)")
     surro = "retrained at each point" if retrained else "fixed at deploy (model mismatch)"
     n = len(grid["seeds"])
