@@ -110,11 +110,12 @@ def _edges(values: list[float]):
     return np.concatenate([[first], mid, [last]])
 
 
-def section(grids: dict, tasks: dict, figures: dict) -> list[str]:
+def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> list[str]:
     """README lines: per map a ratio table per method and its reading."""
     L = ["## Two-dimensional shift maps", ""]
     if not grids:
-        return L + ["Not run (maps disabled, or no task declares `[sweep.maps]`).", ""]
+        return L + ["No finished map runs (see the failed runs above)." if planned else
+                    "Not run (maps disabled, or no selected task declares `[sweep.maps]`).", ""]
     L += ["Each cell shifts two deployment parameters of the `deploy` variant at once; the number is "
           "the method's mean tracking error over seeds divided by that of `none` at the same point "
           "(< 1: adaptation helps; > 1: it hurts). All rows in `maps.csv`.", ""]

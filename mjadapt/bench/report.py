@@ -215,7 +215,7 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
                 L.append(f"* [{title}]({rel})")
             L.append("")
 
-    L += maps_mod.section(grids, {t: load_task(t) for t, _, _ in grids}, figures)
+    L += maps_mod.section(grids, {t: load_task(t) for t, _, _ in grids}, figures, bool(p.maps))
 
     L += ["## SDP solve time versus network size", ""]
     if not scaling_result:

@@ -130,8 +130,10 @@ def train(unit: dict, shared=None) -> dict:
 
 
 def _variant(task, v):
-    """A variant name, or a shift-map point ((param, value), ...) as its own Variant."""
-    return v if isinstance(v, str) else task.point_variant(tuple(tuple(p) for p in v))
+    """A variant name or Variant, or a shift-map point ((param, value), ...) as its own Variant."""
+    if isinstance(v, (list, tuple)):
+        return task.point_variant(tuple(tuple(p) for p in v))
+    return v
 
 
 def trained(task_id: str, variants: Iterable) -> tuple[bool, list[bool]]:
