@@ -24,17 +24,17 @@ DEFAULT_SEEDS = 3
 QUICK_STEPS = {"car": 150, "linear-car": 60, "cruise": 400}
 QUICK_STEPS_DEFAULT = 60
 #: Methods of the shift sweep (those available and requested).
-SWEEP_METHODS = ("none", "grid", "lifted-sdp", "grid-lookahead")
+SWEEP_METHODS = ("none", "grid", "lifted-sdp", "grid@10")
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
 #: ratios): the fair method grid's best convex method and its best planner. The one
 #: place to change them; ``bench(map_methods=...)`` overrides per call.
-MAP_METHODS = ("lifted-sdp", "grid-lookahead")
+MAP_METHODS = ("lifted-sdp", "grid@10")
 #: Methods that read the real deployment model: physical limits, not adapters.
-ORACLES = ("sim-oracle", "sim-oracle-lookahead")
-#: Rough per-step cost of a method (ms) for ordering jobs that have never run.
-METHOD_COST_MS = {"none": 0.3, "grid": 3.0, "lifted-sdp": 6.0, "paper-sdp": 30.0, "pso": 30.0,
-                  "pso-deep": 30.0, "pso-p95": 30.0, "sim-oracle": 20.0, "grid-lookahead": 40.0,
-                  "sim-oracle-lookahead": 120.0}
+ORACLES = ("sim-oracle", "sim-oracle+cmp", "sim-oracle@10", "sim-oracle@10+cmp")
+#: Rough per-step cost of an optimiser at H = 1 (ms; x H for OPTIMISER@H) for ordering
+#: jobs that have never run.
+OPTIMISER_COST_MS = {"none": 0.3, "grid": 3.0, "lifted-sdp": 6.0, "paper-sdp": 30.0, "pso": 30.0,
+                     "pso-deep": 30.0, "pso-p95": 30.0, "sim-oracle": 20.0}
 DEFAULT_COST_MS = 20.0
 
 RUN_FILES = ("metrics.json", "trajectories.npz")
@@ -109,7 +109,17 @@ class Job:
                 return float(json.loads((Path(runs_dir) / self.name / CONFIG_FILE).read_text())["wall_s"])
             except (OSError, ValueError, KeyError, TypeError):
                 pass
-        return self.steps * sum(METHOD_COST_MS.get(m, DEFAULT_COST_MS) for m in self.methods) / 1000.0
+        return self.steps * sum(method_cost_ms(m) for m in self.methods) / 1000.0
+
+
+def method_cost_ms(spec: str) -> float:
+    from mjadapt.methods import parse_spec
+
+    try:
+        s = parse_spec(spec)
+    except TaskError:
+        return DEFAULT_COST_MS
+    return OPTIMISER_COST_MS.get(s.optimiser, DEFAULT_COST_MS) * s.horizon
 
 
 def artifact_keys(task, variant) -> dict:
@@ -163,21 +173,21 @@ class Plan:
         return self.main + self.sweep + self.maps
 
 
-def resolve(methods: list[str] | None) -> tuple[list[str], dict[str, str]]:
-    """Requested methods (must all work), or every available method that imports."""
+def resolve(methods: list[str] | None, task=None) -> tuple[list[str], dict[str, str]]:
+    """Requested method specs (must all work), or the task's default roster (those that import)."""
     from mjadapt.adapters import adapter_class, available_methods
     from mjadapt.run import resolve_methods
 
     if methods:
-        return resolve_methods(list(methods)), {}
+        return resolve_methods(list(methods), task), {}
     ok, skipped = [], {}
-    for m in available_methods():
+    for m in available_methods(task):
         try:
             adapter_class(m)
             ok.append(m)
         except Exception as err:  # noqa: BLE001 - a broken module must not stop the bench
             skipped[m] = f"{err.__class__.__name__}: {err}"
-    return resolve_methods(ok), skipped
+    return resolve_methods(ok, task), skipped
 
 
 def seed_list(seeds: int | Iterable[int] | None, quick: bool) -> list[int]:
@@ -206,7 +216,11 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
          map_seeds=None, retrain=False) -> Plan:
     """The jobs of one bench invocation (see :func:`mjadapt.bench.bench` for the arguments)."""
     task_list = [load_task(t) for t in (tasks or task_ids())]
-    mlist, skipped = resolve(methods)
+    rosters, skipped = {}, {}
+    for task in task_list:   # the default roster depends on the task (its lookahead H)
+        rosters[task.id], why = resolve(methods, task)
+        skipped.update(why)
+    mlist = list(dict.fromkeys(m for r in rosters.values() for m in r))
     seeds_ = seed_list(seeds, quick)
     main, sweep_jobs, map_jobs, notes = [], [], [], []
     for task in task_list:
@@ -214,16 +228,18 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         for vname in variants or [DEFAULT_VARIANT]:
             task.variant(vname)  # validates
             for i, s in enumerate(seeds_):
-                main.append(Job(task.id, vname, s, n, tuple(mlist), record=record_first_seed and i == 0))
+                main.append(Job(task.id, vname, s, n, tuple(rosters[task.id]),
+                                record=record_first_seed and i == 0))
 
     def cheapest(ts):  # quick mode: the task with the fewest quick steps
         return [min(ts, key=lambda t: steps_for(t, quick, steps))] if quick and ts else ts
 
     if sweep:
-        wanted = sweep_methods or [m for m in SWEEP_METHODS if m in mlist]
-        wanted = [m for m in mlist if m in wanted]
         swept = cheapest([t for t in task_list if t.sweep])
         for task in swept:
+            roster = rosters[task.id]
+            pick = set(resolve(sweep_methods, task)[0] if sweep_methods else SWEEP_METHODS)
+            wanted = [m for m in roster if m in pick]
             n = steps_for(task, quick, steps)
             for param, values in (task.sweep[:1] if quick else task.sweep):
                 for value in ((values[0], values[-1]) if quick else values):
@@ -272,13 +288,13 @@ def map_method_list(methods: Iterable[str] | None) -> tuple[list[str], list[str]
 
     ok, missing = ["none"], []
     for m in methods if methods is not None else MAP_METHODS:
-        if m in ok:
-            continue
         try:
-            resolve_methods([m])
-            ok.append(m)
+            text = resolve_methods([m])[0]
         except TaskError:
             missing.append(m)
+            continue
+        if text not in ok:
+            ok.append(text)
     return ok, missing
 
 

@@ -96,12 +96,11 @@ def aggregate(rows: list[dict]) -> list[dict]:
 
 
 def method_order(methods: Iterable[str]) -> list[str]:
-    """Distinct methods in registry order (``none`` first), unknown ids after them."""
-    from mjadapt.adapters import METHODS
+    """Distinct method specs in registry order (``none`` first, then H, then +cmp),
+    unknown ids after them."""
+    from mjadapt.methods import sort_key
 
-    rank = {m: i for i, m in enumerate(METHODS)}
-    seen = list(dict.fromkeys(methods))
-    return sorted(seen, key=lambda m: (rank.get(m, len(rank)), seen.index(m)))
+    return sorted(dict.fromkeys(methods), key=sort_key)
 
 
 def fmt(x: Any) -> str:
