@@ -132,16 +132,22 @@ class RayBackend:
         self._remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
 
     def map(self, fn: Callable, items: Iterable, shared: dict | None = None) -> Iterator[tuple[Any, dict]]:
+        """At most one task per CPU in flight, submitted in the items' order: Ray does not
+        promise FIFO, and a queue behind a leased worker would wait for its long job."""
         ray = self._ray
         shared = shared or {}
         refs = {name: ray.put(data) for name, data in shared.items()}
-        pending = {}
-        for item in items:
-            names = [n for n in (item.get("needs", list(shared)) if isinstance(item, dict) else list(shared))
-                     if n in refs]
+        queue, pending = list(items), {}
+
+        def submit(item) -> None:
+            wanted = item.get("needs", list(shared)) if isinstance(item, dict) else list(shared)
+            names = [n for n in wanted if n in refs]
             pending[self._remote.remote(fn, item, names, *(refs[n] for n in names))] = item
+
         try:
-            while pending:
+            while queue or pending:
+                while queue and len(pending) < self.workers:
+                    submit(queue.pop(0))
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
                     item = pending.pop(ref)
