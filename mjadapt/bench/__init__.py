@@ -103,14 +103,14 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
 
     ncores = os.cpu_count() or 1
     workers = max(1, min(jobs or ncores, max(1, len(pending))))
-    results, scaling_result, workers = {}, None, workers
+    results, scaling_result = {}, None
     if pending or need_scaling:
         be = make_backend(backend, workers, address, quiet=not progress)
         try:
             workers = be.workers
             results = _dispatch(be, pending, runs_dir, progress)
             if need_scaling:   # alone, so other runs do not disturb its timings
-                scaling_result = next(iter(be.map(work.scaling, [scaling_conf])))[1]
+                scaling_result = [r for _, r in be.map(work.scaling, [scaling_conf])][0]
         finally:
             be.close()
     if scaling_result is not None:
