@@ -160,3 +160,13 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return "\nState:\tZ" not in state
+
+
+def test_backend_errors_are_one_line_and_come_first(tmp_path):
+    from mjadapt.bench import bench
+
+    for kwargs, says in ((dict(address="10.0.0.1:6379"), "--address needs --backend ray"),
+                         (dict(backend="slurm"), "--backend 'slurm': unknown")):
+        with pytest.raises(TaskError, match=says):
+            bench(out=tmp_path / "out", progress=False, **kwargs)
+    assert not (tmp_path / "out").exists()   # nothing planned, nothing written

@@ -44,6 +44,7 @@ from typing import Iterable
 
 from mjadapt import cache
 from mjadapt.bench import work
+from mjadapt.bench import backends as _backends
 from mjadapt.bench.backends import BACKENDS, make_backend
 from mjadapt.bench.jobs import (MAP_METHODS, ORACLES, QUICK_STEPS, QUICK_STEPS_DEFAULT, SWEEP_METHODS, Job,
                                 Plan, config_key, is_finished, order, plan)
@@ -79,6 +80,7 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     cluster; default a local Ray instance of ``jobs`` CPUs).
     """
     t_start = time.perf_counter()
+    _backends.check(backend, address)
     out = Path(out)
     runs_dir = out / "runs"
     if fresh:

@@ -166,12 +166,21 @@ class RayBackend:
         self._started = False
 
 
+def check(name: str, address: str | None = None) -> None:
+    """One-line errors for a backend that cannot work, before anything runs."""
+    import importlib.util
+
+    if name not in BACKENDS:
+        raise TaskError(f"--backend {name!r}: unknown (known: {', '.join(BACKENDS)})")
+    if name == "local" and address:
+        raise TaskError("--address needs --backend ray")
+    if name == "ray" and importlib.util.find_spec("ray") is None:
+        raise TaskError("--backend ray needs Ray: pip install -e '.[ray]'")
+
+
 def make_backend(name: str = "local", workers: int = 1, address: str | None = None,
                  quiet: bool = True):
-    if name == "local":
-        if address:
-            raise TaskError("--address needs --backend ray")
-        return LocalBackend(workers, quiet)
+    check(name, address)
     if name == "ray":
         return RayBackend(address, workers, quiet)
-    raise TaskError(f"--backend {name!r}: unknown (known: {', '.join(BACKENDS)})")
+    return LocalBackend(workers, quiet)
