@@ -19,7 +19,7 @@ from mjadapt.episode import metrics, run_method
 from mjadapt.methods import parse_spec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import ROOT, load_task
+from mjadapt.tasks import MAX_SEED, ROOT, load_task
 
 RUNS_DIR = ROOT / "runs"
 
@@ -63,9 +63,11 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
     methods = resolve_methods(methods, task)
     horizon = task.episode.steps
-    steps = steps or horizon
+    steps = horizon if steps is None else steps
     if not 1 <= steps <= horizon:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
+    if not 0 <= seed <= MAX_SEED:
+        raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
     needs = [m for m in methods if parse_spec(m).needs_surrogates]
     if env == "training" and needs:
         raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "
@@ -90,6 +92,7 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
+    cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
 
     recorder = None
     if record:
@@ -109,15 +112,18 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
                 context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
             runs.append(row)
             if progress:
-                print(f"  {task.id}/{v.name} {env} {m:>14}: tracking error mean "
-                      f"{row['tracking_error_mean']:.4g}  ({trace.wall_s:.1f} s)")
+                what = (f"tracking error mean {row['tracking_error_mean']:.4g}"
+                        if row["tracking_error_mean"] is not None else "no finite step")
+                if row.get("diverged_at") is not None:
+                    what += f", diverged at step {row['diverged_at']}"
+                print(f"  {task.id}/{v.name} {env} {m:>14}: {what}  ({trace.wall_s:.1f} s)")
         result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
                   "tau_opt_source": "pi* in the training model, reference seed "
                                     f"{task.policy.reference_seed}", "runs": runs}
         if params is not None:
             result["deployment_params"] = as_dict(params)
         if recorder is not None:
-            recorder.log_metrics(result)
+            recorder.log_metrics(cache.finite_or_null(result))
     finally:
         if recorder is not None:
             recorder.close()
