@@ -400,6 +400,10 @@ def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: di
     out = []
     for mname, spec in raw.items():
         where = f"{name}: [sweep.maps.{mname}]"
+        try:
+            check_name("map", mname)
+        except TaskError as err:
+            raise TaskError(f"{name}: [sweep.maps]: {err}") from None
         if not isinstance(spec, dict):
             raise TaskError(f"{where} = {spec!r}: expected a table with x and y")
         unknown = set(spec) - {"x", "y", "x_values", "y_values"}

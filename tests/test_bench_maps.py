@@ -44,6 +44,7 @@ def test_shift_maps_in_task_files():
     ('[sweep.maps.m]\nx = "wheelbase"\ny = "speed"\ny_values = [5.0]\n', "y_values = [5.0]: expected a list"),
     ('[sweep.maps.m]\nx = "wheelbase"\ny = "speed"\nx_values = [1.0, -2.0]\n', "[sweep.maps.m] x_values"),
     ('[sweep]\nmaps = 3\n', "expected tables [sweep.maps.NAME]"),
+    ('[sweep.maps."../m"]\nx = "wheelbase"\ny = "speed"\n', "map '../m': not a valid name"),
 ])
 def test_bad_shift_maps_are_one_line_errors(tmp_path, block, says):
     if block.startswith("[sweep]\n"):   # replace the whole [sweep] table
