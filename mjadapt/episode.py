@@ -103,6 +103,9 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         if diverged is not None:
             break
         a = clip_action(task, a)
+        if recorder is not None and (decision.fallback or decision.kept_policy):  # k + 1: the row showing it
+            recorder.log_event(method, k + 1, "fallback" if decision.fallback else "kept_policy",
+                               decision.reason or "eq. (12) chose pi* over the candidate")
         if decision.fallback:
             fallbacks += 1
             key = decision.reason or "unspecified failure"
@@ -120,6 +123,8 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
                 reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
             except (np.linalg.LinAlgError, ValueError, FloatingPointError):
                 reach, cov = None, None
+            if reach is None and recorder is not None:
+                recorder.log_event(method, k + 1, "certificate_failure", "reach SDP (Lemma 2) failed")
             if cov is not None:
                 coverage.append(cov)
 
@@ -145,14 +150,13 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         if recorder is not None:
             recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
                               state_set=_confidence(state_set, rho_state), reach_set=reach,
-                              body_pose=_pose(obs),
-                              extras=_scalars(obs))
+                              body_pose=_pose(obs), extras=_scalars(obs), policy_action=pa)
     bar.close()
     if diverged is not None:
         if diverged[0] == 0:  # nothing finite to keep: the initial state itself
             states, errors = [], []
         del solve_ms[len(actions):], solver_ms[len(actions):]
-        if recorder is not None and hasattr(recorder, "log_event"):
+        if recorder is not None:
             recorder.log_event(method, diverged[0], "diverged", diverged[1])
     n_states = len(states)
     m = len(task.episode.action_names)

@@ -317,7 +317,7 @@ def test_the_other_methods_still_run_and_the_recording_marks_the_step(tmp_path, 
     rows = {r["method"]: r for r in _strict_json((out / "metrics.json").read_text())["runs"]}
     assert rows["none"]["diverged_at"] == 3 and rows["grid"]["diverged_at"] is None
     assert np.isfinite(rows["grid"]["tracking_error_final"])
-    assert [(m, k, kind) for m, k, kind, _ in events] == [("none", 3, "diverged")]
+    assert [(m, k, kind) for m, k, kind, _ in events if kind == "diverged"] == [("none", 3, "diverged")]
     assert (out / "recording.rrd").is_file()
 
 

@@ -1,0 +1,314 @@
+"""Where a run's time goes, per component and method, as a markdown table.
+
+    python -m mjadapt.profile [TASK] [--method M]... [--steps N] [--record] [--out FILE.md]
+
+Runs ``mjadapt run`` in-process with timers wrapped around the components of
+the per-step loop (program build, bounds, parameter update, cvxpy's
+canonicalisation, Clarabel, extraction, certificate, surrogate calls, MuJoCo
+stepping, recording). Times are inclusive (a row's calls may contain another
+row's), in ms per control step; `calls` is per step. Wall time, so on a shared
+machine compare rows of one table rather than tables of different runs.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+# (label, module, attribute path): wrapped for the duration of a profile. Names a
+# module imports (`from .bounds import preactivation_bounds`) are wrapped there.
+COMPONENTS = [
+    ("program build (per new stability pattern)", "mjadapt.sdp.solve", "ProgramCache.build"),
+    ("cvxpy compile (first solve of a program)", "mjadapt.sdp.solve", "Compiled._compile"),
+    ("interval bounds", "mjadapt.sdp.theorem1", "preactivation_bounds"),
+    ("interval bounds", "mjadapt.sdp.lifted", "preactivation_bounds"),
+    ("interval bounds", "mjadapt.sdp.certificate", "preactivation_bounds"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "Lift.offsets"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "ReluQC.update"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "OutputForm.update"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.theorem1", "state_qc"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.lifted", "state_qc"),
+    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.certificate", "state_qc"),
+    ("cone data: apply_parameters + CSC", "mjadapt.sdp.solve", "Compiled._data"),
+    ("Clarabel (setup + solve)", "mjadapt.sdp.solve", "Compiled._solve"),
+    ("extraction (x -> variables)", "mjadapt.sdp.solve", "Compiled._extract"),
+    ("certificate a-posteriori check", "mjadapt.sdp.certificate", "_LemmaProgram.violation"),
+    ("certificate total (Lemma 2)", "mjadapt.sdp.certificate", "ReachCertifier.certify"),
+    ("certificate Monte-Carlo coverage", "mjadapt.sdp.certificate", "coverage"),
+    ("surrogate mu", "mjadapt.surrogates", "Surrogates.mu"),
+    ("surrogate deep", "mjadapt.surrogates", "Surrogates.deep"),
+    ("surrogate sigma", "mjadapt.surrogates", "Surrogates.sigma"),
+    ("surrogate embed", "mjadapt.surrogates", "Surrogates.embed"),
+    ("embedded state set (2000 samples)", "mjadapt.surrogates", "Surrogates.embedded_state_set"),
+    ("pi* (policy)", "mjadapt.policy", "Policy.__call__"),
+    ("MuJoCo step (env.step, every call)", "mjadapt.scenarios.base", "DeploymentEnvironment.step"),
+    ("snapshot/restore", "mjadapt.scenarios.base", "DeploymentEnvironment.snapshot"),
+    ("snapshot/restore", "mjadapt.scenarios.base", "DeploymentEnvironment.restore"),
+    ("batched rollout (mujoco.rollout)", "mjadapt.rollout", "Rollout.next_states"),
+    ("recording (log_step)", "mjadapt.recording", "Recorder.log_step"),
+    ("decision (Method.act)", "mjadapt.methods", "Method.act"),
+]
+
+
+class Timers:
+    """Inclusive wall (ms) and process CPU (cpu_ms) time per label."""
+
+    def __init__(self):
+        self.ms = defaultdict(float)
+        self.cpu_ms = defaultdict(float)
+        self.cpu_samples = defaultdict(list)
+        self.calls = defaultdict(int)
+
+    def wrap(self, label, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            t0, c0 = time.perf_counter(), time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.ms[label] += 1e3 * (time.perf_counter() - t0)
+                cpu = 1e3 * (time.process_time() - c0)
+                self.cpu_ms[label] += cpu
+                self.cpu_samples[label].append(cpu)
+                self.calls[label] += 1
+        return timed
+
+    def reset(self):
+        self.ms.clear()
+        self.cpu_ms.clear()
+        self.cpu_samples.clear()
+        self.calls.clear()
+
+
+@contextlib.contextmanager
+def instrumented(timers: Timers, only: str = "mjadapt"):
+    """Wrap every COMPONENTS entry (of modules under `only`) that exists here; undo on exit."""
+    import importlib
+
+    undo = []
+    for label, mod_name, path in COMPONENTS:
+        if not mod_name.startswith(only):
+            continue
+        try:
+            owner = importlib.import_module(mod_name)
+        except ImportError:
+            continue
+        *parents, attr = path.split(".")
+        for p in parents:
+            owner = getattr(owner, p, None)
+        if owner is None or attr not in vars(owner):
+            continue
+        orig = vars(owner)[attr]
+        setattr(owner, attr, timers.wrap(label, orig))
+        undo.append((owner, attr, orig))
+    try:
+        yield timers
+    finally:
+        for owner, attr, orig in reversed(undo):
+            setattr(owner, attr, orig)
+
+
+def profile_run(task_id: str, methods: list[str], steps: int, record: bool = False, seed: int = 0):
+    """{method: {label: (ms per step, calls per step)}} plus the decision-time medians."""
+    from mjadapt import episode, run as run_mod
+
+    timers = Timers()
+    rows: dict[str, dict] = {}
+    orig = episode.run_method
+
+    def run_method(context, method, env, n, recorder=None, certifier=None, progress=False):
+        timers.reset()
+        t0, c0 = time.perf_counter(), time.process_time()
+        trace = orig(context, method, env, n, recorder, certifier, progress)
+        wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
+        solve = [v for v in trace.solve_ms if v is not None]
+        solver = [v for v in trace.solver_ms if v is not None]
+        table = {label: (timers.ms[label] / n, timers.calls[label] / n, timers.cpu_ms[label] / n)
+                 for label in timers.ms}
+        table["decision (metrics.json solve_ms)"] = (sum(solve) / n, len(solve) / n, None)
+        table["  of which the solver's own time (solver_ms)"] = (sum(solver) / n, len(solver) / n, None)
+        table["whole step (episode wall / steps)"] = (wall / n, 1.0, cpu / n)
+        cert = "certificate total (Lemma 2)"
+        rows[method] = {"table": table,
+                        "solve_ms_median": float(_median(solve)) if solve else None,
+                        "decision_cpu_ms": _cpu_median(timers, "decision (Method.act)"),
+                        "certificate_ms": _per_call(timers, cert, "ms"),
+                        "certificate_cpu_ms": _cpu_median(timers, cert)}
+        return trace
+
+    with tempfile.TemporaryDirectory() as tmp, instrumented(timers):
+        run_mod.run_method = run_method
+        try:
+            run_mod.execute(task_id, methods=methods, steps=steps, seed=seed, out=Path(tmp),
+                            record=record, progress=False)
+        finally:
+            run_mod.run_method = orig
+    return rows
+
+
+def _per_call(timers: Timers, label: str, kind: str):
+    calls = timers.calls.get(label, 0)
+    return getattr(timers, kind)[label] / calls if calls else None
+
+
+def _cpu_median(timers: Timers, label: str):
+    v = timers.cpu_samples.get(label)
+    return float(_median(v)) if v else None
+
+
+def _median(x):
+    import numpy as np
+
+    return np.median(x)
+
+
+def markdown(task_id: str, steps: int, rows: dict, command: str) -> str:
+    methods = list(rows)
+    labels = list(dict.fromkeys(l for r in rows.values() for l in r["table"]))
+    order = {l: i for i, l in enumerate([c[0] for c in COMPONENTS])}
+    tail = [l for l in labels if l not in order]
+    labels = sorted((l for l in labels if l in order), key=order.get) + tail
+    out = [f"# Profile of one `{task_id}` run ({steps} steps)", "",
+           f"`{command}` on {platform.node()} ({os.cpu_count()} cores, load "
+           f"{os.getloadavg()[0]:.1f}), {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
+           "Cells: wall ms / CPU ms (this process, `time.process_time`) per control step, "
+           "then (calls per step). Inclusive: a row may contain others (the certificate total "
+           "contains its bounds, parameter update, cone data, Clarabel and extraction rows; the "
+           "cone-data/Clarabel rows sum the adapter's and the certificate's programs). On a "
+           "shared machine wall includes waiting for a core; CPU does not.", "",
+           "| component | " + " | ".join(f"`{m}`" for m in methods) + " |",
+           "|---|" + "---:|" * len(methods)]
+    for label in labels:
+        cells = []
+        for m in methods:
+            v = rows[m]["table"].get(label)
+            if v is None or v[1] == 0:
+                cells.append("")
+            else:
+                cpu = "" if v[2] is None else f" / {v[2]:.3f}"
+                cells.append(f"{v[0]:.3f}{cpu} ({v[1]:.3g})")
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    out.append("| decision median (metrics.json solve_ms_median) | " + " | ".join(
+        "" if rows[m]["solve_ms_median"] is None else f"{rows[m]['solve_ms_median']:.3f}"
+        for m in methods) + " |")
+    return "\n".join(out) + "\n"
+
+
+@contextlib.contextmanager
+def legacy():
+    """The per-step paths before issue #16, for side-by-side measurements (--ab): torch
+    forwards of the small nets, cvxpy's apply_parameters + validated variable values, and the
+    sim-oracle stepping the live env candidate by candidate."""
+    import numpy as np
+    import torch
+
+    from mjadapt import surrogates as sm
+    from mjadapt.adapters import sim_oracle
+    from mjadapt.sdp import solve
+
+    def torch_fn(model_attr):
+        def f(self, s, a):
+            s, a = np.asarray(s, dtype=np.float64), np.asarray(a, dtype=np.float64)
+            single = s.ndim == 1
+            s2 = np.atleast_2d(s)
+            with torch.no_grad():
+                out = getattr(self, model_attr)(sm._t(s2), sm._t(a.reshape(s2.shape[0], -1))).numpy()
+            return out[0] if single else out
+        return f
+
+    def embed(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        if self.mu_model.embedder is None:
+            return s.copy()
+        with torch.no_grad():
+            out = self.mu_model.embed(sm._t(np.atleast_2d(s))).numpy()
+        return out[0] if s.ndim == 1 else out
+
+    def no_direct(self, prog):
+        raise RuntimeError("legacy: canonicalise through cvxpy")
+
+    def extract(self, x):
+        for v, col, size, shape in self._cols:
+            v.value = np.reshape(x[col:col + size], shape, order="F")
+
+    patches = [(sm.Surrogates, "mu", torch_fn("mu_model")), (sm.Surrogates, "deep", torch_fn("deep_model")),
+               (sm.Surrogates, "sigma", torch_fn("sigma_model")), (sm.Surrogates, "embed", embed),
+               (solve.ConeData, "__init__", no_direct), (solve.Compiled, "_extract", extract),
+               (solve, "_fast_parameters", lambda problem: None),
+               (sim_oracle.SimOracleAdapter, "batched", False)]
+    saved = [(o, k, vars(o)[k]) for o, k, _ in patches]
+    for o, k, v in patches:
+        setattr(o, k, v)
+    try:
+        yield
+    finally:
+        for o, k, v in saved:
+            setattr(o, k, v)
+
+
+def ab_table(task_id: str, methods: list[str], steps: int, repeats: int = 2) -> str:
+    """Before (legacy) / after, interleaved per method (B A A B ...), medians over repeats."""
+    import numpy as np
+
+    keys = ("solve_ms_median", "decision_cpu_ms", "certificate_ms", "certificate_cpu_ms")
+    res = {m: {mode: {k: [] for k in keys} for mode in ("before", "after")} for m in methods}
+    for r in range(repeats):
+        for m in methods:
+            for mode in (("before", "after") if r % 2 == 0 else ("after", "before")):
+                with legacy() if mode == "before" else contextlib.nullcontext():
+                    row = profile_run(task_id, [m], steps)[m]
+                for k in keys:
+                    if row[k] is not None:
+                        res[m][mode][k].append(row[k])
+    med = lambda v: float(np.median(v)) if v else None
+    out = ["Medians per call over the run's steps (then the median over repeats); wall includes "
+           "the wait for a core on a shared machine, CPU is this process's time.", "",
+           f"| method | decision wall ms before → after (×) | decision CPU ms before → after (×) "
+           f"| certificate wall ms (mean) before → after | certificate CPU ms before → after |",
+           "|---|---|---|---|---|"]
+    for m in methods:
+        cells = []
+        for wall, cpu in (("solve_ms_median", "decision_cpu_ms"), ("certificate_ms", "certificate_cpu_ms")):
+            for k in (wall, cpu):
+                b, a = med(res[m]["before"][k]), med(res[m]["after"][k])
+                ratio = f" ({b / a:.1f}×)" if b and a and k in ("solve_ms_median", "decision_cpu_ms") else ""
+                cells.append("—" if b is None or a is None else f"{b:.2f} → {a:.2f}{ratio}")
+        out.append(f"| `{m}` | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("task", nargs="?", default="car")
+    ap.add_argument("--method", action="append", default=None)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--record", action="store_true", help="also write (and time) the recording")
+    ap.add_argument("--out", default=None, help="write the markdown table here")
+    ap.add_argument("--ab", type=int, default=0, metavar="R",
+                    help="instead: before/after table, R interleaved repeats per method")
+    args = ap.parse_args(argv)
+    methods = args.method or ["paper-sdp", "lifted-sdp", "grid", "pso"]
+    command = "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:])
+    if args.ab:
+        text = (f"`{command}` ({args.steps} steps, load {os.getloadavg()[0]:.1f})\n\n"
+                + ab_table(args.task, methods, args.steps, args.ab))
+    else:
+        rows = profile_run(args.task, methods, args.steps, record=args.record)
+        text = markdown(args.task, args.steps, rows, command)
+    if args.out:
+        from mjadapt.cache import atomic_write_text
+
+        atomic_write_text(Path(args.out), text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
