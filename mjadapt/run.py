@@ -19,14 +19,14 @@ from mjadapt.episode import metrics, run_method
 from mjadapt.methods import parse_spec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import MAX_SEED, ROOT, load_task
-
-RUNS_DIR = ROOT / "runs"
+from mjadapt.tasks import MAX_SEED, load_task
+from mjadapt.threads import pinned
 
 
 def default_out(task_id: str, variant: str, env: str, seed: int) -> Path:
+    """A fresh folder ``./runs/<task>-<variant>-<env>-s<seed>-<stamp>`` under the working directory."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = RUNS_DIR / f"{task_id}-{variant}-{env}-s{seed}-{stamp}"
+    base = Path.cwd() / "runs" / f"{task_id}-{variant}-{env}-s{seed}-{stamp}"
     out, i = base, 1
     while out.exists():
         out, i = Path(f"{base}-{i}"), i + 1
@@ -48,6 +48,11 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
             params=None, on_trace=None, surrogate_variant=None) -> tuple[Path, dict]:
     """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
 
+    variant: a declared variant or a derived one (``deploy+speed=5.4``, see
+    :meth:`mjadapt.tasks.Task.derive`). Interrupted (Ctrl-C), it still writes
+    metrics.json for the methods that finished, with ``"complete": false``, and
+    closes the recording marked incomplete, then re-raises.
+
     params: explicit deployment parameters (e.g. ``task.sweep_variant(p, v).deployment``)
     replacing the variant's in the MuJoCo environment; the variant still names the
     surrogates (trained on its own parameters). on_trace: called with each method's
@@ -55,6 +60,13 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     surrogate_variant: a variant name or :class:`mjadapt.tasks.Variant` whose surrogates
     the adapters use instead of the variant's (e.g. retrained at a shift-map point).
     """
+    with pinned():
+        return _execute(task_id, variant, env, methods, seed, steps, out, record, progress, params,
+                        on_trace, surrogate_variant)
+
+
+def _execute(task_id, variant, env, methods, seed, steps, out, record, progress, params,
+             on_trace, surrogate_variant=None) -> tuple[Path, dict]:
     from mjadapt import policy as policy_mod
 
     task = load_task(task_id)
@@ -93,6 +105,8 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
     cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
+    for stale in ("metrics.json", "recording.rrd"):  # an earlier run's files never sit beside ours
+        (out / stale).unlink(missing_ok=True)
 
     recorder = None
     if record:
@@ -101,9 +115,17 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
         recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods))
         recorder.log_reference(pi.tau_opt[: steps + 1])
     runs = []
+    result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
+              "tau_opt_source": "pi* in the training model, reference seed "
+                                f"{task.policy.reference_seed}", "complete": False, "runs": runs}
+    if params is not None:
+        result["deployment_params"] = as_dict(params)
+    complete = False
+    t_start = time.perf_counter()
     try:
-        for m in methods:
-            trace = run_method(context, m, new_env(), steps, recorder, certifier, progress)
+        for i, m in enumerate(methods, 1):
+            label = f"method {i}/{len(methods)} {m}"
+            trace = run_method(context, m, new_env(), steps, recorder, certifier, label if progress else False)
             if on_trace is not None:
                 on_trace(trace)
             row = metrics(task, trace, pi.tau_opt[: steps + 1])
@@ -116,19 +138,27 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
                         if row["tracking_error_mean"] is not None else "no finite step")
                 if row.get("diverged_at") is not None:
                     what += f", diverged at step {row['diverged_at']}"
-                print(f"  {task.id}/{v.name} {env} {m:>14}: {what}  ({trace.wall_s:.1f} s)")
-        result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
-                  "tau_opt_source": "pi* in the training model, reference seed "
-                                    f"{task.policy.reference_seed}", "runs": runs}
-        if params is not None:
-            result["deployment_params"] = as_dict(params)
+                print(f"  {label}: {task.id}/{v.name} {env}: {what}  ({trace.wall_s:.1f} s)"
+                      f"{_estimate(time.perf_counter() - t_start, i, len(methods))}", flush=True)
+        complete = True
+        result["complete"] = True
         if recorder is not None:
             recorder.log_metrics(cache.finite_or_null(result))
     finally:
+        # finished methods are never lost: on an interrupt or error this writes what is done
         if recorder is not None:
-            recorder.close()
-    cache.atomic_write_json(out / "metrics.json", result)
+            if not complete:
+                recorder.log_metrics(cache.finite_or_null(result))
+            recorder.close(complete=complete)
+        cache.atomic_write_json(out / "metrics.json", result)
     return out, result
+
+
+def _estimate(elapsed: float, done: int, total: int) -> str:
+    """``, ~N s left`` from the mean time per finished method (methods differ; a rough guide)."""
+    if done >= total:
+        return f", all {total} done in {elapsed:.0f} s"
+    return f", ~{elapsed / done * (total - done):.0f} s left for {total - done} more"
 
 
 def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str],
@@ -138,8 +168,8 @@ def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str],
     planar = {"cruise": ("d_rel", "v_rel"), "linear-car": ("position", "velocity")}.get(task.scenario)
     planar = tuple(names.index(n) for n in planar) if planar and set(planar) <= set(names) else (0, 1)
     try:
-        dep = task.variant(variant).deployment
-    except TaskError:  # a derived variant: draw the default car
+        dep = task.variant(variant).deployment  # derived variants (deploy+wheelbase=1.9) resolve too
+    except TaskError:
         dep = None
     geometry = {k: getattr(dep, k) for k in ("wheelbase", "track", "wheel_radius") if hasattr(dep, k)}
     return dict(task=task.id, variant=variant, env=env, seed=seed, methods=methods,

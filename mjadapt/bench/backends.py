@@ -61,11 +61,9 @@ class LocalBackend:
             raise
 
     def _inline(self, fn, items) -> Iterator[tuple[Any, dict]]:
-        import torch
+        from mjadapt.threads import pinned
 
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
+        with pinned():
             for item in items:
                 with warnings.catch_warnings():
                     if self.quiet:
@@ -75,8 +73,6 @@ class LocalBackend:
                     except Exception as err:  # noqa: BLE001
                         result = _failed(err)
                 yield item, result
-        finally:
-            torch.set_num_threads(threads)
 
     def close(self, kill: bool = False) -> None:
         pool, self._pool = self._pool, None
@@ -94,7 +90,9 @@ def _ray_call(fn: Callable, item: Any, names: list[str], *files: bytes) -> dict:
     """A unit of work inside a Ray worker: one thread, the driver's cache files installed."""
     import torch
 
-    torch.set_num_threads(1)
+    from mjadapt.threads import count
+
+    torch.set_num_threads(count())
     warnings.simplefilter("ignore")
     return fn(item, dict(zip(names, files)))
 

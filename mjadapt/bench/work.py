@@ -32,7 +32,8 @@ from mjadapt import cache
 from mjadapt.bench.jobs import CONFIG_FILE, RUN_FILES, Job, sha256
 from mjadapt.tasks import ROOT, load_task
 
-#: Thread counts fixed to one per worker: two workers on two cores, not two times N threads.
+#: Thread counts fixed per worker (mjadapt.threads, default one): two workers on two cores,
+#: not two times N threads.
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MJADAPT_TORCH_THREADS")
 
 
@@ -45,7 +46,9 @@ def init_worker(quiet: bool = True) -> None:
     os.environ.setdefault("MUJOCO_GL", "disable")
     import torch
 
-    torch.set_num_threads(1)
+    from mjadapt.threads import count
+
+    torch.set_num_threads(count())  # mjadapt.threads: the one thread setting
     try:
         torch.set_num_interop_threads(1)
     except RuntimeError:
