@@ -202,8 +202,15 @@ class Task:
 
 
 def _jsonable(obj: Any) -> Any:
+    """Fields declared with metadata {"late": True} (added after artifacts were shipped) are
+    hashed only when one of them leaves its default, so existing artifacts keep their keys."""
     if dataclasses.is_dataclass(obj):
-        return as_dict(obj)
+        out = as_dict(obj)
+        late = [f for f in dataclasses.fields(obj) if f.metadata.get("late")]
+        if late and all(getattr(obj, f.name) == f.default for f in late):
+            for f in late:
+                out.pop(f.name)
+        return out
     return obj
 
 

@@ -19,12 +19,20 @@ the rear-axle midpoint (the kinematic model's reference point).
 Objective: follow the road y_r(x) = A (1 − cos(2π x / L)) (a left then a right
 then a left bend), penalising the lateral offset, the heading error to the road
 tangent and the steering effort.
+
+Speed command (task ``car2``): when the task's action names include
+``"speed"``, that action is the speed u of the training model (the kinematic
+car reads it per step) and the MuJoCo drive servo's target in deployment. The
+deployment ``speed`` is then the speed the car reaches when commanded the
+training speed: a command u drives at u · speed / training.speed (the 4.9 →
+5.1 m/s shift becomes a drive gain of 5.1/4.9 an adapter can compensate). The
+objective adds speed_weight · (u − reference_speed)².
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -35,7 +43,7 @@ from mjadapt.scenarios import base
 from mjadapt.schema import require
 
 STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
-ACTION_NAMES = ("steering",)
+ACTION_NAMES = ("steering",)      # car2 adds "speed" (see the module doc)
 
 SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")
 STEER_JOINTS = ("steer_left", "steer_right")
@@ -96,11 +104,22 @@ class ObjectiveParams:
     heading_weight: float = 1.0       # on 2 − 2 cos(θ − ψ_road) (≈ heading error², rad²)
     steering_weight: float = 0.01     # on φ² (rad²)
     steering_rate_weight: float = 0.0  # on ((φ_t − φ_{t−1}) / dt)²
+    # tasks with a speed action (car2): on (u − reference_speed)², u in m/s
+    speed_weight: float = field(default=0.0, metadata={"late": True})
+    reference_speed: float = field(default=4.9, metadata={"late": True})
 
     def check(self) -> None:
         require(self.road_wavelength > 0, "road_wavelength", self.road_wavelength, "must be positive")
-        for name in ("lateral_weight", "heading_weight", "steering_weight", "steering_rate_weight"):
+        require(self.reference_speed > 0, "reference_speed", self.reference_speed, "must be positive (m/s)")
+        for name in ("lateral_weight", "heading_weight", "steering_weight", "steering_rate_weight",
+                     "speed_weight"):
             require(getattr(self, name) >= 0, name, getattr(self, name), "must be >= 0")
+
+
+def speed_index(task) -> int | None:
+    """Index of the speed command in the action, or None (steering only: constant speed)."""
+    names = tuple(task.episode.action_names)
+    return names.index("speed") if "speed" in names else None
 
 
 # ---- road ---------------------------------------------------------------------------
@@ -139,6 +158,9 @@ def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras) -> to
     phi = actions[..., 0]
     running = obj.lateral_weight * lateral ** 2 + obj.heading_weight * heading
     running = running + obj.steering_weight * phi ** 2
+    iv = speed_index(task)
+    if iv is not None:
+        running = running + obj.speed_weight * (actions[..., iv] - obj.reference_speed) ** 2
     cost = running.mean(dim=1)
     if obj.steering_rate_weight > 0 and phi.shape[1] > 1:
         rate = (phi[:, 1:] - phi[:, :-1]) / task.episode.dt
@@ -164,6 +186,7 @@ class TrainingModel(base.TrainingModel):
     def __init__(self, task, params: TrainingParams):
         super().__init__(task, params)
         self.noise_scale = torch.tensor(params.noise_std, dtype=torch.float64)
+        self.speed_index = speed_index(task)
         self.step_length = params.speed * self.dt
         self.turn_gain = self.step_length / params.wheelbase
 
@@ -175,10 +198,15 @@ class TrainingModel(base.TrainingModel):
 
     def step(self, full, action, k, noise):
         x, y, s, c = full.unbind(-1)
-        half = (0.5 * self.turn_gain) * torch.tan(action[:, 0])   # half the heading change
+        if self.speed_index is None:
+            step_length, turn_gain = self.step_length, self.turn_gain
+        else:  # commanded speed: the arc length and the turn both scale with u
+            step_length = action[:, self.speed_index] * self.dt
+            turn_gain = step_length / self.params.wheelbase
+        half = (0.5 * turn_gain) * torch.tan(action[:, 0])        # half the heading change
         ch, sh = torch.cos(half), torch.sin(half)
         sm, cm = s * ch + c * sh, c * ch - s * sh                   # heading at mid-step
-        chord = self.step_length * torch.sinc(half / math.pi)       # sin(h)/h, smooth at 0
+        chord = step_length * torch.sinc(half / math.pi)            # sin(h)/h, smooth at 0
         x, y = x + chord * cm, y + chord * sm
         if noise is not None:
             n = noise * self.noise_scale
@@ -314,8 +342,12 @@ class DeploymentTask(base.DeploymentTask):
         self._settled_key = None
 
     # -- settling -------------------------------------------------------------------
-    def _wheel_rate(self) -> float:
-        return self.params.speed / self.params.wheel_radius
+    def _wheel_rate(self, commanded: float | None = None) -> float:
+        """Drive servo target (rad/s): the deployment speed, or the command times its gain."""
+        speed = self.params.speed
+        if commanded is not None:
+            speed = commanded * self.params.speed / self.task.training.speed
+        return speed / self.params.wheel_radius
 
     def _settle(self, physics: Physics) -> dict:
         p = self.params
@@ -363,14 +395,15 @@ class DeploymentTask(base.DeploymentTask):
         physics.data.act[:] = st["act"]
         self._write_controls(physics, 0.0)
 
-    def _write_controls(self, physics: Physics, phi: float) -> None:
+    def _write_controls(self, physics: Physics, phi: float, speed: float | None = None) -> None:
         left, right = ackermann(phi, self.params.wheelbase, self.params.track)
         physics.named.data.ctrl["steer_left"] = left
         physics.named.data.ctrl["steer_right"] = right
-        physics.named.data.ctrl["drive"] = self._wheel_rate()
+        physics.named.data.ctrl["drive"] = self._wheel_rate(speed)
 
     def apply_action(self, action, physics: Physics) -> None:
-        self._write_controls(physics, float(action[0]))
+        iv = speed_index(self.task)
+        self._write_controls(physics, float(action[0]), None if iv is None else float(action[iv]))
 
     def state(self, physics: Physics) -> np.ndarray:
         return np.concatenate([physics.rear_axle_xy(), physics.heading_vector()])
