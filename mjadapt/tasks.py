@@ -128,6 +128,7 @@ class AdapterSpec:
     certify_every: int = 1
     lookahead_steps: int = 10      # H of the default roster's lookahead combinations (@H)
     action_rate_weight: float = 0.0   # w in every optimiser's w ||a_t - a_{t-1}||^2 (Objective)
+    horizon_box: float = 0.1       # lifted-sdp@H: action box half-width around pi*, fraction of range
     cem_population: int = 64       # CEM: sequences per iteration
     cem_elites: int = 8
     cem_iterations: int = 4
@@ -148,6 +149,7 @@ class AdapterSpec:
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require(self.certify_every >= 1, "certify_every", self.certify_every, "must be >= 1")
         require(self.lookahead_steps >= 1, "lookahead_steps", self.lookahead_steps, "must be >= 1")
+        require(0 < self.horizon_box <= 0.5, "horizon_box", self.horizon_box, "must be in (0, 0.5]")
         require(self.action_rate_weight >= 0, "action_rate_weight", self.action_rate_weight,
                 "must be >= 0")
         require(self.cem_population >= 2, "cem_population", self.cem_population, "must be >= 2")

@@ -15,6 +15,7 @@ OPTIMISERS = {
     "none": "none:NoAdaptation",
     "paper-sdp": "paper_sdp:PaperSdpAdapter",
     "lifted-sdp": "lifted_sdp:LiftedSdpAdapter",
+    "lifted-sdp-seq": "lifted_sdp:LiftedSdpSeqAdapter",
     "pso": "pso:PsoAdapter",
     "pso-deep": "pso:PsoDeepAdapter",
     "pso-p95": "pso:PsoMeasuredBudgetAdapter",

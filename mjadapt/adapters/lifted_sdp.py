@@ -10,6 +10,17 @@ residual: the trust region w_t ||a - pi*(s_t)||^2 (``trust_weight``) and the
 action-rate penalty w_r ||a - a_{t-1}||^2 (``action_rate_weight``, as for every
 optimiser). Their sum is (w_t + w_r) ||a - c||^2 + const with c the weighted
 mean of the anchors, which is the program's one anchored term.
+
+``lifted-sdp@H`` (hold) and ``lifted-sdp-seq@H`` (sequence, receding horizon)
+run the same relaxation on mu_NN unrolled H times (mjadapt.sdp.unroll), with
+the Objective's cost: hold ||tau_opt(t+H) - s_{t+H}||^2 + w||a - a_{t-1}||^2,
+sequence (1/H) sum_k ||tau_opt(t+k) - s_{t+k}||^2 + w sum_k ||a_k - a_{k-1}||^2.
+The action box is pi*(s_t) +- ``horizon_box`` x range (shifted inside the
+bounds): over the whole box ~60 of the 80 ReLUs of the car's 10-step net are
+unstable (interval bounds are then nearly exact), which is a 70 x 70 moment
+matrix; the box keeps the program at 0-30 unstable neurons. The state is the
+observed one. The decision info carries the relaxation gap: the objective at
+the extracted action minus the relaxation's lower bound.
 """
 
 from __future__ import annotations
@@ -18,7 +29,9 @@ import numpy as np
 
 from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.adapters.paper_sdp import sdp_decision
+from mjadapt.schema import TaskError
 from mjadapt.sdp.lifted import LiftedSDP
+from mjadapt.sdp.unroll import HorizonNets
 
 
 def merged_anchor(terms: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndarray | None]:
@@ -32,15 +45,23 @@ def merged_anchor(terms: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndar
 
 class LiftedSdpAdapter(Optimiser):
     id = "lifted-sdp"
-    max_horizon = 1
+    max_horizon = None
 
     def __init__(self, context, horizon: int = 1):
         super().__init__(context, horizon)
         spec = context.task.adapter
+        if horizon > 1 or self.sequence:
+            if spec.lifted_state != "observed":
+                raise TaskError(f"{self.id}@{horizon}: needs [adapter] lifted_state = 'observed' "
+                                f"(the unrolled program fixes the observed state)")
+            self.horizon_program = HorizonLiftedSDP(context, "sequence" if self.sequence else "hold")
+            return
         self.program = LiftedSDP(context.surrogates.relu_net, context.low, context.high,
                                  state_mode=spec.lifted_state)
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
+        if self.horizon > 1 or self.sequence:
+            return self.horizon_program.propose(step, objective)
         spec, sur = self.context.task.adapter, self.context.surrogates
         if spec.lifted_state == "observed":
             mean, cov = sur.embed(step.state[None])[0], None
@@ -51,3 +72,81 @@ class LiftedSdpAdapter(Optimiser):
         res = self.program.solve(mean, cov, self.context.rho, objective.target,
                                  anchor=anchor, trust_weight=weight)
         return sdp_decision(self.context, step, res)
+
+
+class LiftedSdpSeqAdapter(LiftedSdpAdapter):
+    """H actions, terminal-and-stage cost of the Objective's sequence form; applies the first."""
+
+    id = "lifted-sdp-seq"
+    sequence = True
+
+
+class HorizonLiftedSDP:
+    """The lifted relaxation on the unrolled net, in box coordinates a = c + d·ã, ã ∈ [-1, 1]."""
+
+    def __init__(self, context, form: str):
+        self.context, self.form = context, form
+        low, high = context.low, context.high
+        self.half = np.minimum(context.task.adapter.horizon_box * (high - low), (high - low) / 2)
+        self.nets = HorizonNets(context.surrogates, low, high)
+        self.programs: dict[int, LiftedSDP] = {}
+
+    def program(self, h: int) -> LiftedSDP:
+        if h not in self.programs:
+            outputs = "all" if self.form == "sequence" else "terminal"
+            net = self.nets.box_net(h, self.form, outputs, self.half)
+            self.programs[h] = LiftedSDP(net, -np.ones(net.n_action), np.ones(net.n_action),
+                                         state_mode="observed")
+        return self.programs[h]
+
+    def propose(self, step: StepInput, objective: Objective) -> Decision:
+        ctx, sur = self.context, self.context.surrogates
+        h, m = objective.horizon, len(ctx.low)
+        reps = 1 if self.form == "hold" else h
+        prog = self.program(h)
+        c = np.tile(self.nets.centre(np.asarray(step.policy_action, float), self.half), reps)
+        d = np.tile(self.half, reps)
+        if self.form == "hold":
+            target, scale = objective.target, 1.0
+        else:  # (1/h) sum_k ||.||^2: the program minimises h times the Objective
+            target, scale = objective.targets.reshape(-1), float(h)
+        Q, q = action_form(objective, m, reps, scale, ctx.task.adapter.trust_weight, step.policy_action)
+        # in box coordinates: aᵀQa − 2qᵀa = ãᵀ(DQD)ã − 2 ãᵀD(q − Qc) + const
+        Qt, qt = d[:, None] * Q * d[None, :], d * (q - Q @ c)
+        state = np.concatenate([sur.embed(step.state[None])[0], c])
+        res = prog.solve(state, None, 1.0, target, action_form=(Qt, qt))
+        decision = sdp_decision(ctx, step, _first(res, c, d, m))
+        if res.ok and res.action is not None:
+            at = np.asarray(res.action, float)
+            pred = prog.net.forward(state[None], at[None])[0]
+            value = float(np.sum((pred - target) ** 2) + at @ Qt @ at - 2 * qt @ at)
+            decision.info["relaxation_gap"] = value - res.extra["relaxed_objective"]
+            decision.info["relaxed_objective"] = res.extra["relaxed_objective"]
+            decision.info["rank1_ratio"] = res.extra["rank1_ratio"]
+            decision.info["plan"] = (c + d * at).reshape(reps, m)
+        return decision
+
+
+def _first(res, c, d, m):
+    """The result with its box-coordinate action mapped back and cut to the first action."""
+    if res.ok and res.action is not None:
+        res = type(res)(**{**res.__dict__, "action": (c + d * np.asarray(res.action, float))[:m]})
+    return res
+
+
+def action_form(objective: Objective, m: int, reps: int, scale: float, trust_weight: float,
+                policy_action) -> tuple[np.ndarray, np.ndarray]:
+    """(Q, q) of the action terms on the stacked actions: rate w·||a_1 - a_{t-1}||^2
+    (+ w·sum ||a_{k+1} - a_k||^2 for a sequence), all times `scale`, and the trust term on a_1."""
+    w = objective.rate_weight * scale
+    D = np.eye(reps) - np.eye(reps, k=-1)         # rows: a_1 - a_0, a_2 - a_1, ...
+    Q = np.kron(D.T @ D, np.eye(m)) * w
+    q = np.zeros(reps * m)
+    if objective.prev_action is not None and w > 0:
+        q[:m] = w * np.asarray(objective.prev_action, float)
+    else:
+        Q[:m, :m] -= w * np.eye(m)                 # no a_{t-1}: no first rate term
+    if trust_weight > 0:
+        Q[:m, :m] += trust_weight * scale * np.eye(m)
+        q[:m] += trust_weight * scale * np.asarray(policy_action, float)
+    return Q, q

@@ -49,10 +49,11 @@ class _LiftedProgram:
             Ps = self.P[np.ix_(np.r_[lift.idx_s, lift.last], np.r_[lift.idx_s, lift.last])]
             cons.append(cp.sum(cp.multiply(self.Qs, Ps)) >= 0)
         # Objective scaled by 1/σ² (σ: residual scale) like Ω in the certificate.
-        self.w_s = cp.Parameter(nonneg=True, name="trust_scaled")  # w/σ²
-        self.wa_s = cp.Parameter(m, name="trust_anchor_scaled")  # w·a_anchor/σ²
+        # action terms aᵀQa − 2qᵀa (trust region, action rate), scaled by 1/σ² too
+        self.Q_s = cp.Parameter((m, m), name="action_form_scaled")  # Q/σ²
+        self.wa_s = cp.Parameter(m, name="trust_anchor_scaled")  # q/σ²
         obj = (cp.trace(self.out.form(np.eye(net.n_out)) @ self.P)
-               + self.w_s * cp.trace(Paa) - 2 * self.wa_s @ pa)
+               + cp.trace(self.Q_s @ Paa) - 2 * self.wa_s @ pa)
         self.problem = cp.Problem(cp.Minimize(obj), cons)
         self.compiled = Compiled(self.problem)
 
@@ -82,27 +83,34 @@ class LiftedSDP:
         return self.last.problem if self.last is not None else None
 
     def solve(self, state_mean, state_cov=None, rho: float = 1.0, target=None,
-              anchor=None, trust_weight: float = 0.0) -> SdpResult:
-        """Relaxed residual minimiser; never raises (ok=False with a reason)."""
-        n = self.net.n_state
+              anchor=None, trust_weight: float = 0.0, action_form=None) -> SdpResult:
+        """Relaxed residual minimiser; never raises (ok=False with a reason).
+
+        The action terms are trust_weight·‖a − anchor‖², or, given action_form = (Q, q),
+        aᵀQa − 2qᵀa (Q ⪰ 0: e.g. the action-rate penalty of a sequence).
+        """
+        n, m = self.net.n_state, self.net.n_action
+        w = float(trust_weight)
+        if action_form is None:
+            anchor = np.zeros(m) if anchor is None else np.atleast_1d(np.asarray(anchor, float))
+            action_form = (w * np.eye(m), w * anchor)
+        Q, q = (np.asarray(x, float) for x in action_form)
         return guarded(
             lambda: self._solve(
                 np.asarray(state_mean, float).reshape(-1),
                 np.zeros((n, n)) if state_cov is None else np.atleast_2d(np.asarray(state_cov, float)),
-                float(rho), np.asarray(target, float).reshape(-1),
-                None if anchor is None else np.atleast_1d(np.asarray(anchor, float)),
-                float(trust_weight)),
+                float(rho), np.asarray(target, float).reshape(-1), Q.reshape(m, m), q.reshape(m), w),
             lambda why: SdpResult(None, None, "exception", False, 0.0, float("nan"), why))
 
-    def _solve(self, mean, cov, rho, target, anchor, w) -> SdpResult:
-        if not (finite(mean, cov, target) and np.isfinite(rho) and rho > 0 and np.isfinite(w) and w >= 0):
+    def _solve(self, mean, cov, rho, target, Q, q, w) -> SdpResult:
+        if not (finite(mean, cov, target, Q, q) and np.isfinite(rho) and rho > 0 and np.isfinite(w) and w >= 0):
             return SdpResult(None, None, "bad_input", False, 0.0, float("nan"), "non-finite input")
         if self.state_mode == "observed":
-            return self._attempt(mean, cov, rho, target, anchor, w)
-        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, anchor, w),
+            return self._attempt(mean, cov, rho, target, Q, q)
+        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, Q, q),
                                cov, COV_EPS_LADDER)
 
-    def _attempt(self, mean, cov, rho, target, anchor, w) -> SdpResult:
+    def _attempt(self, mean, cov, rho, target, Q, q) -> SdpResult:
         observed = self.state_mode == "observed"
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
                                       rho, self.low, self.high)
@@ -115,9 +123,8 @@ class LiftedSDP:
             prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
         scale = residual_scale(self.net, bounds, target)
         prog.out.update(d0 - target, scale)
-        anchor = np.zeros(self.net.n_action) if anchor is None else anchor
-        prog.w_s.value = w / scale ** 2
-        prog.wa_s.value = w * anchor / scale ** 2
+        prog.Q_s.value = Q / scale ** 2
+        prog.wa_s.value = q / scale ** 2
         out = prog.compiled.run(self.solver_opts)
         fail = lambda why: SdpResult(None, None, out.status, False, 0.0, out.solver_ms, why)
         if not out.ok:
@@ -130,8 +137,11 @@ class LiftedSDP:
         action = np.clip(raw, self.low, self.high)
         eig = np.linalg.eigvalsh(0.5 * (P + P.T))
         CtC = prog.out.form_value(np.eye(self.net.n_out), d0 - target)
+        Paa = P[np.ix_(prog.lift.idx_a, prog.lift.idx_a)]
         extra = {"raw_action": raw,
                  "relaxed_residual2": float(np.sum(CtC * P)),  # lower bound of min ‖r‖²
+                 # lower bound of min ‖r‖² + aᵀQa − 2qᵀa (the whole objective, Q ⪰ 0)
+                 "relaxed_objective": float(np.sum(CtC * P) + np.sum(Q * Paa) - 2 * q @ raw),
                  "rank1_ratio": float(eig[-2] / eig[-1]) if len(eig) > 1 else 0.0}
         if not observed:
             extra["relaxed_state"] = mean + sc * p[prog.lift.idx_s]

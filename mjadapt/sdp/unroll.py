@@ -133,3 +133,51 @@ def affine_embedding(embedder, states: np.ndarray) -> tuple[np.ndarray, np.ndarr
     X = np.hstack([states, np.ones((len(states), 1))])
     coef, *_ = np.linalg.lstsq(X, Y, rcond=None)
     return coef[:-1].T.copy(), coef[-1].copy()
+
+
+def recentre(net: ReluNet, centre_dims: int, scale: np.ndarray) -> ReluNet:
+    """The net on [s'; c; ã] with a = c + scale ⊙ ã: the action box becomes ã ∈ [−1, 1]
+    around a centre c the caller passes as extra (observed) state, so one compiled program
+    serves every step's box. Exact: only the first layer's columns change."""
+    W0, n = net.weights[0], net.n_state
+    scale = np.broadcast_to(np.asarray(scale, float), (centre_dims,))
+    Wa = W0[:, n:]
+    W = np.hstack([W0[:, :n], Wa, Wa * scale[None, :]])
+    return ReluNet((W,) + net.weights[1:], net.biases, n_state=n + centre_dims, n_action=centre_dims)
+
+
+class HorizonNets:
+    """Unrolled (and recentred) nets of one surrogate, built once per (H, form, outputs).
+
+    The embedder's affine stand-in (steps ≥ 2, see the module doc) is fitted once on
+    the surrogate's held-out states, or on `states` when given.
+    """
+
+    def __init__(self, surrogates, low, high, states: np.ndarray | None = None):
+        self.sur = surrogates
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        net = surrogates.relu_net
+        self.embed = None
+        if surrogates.embed_dim or net.n_state != net.n_out:
+            pts = states if states is not None else surrogates.heldout.get("states")
+            self.embed = affine_embedding(surrogates.embed, pts)
+        self._nets: dict = {}
+
+    def net(self, steps: int, form: str = "hold", outputs: str = "terminal") -> ReluNet:
+        key = (steps, form, outputs)
+        if key not in self._nets:
+            self._nets[key] = unroll(self.sur.relu_net, steps, form, outputs, self.embed, self.low)
+        return self._nets[key]
+
+    def box_net(self, steps: int, form: str, outputs: str, half: np.ndarray) -> ReluNet:
+        key = (steps, form, outputs, "box", tuple(np.broadcast_to(half, self.low.shape)))
+        if key not in self._nets:
+            base = self.net(steps, form, outputs)
+            reps = 1 if form == "hold" else steps
+            self._nets[key] = recentre(base, base.n_action, np.tile(np.broadcast_to(half, self.low.shape), reps))
+        return self._nets[key]
+
+    def centre(self, action: np.ndarray, half: np.ndarray) -> np.ndarray:
+        """A box of half-width `half` around `action`, shifted inside [low, high]."""
+        half = np.broadcast_to(half, self.low.shape)
+        return np.clip(action, self.low + half, self.high - half)

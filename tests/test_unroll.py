@@ -1,0 +1,87 @@
+"""mu_NN unrolled over H steps: exact as a ReLU net, and the programs on it stay sound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mjadapt.sdp.certificate import ReachCertifier, coverage
+from mjadapt.sdp.lifted import LiftedSDP
+from mjadapt.sdp.network import ReluNet, random_relu_net
+from mjadapt.sdp.unroll import affine_embedding, iterate, recentre, unroll
+
+
+@pytest.mark.parametrize("form", ["hold", "sequence"])
+@pytest.mark.parametrize("outputs", ["terminal", "all"])
+def test_unrolled_net_equals_h_applications(form, outputs):
+    rng = np.random.default_rng(1)
+    net = random_relu_net(rng, (6, 8, 7, 4), n_state=4)   # m = 2, two hidden layers
+    H, B = 4, 50
+    s = rng.normal(size=(B, 4))
+    acts = rng.uniform(-1, 1, size=(B, H, 2))
+    if form == "hold":
+        acts[:] = acts[:, :1]
+    u = unroll(net, H, form, outputs, action_low=[-1, -1])
+    ref = iterate(net, s, acts)
+    out = u.forward(s, acts[:, 0] if form == "hold" else acts.reshape(B, -1))
+    expect = ref[:, -1] if outputs == "terminal" else ref.reshape(B, -1)
+    np.testing.assert_allclose(out, expect, atol=1e-9)
+    # the pass-through units are exact outside the offsets' ranges as well
+    out2 = u.forward(s, 5 * (acts[:, 0] if form == "hold" else acts.reshape(B, -1)))
+    ref2 = iterate(net, s, 5 * acts)
+    np.testing.assert_allclose(out2, ref2[:, -1] if outputs == "terminal" else ref2.reshape(B, -1),
+                               atol=1e-8)
+
+
+def test_unroll_through_an_affine_embedding_and_recentre():
+    rng = np.random.default_rng(2)
+    n, ne = 3, 4   # the net reads a 4-dim embedding of a 3-dim state
+    ws = (rng.normal(size=(8, ne + 1)), rng.normal(size=(n, 8)))
+    net = ReluNet(ws, (rng.normal(size=8), rng.normal(size=n)), n_state=ne, n_action=1)
+    A, b = rng.normal(size=(ne, n)), rng.normal(size=ne)
+    s = rng.normal(size=(20, ne))
+    a = rng.uniform(-1, 1, size=(20, 3, 1))
+    a[:] = a[:, :1]
+    u = unroll(net, 3, "hold", embed=(A, b), action_low=[-1])
+    np.testing.assert_allclose(u.forward(s, a[:, 0]), iterate(net, s, a, (A, b))[:, -1], atol=1e-9)
+    c, d = np.array([0.2]), np.array([0.3])
+    r = recentre(u, 1, d)
+    at = rng.uniform(-1, 1, size=(20, 1))
+    np.testing.assert_allclose(r.forward(np.hstack([s, np.repeat(c[None], 20, 0)]), at),
+                               u.forward(s, c + d * at), atol=1e-12)
+    with pytest.raises(ValueError, match="embed"):
+        unroll(net, 2)
+    fitted = affine_embedding(lambda x: x @ A.T + b, rng.normal(size=(30, n)))
+    np.testing.assert_allclose(fitted[0], A, atol=1e-9)
+
+
+def test_h_step_certificate_covers_samples_through_the_unrolled_net():
+    rng = np.random.default_rng(3)
+    net = random_relu_net(rng, (5, 8, 4), n_state=4, scale=0.7)
+    u = unroll(net, 3, "hold", action_low=[-1])
+    mean, cov, rho = rng.normal(size=4), 0.01 * np.eye(4), 4.0
+    action, target = np.array([0.3]), rng.normal(size=4)
+    res = ReachCertifier(u).certify(mean, cov, rho, action, target)
+    assert res.ok, res.reason
+    assert coverage(u, mean, cov, rho, action, target, res.omega, 3000, rng) == 1.0
+
+
+def test_lifted_sdp_on_the_unrolled_net_brackets_and_matches_the_grid():
+    """Lower bound <= grid minimum <= objective at the extracted action; and the action is close
+    on a box of the adapter's size (over the whole box the relaxation is looser)."""
+    rng = np.random.default_rng(4)
+    net = random_relu_net(rng, (5, 8, 4), n_state=4, scale=0.6)
+    H = 3
+    u = unroll(net, H, "hold", action_low=[-1])
+    s = rng.normal(size=4)
+    target = u.forward(s[None], np.array([[0.35]]))[0] + 0.01 * rng.normal(size=4)
+    lo, hi = 0.1, 0.6
+    res = LiftedSDP(u, [lo], [hi], state_mode="observed").solve(s, None, 1.0, target)
+    assert res.ok, res.reason
+    grid = np.linspace(lo, hi, 4001)[:, None]
+    f = ((u.forward(np.repeat(s[None], len(grid), 0), grid) - target) ** 2).sum(1)
+    a_grid, f_min = grid[np.argmin(f), 0], f.min()
+    f_sdp = float(((u.forward(s[None], res.action[None])[0] - target) ** 2).sum())
+    assert res.extra["relaxed_objective"] <= f_min + 1e-6
+    assert f_min <= f_sdp + 1e-8   # up to the grid resolution
+    assert abs(res.action[0] - a_grid) < 0.02
