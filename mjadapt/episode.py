@@ -67,6 +67,8 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
     if recorder is not None:
         recorder.log_step(method, 0, s, None, errors[0], body_pose=_pose(obs), extras=_scalars(obs),
                           state_set=_confidence(state_set, rho_state))
+    step_stats: dict[str, list[float]] = {}
+    reach_h = HorizonReach(context, spec, certifier, rng)
     t_start = time.perf_counter()
     bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
     for k in bar:
@@ -93,6 +95,10 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         solver_ms.append(decision.solver_ms)
         if "budget_hit" in decision.info:  # time-budgeted methods: how often the cap cut the search
             budget_hits = (budget_hits or 0) + bool(decision.info["budget_hit"])
+        for name in STEP_STATS:
+            if name in decision.info:
+                step_stats.setdefault(name, []).append(float(decision.info[name]))
+        reach_h.start(k, sdp_set, a, decision, tau)
 
         reach = None
         if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
@@ -107,6 +113,7 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         states.append(s)
         actions.append(a)
         errors.append(float(np.linalg.norm(tau[k + 1] - s)))
+        reach_h.arrive(k + 1, s)
         for key in extras:
             extras[key].append(np.asarray(obs[key], float))
         if sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma_NN
@@ -119,8 +126,69 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
     return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
                  fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
                  time.perf_counter() - t_start,
-                 {"budget_hit_steps": budget_hits, "action_rate_weight": adapter.rate_weight},
+                 {"budget_hit_steps": budget_hits, "action_rate_weight": adapter.rate_weight,
+                  "step_stats": step_stats, "reach_h": reach_h.summary()},
                  components=spec.components, kept_policy=kept)
+
+
+#: Per-step numbers an optimiser may put in its decision info; metrics report their median.
+STEP_STATS = ("relaxation_gap", "a_c_norm")
+
+
+class HorizonReach:
+    """H-step reach certificate of the SDP methods with a horizon, every H steps.
+
+    Lemma 2 on mu_NN unrolled H times with the chosen action(s) folded in (held action,
+    or the sequence's plan): the certified ellipsoid of the residual tau_opt(t+H) - s_{t+H}
+    for s_t in the embedded state set; real coverage is whether the MuJoCo state at t+H
+    lies in it. Within 1e-9 the same unrolled net as lifted-sdp@H (sdp.unroll).
+    """
+
+    METHODS = ("lifted-sdp", "lifted-sdp-seq", "paper-sdp")
+
+    def __init__(self, context, spec, certifier, rng):
+        self.on = (certifier is not None and spec.horizon > 1 and spec.optimiser in self.METHODS)
+        self.h, self.context, self.rng = spec.horizon, context, rng
+        self.pending, self.hits, self.volumes, self.failed = {}, [], [], 0
+        if self.on:
+            from mjadapt.sdp.certificate import ReachCertifier
+            from mjadapt.sdp.unroll import HorizonNets
+
+            self.nets = HorizonNets(context.surrogates, context.low, context.high)
+            self.form = "sequence" if spec.optimiser == "lifted-sdp-seq" else "hold"
+            self.certifier = ReachCertifier(self.nets.net(self.h, self.form))
+
+    def start(self, k, sdp_set, action, decision, tau) -> None:
+        if not self.on or k % self.h or sdp_set is None or k + self.h >= len(tau):
+            return
+        plan = decision.info.get("plan")
+        if self.form == "hold":
+            folded = action
+        elif plan is not None and len(plan) == self.h:
+            folded = np.concatenate([action, np.asarray(plan, float)[1:].reshape(-1)])
+        else:
+            return
+        target = tau[k + self.h]
+        res = self.certifier.certify(sdp_set[0], sdp_set[1], self.context.rho, folded, target)
+        if not res.ok:
+            self.failed += 1
+            return
+        self.pending[k + self.h] = (target, res.omega)
+        self.volumes.append(-0.5 * float(np.linalg.slogdet(res.omega)[1]))
+
+    def arrive(self, k, state) -> None:
+        if k in self.pending:
+            target, omega = self.pending.pop(k)
+            r = target - state
+            self.hits.append(float(r @ omega @ r <= 1.0))
+
+    def summary(self) -> dict | None:
+        if not self.on:
+            return None
+        return {"reach_h_coverage": float(np.mean(self.hits)) if self.hits else None,
+                "reach_h_certified": len(self.hits), "reach_h_failed": self.failed,
+                # log volume of the certified residual ellipsoid, up to the unit ball's constant
+                "reach_h_log_volume_median": float(np.median(self.volumes)) if self.volumes else None}
 
 
 def _confidence(state_set, rho: float):
@@ -188,6 +256,8 @@ def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
         "safe_gap_violation_s": None,
         "budget_hit_steps": trace.info.get("budget_hit_steps"),
         "wall_s": trace.wall_s,
+        **{f"{k}_median": float(np.median(v)) for k, v in trace.info.get("step_stats", {}).items() if v},
+        **(trace.info.get("reach_h") or {}),
     }
     if "gap" in trace.extras:
         gap = trace.extras["gap"]

@@ -52,8 +52,6 @@ def test_good_specs_resolve(text, canonical, components):
     ("grid+cmp+cmp", "duplicate suffix '+cmp'"),
     ("grid+foo", "unknown suffix '+foo'"),
     ("grid-lookahead@5", "duplicate horizon suffix"),
-    ("paper-sdp@10", "horizon > 1 not supported by paper-sdp"),
-    ("lifted-sdp@2+cmp", "horizon > 1 not supported by lifted-sdp"),
     ("none+cmp", "+cmp does not apply to none"),
 ])
 def test_bad_specs_are_one_line_errors_naming_the_spec(text, says):
@@ -84,7 +82,7 @@ def test_default_roster_is_factorial_and_every_spec_names_its_components():
         assert {name, f"{name}+cmp"} <= set(roster)          # every optimiser, with and without
     for lookahead in ("grid", "sim-oracle", "pso", "cem", "mppi"):
         assert {f"{lookahead}@{h}", f"{lookahead}@{h}+cmp"} <= set(roster)
-    assert not any(r.startswith(("paper-sdp@", "lifted-sdp@")) for r in roster)  # cannot honour H
+    assert {f"lifted-sdp@{h}", f"lifted-sdp-seq@{h}", f"paper-sdp@{h}"} <= set(roster)  # unrolled nets
     for text in roster:
         spec = parse_spec(text)
         assert set(spec.components) == COMPONENTS and spec.text == text

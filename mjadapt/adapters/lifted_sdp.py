@@ -81,6 +81,11 @@ class LiftedSdpSeqAdapter(LiftedSdpAdapter):
     sequence = True
 
 
+#: Unstable neurons a reused (union-pattern) program may hold: the pattern of the
+#: unrolled net changes almost every step, and a compilation costs ~10x a solve.
+MAX_UNION = 24
+
+
 class HorizonLiftedSDP:
     """The lifted relaxation on the unrolled net, in box coordinates a = c + d·ã, ã ∈ [-1, 1]."""
 
@@ -96,7 +101,7 @@ class HorizonLiftedSDP:
             outputs = "all" if self.form == "sequence" else "terminal"
             net = self.nets.box_net(h, self.form, outputs, self.half)
             self.programs[h] = LiftedSDP(net, -np.ones(net.n_action), np.ones(net.n_action),
-                                         state_mode="observed")
+                                         state_mode="observed", max_union=MAX_UNION)
         return self.programs[h]
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:

@@ -7,7 +7,13 @@ candidate. Known property (DESIGN §3, README): the relaxed action constraint
 always admits a = 0, so a^c collapses towards 0; the benchmark reports what
 the method does, it is not tuned. The program maximises log det Omega of the
 certified residual ellipsoid, with no action objective: it cannot take the
-action-rate penalty (``rate_penalty = False``), nor a horizon yet.
+action-rate penalty (``rate_penalty = False``).
+
+``paper-sdp@H``: Theorem 1 on mu_NN unrolled H times with the action held
+(mjadapt.sdp.unroll; target tau_opt(t+H)), over the whole action box as in
+the paper. The construction carries over unchanged (the unrolled net is one
+ReLU net on [s'; a]), and so does the degeneracy: -a'Ua + 2a'V + tau2 >= 0
+still holds at a = 0. The decision info carries |a^c| (``a_c_norm``).
 """
 
 from __future__ import annotations
@@ -20,20 +26,36 @@ from mjadapt.sdp.theorem1 import PaperSDP
 
 class PaperSdpAdapter(Optimiser):
     id = "paper-sdp"
-    max_horizon = 1
+    max_horizon = None
     rate_penalty = False
 
     def __init__(self, context, horizon: int = 1):
         super().__init__(context, horizon)
-        self.program = PaperSDP(context.surrogates.relu_net, context.low, context.high,
-                                delta=context.task.adapter.delta)
+        self.programs: dict[int, PaperSDP] = {}
+        self.nets = None
+        if horizon > 1:
+            from mjadapt.sdp.unroll import HorizonNets
+
+            self.nets = HorizonNets(context.surrogates, context.low, context.high)
+        self.program = self.program_for(horizon)
+
+    def program_for(self, h: int) -> PaperSDP:
+        """Theorem 1 on the h-step hold net (h < H only in the episode's last steps)."""
+        if h not in self.programs:
+            net = self.context.surrogates.relu_net if h == 1 else self.nets.net(h, "hold")
+            self.programs[h] = PaperSDP(net, self.context.low, self.context.high,
+                                        delta=self.context.task.adapter.delta)
+        return self.programs[h]
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         if step.k == 0:
             return Decision(step.policy_action, rule="Algorithm 1: step 1 uses pi*")
         mean, cov = step.sdp_state_set
-        return sdp_decision(self.context, step, self.program.solve(mean, cov, self.context.rho,
-                                                                   objective.target))
+        res = self.program_for(objective.horizon).solve(mean, cov, self.context.rho, objective.target)
+        decision = sdp_decision(self.context, step, res)
+        if res.ok and res.action is not None:
+            decision.info["a_c_norm"] = float(np.linalg.norm(res.action))
+        return decision
 
 
 def sdp_decision(context, step: StepInput, res) -> Decision:

@@ -17,7 +17,7 @@ import numpy as np
 
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
 from .network import ReluNet
-from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
+from .quadratic import UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
 from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
 
 
@@ -67,7 +67,13 @@ class LiftedSDP:
 
     def __init__(self, net: ReluNet, low, high, state_mode: str = "observed",
                  solver_opts: dict | None = None, families: tuple[str, ...] = ReluQC.ALL,
-                 max_programs: int = 256):
+                 max_programs: int = 256, max_union: int | None = None):
+        """max_union: reuse a compiled program whose pattern covers this step's (its
+        unstable set ⊇ ours, the rest equal), growing the last pattern by union up to
+        max_union unstable neurons before starting afresh. Sound: a stable neuron
+        treated as unstable gets bounds widened to straddle 0 (still valid bounds).
+        Trades a slightly larger program for far fewer compilations (unrolled nets,
+        whose pattern changes almost every step). None: one program per exact pattern."""
         if state_mode not in ("set", "observed"):
             raise ValueError(f"state_mode must be 'set' or 'observed', not {state_mode!r}")
         self.net, self.state_mode, self.solver_opts = net, state_mode, solver_opts
@@ -77,10 +83,26 @@ class LiftedSDP:
             lambda pat, sc: _LiftedProgram(net, pat, sc, self.low, self.high, state_mode, families),
             max_programs)
         self.last = None
+        self.max_union, self._unions = max_union, []
 
     @property
     def problem(self) -> cp.Problem | None:
         return self.last.problem if self.last is not None else None
+
+    def _cover(self, pattern: np.ndarray) -> np.ndarray:
+        if self.max_union is None:
+            return pattern
+        for P in reversed(self._unions):
+            if np.all((P == UNSTABLE) | (P == pattern)):
+                return P
+        merged = pattern
+        if self._unions:
+            last = self._unions[-1]
+            merged = np.where(last == pattern, pattern, UNSTABLE).astype(np.int8)
+            if int((merged == UNSTABLE).sum()) > self.max_union:
+                merged = pattern
+        self._unions = (self._unions + [merged])[-8:]
+        return merged
 
     def solve(self, state_mean, state_cov=None, rho: float = 1.0, target=None,
               anchor=None, trust_weight: float = 0.0, action_form=None) -> SdpResult:
@@ -114,11 +136,13 @@ class LiftedSDP:
         observed = self.state_mode == "observed"
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
                                       rho, self.low, self.high)
-        pattern = stability(bounds)
+        pattern = self._cover(stability(bounds))
         sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
         prog = self.last = self.programs.get(pattern, sbin, sc)
         c, d0 = prog.lift.offsets(mean)
-        prog.relu.update(c, *unstable_bounds(bounds, pattern))
+        lo, hi = unstable_bounds(bounds, pattern)
+        pad = 1e-3 * np.maximum(hi - lo, 1e-9)   # covered-but-stable neurons: straddle 0
+        prog.relu.update(c, np.minimum(lo, -pad), np.maximum(hi, pad))
         if not observed:
             prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
         scale = residual_scale(self.net, bounds, target)
