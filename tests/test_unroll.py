@@ -85,3 +85,21 @@ def test_lifted_sdp_on_the_unrolled_net_brackets_and_matches_the_grid():
     assert res.extra["relaxed_objective"] <= f_min + 1e-6
     assert f_min <= f_sdp + 1e-8   # up to the grid resolution
     assert abs(res.action[0] - a_grid) < 0.02
+
+
+def test_union_pattern_reuse_is_sound_and_compiles_less():
+    """A covering program (max_union) gives a valid (lower or equal) bound with fewer compilations."""
+    rng = np.random.default_rng(5)
+    net = random_relu_net(rng, (5, 8, 4), n_state=4, scale=0.6)
+    u = unroll(net, 2, "hold", action_low=[-1])
+    exact = LiftedSDP(u, [-0.3], [0.3], state_mode="observed")
+    union = LiftedSDP(u, [-0.3], [0.3], state_mode="observed", max_union=40)
+    s0, target = rng.normal(size=4), rng.normal(size=4)
+    for k in range(6):
+        s = s0 + 0.3 * k * np.ones(4)
+        e, v = exact.solve(s, None, 1.0, target), union.solve(s, None, 1.0, target)
+        assert e.ok and v.ok
+        assert v.extra["relaxed_objective"] <= e.extra["relaxed_objective"] + 1e-6
+        f = float(((u.forward(s[None], v.action[None])[0] - target) ** 2).sum())
+        assert v.extra["relaxed_objective"] <= f + 1e-6
+    assert len(union.programs) <= len(exact.programs)
