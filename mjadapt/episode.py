@@ -5,6 +5,11 @@ step the loop asks the adapter for an action, applies it in the environment,
 certifies the residual reach set of the applied action (Lemma 2) where
 surrogates exist, and propagates the state set of Algorithm 1 with the deep
 surrogate and Sigma_NN.
+
+A non-finite state, action or tracking error (or a MuJoCo PhysicsError) ends
+that method's episode as *diverged* at step k: the trace keeps the finite
+steps before k, ``metrics`` reports ``diverged_at = k``, the recording marks
+the step, and the run goes on with the next method.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from dm_control.rl.control import PhysicsError
 from scipy import stats
 from tqdm.auto import tqdm
 
@@ -39,6 +45,8 @@ class Trace:
     info: dict = field(default_factory=dict)
     components: dict = field(default_factory=dict)
     kept_policy: int | None = None     # +cmp: steps where eq. (12) chose pi* (None without +cmp)
+    diverged_at: int | None = None     # step of the first non-finite state/action/cost
+    diverged_reason: str | None = None
 
 
 def run_method(context: Context, method: str | MethodSpec, env, steps: int, recorder=None,
@@ -70,10 +78,19 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
     step_stats: dict[str, list[float]] = {}
     reach_h = HorizonReach(context, spec, certifier, rng)
     t_start = time.perf_counter()
-    bar = tqdm(range(steps), desc=method, disable=not progress, leave=False, mininterval=1.0)
+    diverged = _non_finite("state", s, 0)
+    bar = tqdm(range(steps), desc=method, disable=not progress or diverged is not None, leave=False,
+               mininterval=1.0)
     for k in bar:
+        if diverged is not None:
+            break
         pa = np.asarray(context.policy(s), dtype=np.float64)
-        sdp_set = None if sur is None else sur.embedded_state_set(*state_set)
+        sdp_set = None
+        if sur is not None:
+            try:  # an ill-conditioned state set must not end the episode: no SDP input this step
+                sdp_set = sur.embedded_state_set(*state_set)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                sdp_set = None
         step = StepInput(k, s, pa, tau[k + 1], state_set, env if adapter.needs_env else None,
                          future=tau[k + 1: k + 1 + spec.horizon], sdp_state_set=sdp_set,
                          prev_action=actions[-1] if actions else None)
@@ -84,7 +101,13 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         a = np.asarray(decision.action, dtype=np.float64).reshape(pa.shape)
         if not np.all(np.isfinite(a)):
             a, decision.fallback, decision.reason = pa, True, "non-finite action"
+        diverged = _non_finite("action (pi* as well)", a, k)
+        if diverged is not None:
+            break
         a = clip_action(task, a)
+        if recorder is not None and (decision.fallback or decision.kept_policy):  # k + 1: the row showing it
+            recorder.log_event(method, k + 1, "fallback" if decision.fallback else "kept_policy",
+                               decision.reason or "eq. (12) chose pi* over the candidate")
         if decision.fallback:
             fallbacks += 1
             key = decision.reason or "unspecified failure"
@@ -102,17 +125,30 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
 
         reach = None
         if certifier is not None and sdp_set is not None and k % task.adapter.certify_every == 0:
-            reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
+            try:
+                reach, cov = _certify(context, certifier, sdp_set, a, tau[k + 1], rng)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                reach, cov = None, None
+            if reach is None and recorder is not None:
+                recorder.log_event(method, k + 1, "certificate_failure", "reach SDP (Lemma 2) failed")
             if cov is not None:
                 coverage.append(cov)
 
         prev_s = s
-        ts = env.step(a)
+        try:
+            ts = env.step(a)
+        except PhysicsError as err:  # MuJoCo's own divergence check (bad qacc, bad ctrl)
+            diverged = (k + 1, f"PhysicsError: {str(err).splitlines()[0]}")
+            break
         obs = ts.observation
         s = np.asarray(obs["state"], dtype=np.float64)
+        error = float(np.linalg.norm(tau[k + 1] - s))
+        diverged = _non_finite("state", s, k + 1) or _non_finite("tracking error", error, k + 1)
+        if diverged is not None:
+            break
         states.append(s)
         actions.append(a)
-        errors.append(float(np.linalg.norm(tau[k + 1] - s)))
+        errors.append(error)
         reach_h.arrive(k + 1, s)
         for key in extras:
             extras[key].append(np.asarray(obs[key], float))
@@ -121,14 +157,33 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
         if recorder is not None:
             recorder.log_step(method, k + 1, s, a, errors[-1], solve_ms=decision.solve_ms,
                               state_set=_confidence(state_set, rho_state), reach_set=reach,
-                              body_pose=_pose(obs),
-                              extras=_scalars(obs))
-    return Trace(method, np.array(states), np.array(actions), np.array(errors), solve_ms, solver_ms,
-                 fallbacks, reasons, coverage, {k: np.array(v) for k, v in extras.items()},
+                              body_pose=_pose(obs), extras=_scalars(obs), policy_action=pa)
+    bar.close()
+    if diverged is not None:
+        if diverged[0] == 0:  # nothing finite to keep: the initial state itself
+            states, errors = [], []
+        del solve_ms[len(actions):], solver_ms[len(actions):]
+        if recorder is not None:
+            recorder.log_event(method, diverged[0], "diverged", diverged[1])
+    n_states = len(states)
+    m = len(task.episode.action_names)
+    return Trace(method, np.array(states).reshape(n_states, -1) if states else np.zeros((0, len(s))),
+                 np.array(actions).reshape(len(actions), m), np.array(errors), solve_ms, solver_ms,
+                 fallbacks, reasons, coverage,
+                 {key: np.array(v[:n_states]) for key, v in extras.items()},
                  time.perf_counter() - t_start,
                  {"budget_hit_steps": budget_hits, "action_rate_weight": adapter.rate_weight,
                   "step_stats": step_stats, "reach_h": reach_h.summary()},
-                 components=spec.components, kept_policy=kept)
+                 components=spec.components, kept_policy=kept,
+                 diverged_at=None if diverged is None else diverged[0],
+                 diverged_reason=None if diverged is None else diverged[1])
+
+
+def _non_finite(what: str, value, k: int) -> tuple[int, str] | None:
+    """(k, reason) if ``value`` holds NaN/inf, else None."""
+    if np.all(np.isfinite(value)):
+        return None
+    return k, f"non-finite {what} at step {k}"
 
 
 #: Per-step numbers an optimiser may put in its decision info; metrics report their median.
@@ -232,15 +287,17 @@ def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
     """The DESIGN §2 metrics of one method's episode (null where they do not apply).
 
     ``tau_opt`` (the reference the run tracked) gives ``path_error_mean`` on
-    path-following tasks; without it that field is null.
+    path-following tasks; without it that field is null. A diverged episode is
+    measured over its finite steps before ``diverged_at``.
     """
     err = trace.errors[1:]
+    some = err.size > 0
     out = {
         "method": trace.method,
         "components": dict(trace.components),
-        "tracking_error_mean": float(err.mean()),
-        "tracking_error_max": float(err.max()),
-        "tracking_error_final": float(err[-1]),
+        "tracking_error_mean": float(err.mean()) if some else None,
+        "tracking_error_max": float(err.max()) if some else None,
+        "tracking_error_final": float(err[-1]) if some else None,
         "solve_ms_median": _percentile(trace.solve_ms, 50),
         "solve_ms_p95": _percentile(trace.solve_ms, 95),
         "solver_ms_median": _percentile(trace.solver_ms, 50),
@@ -256,10 +313,12 @@ def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
         "safe_gap_violation_s": None,
         "budget_hit_steps": trace.info.get("budget_hit_steps"),
         "wall_s": trace.wall_s,
+        "diverged_at": trace.diverged_at,
+        "diverged_reason": trace.diverged_reason,
         **{f"{k}_median": float(np.median(v)) for k, v in trace.info.get("step_stats", {}).items() if v},
         **(trace.info.get("reach_h") or {}),
     }
-    if "gap" in trace.extras:
+    if "gap" in trace.extras and trace.extras["gap"].size:
         gap = trace.extras["gap"]
         out["min_gap_m"] = float(gap.min())
         out["collided"] = bool((gap <= 0).any())
@@ -279,7 +338,7 @@ def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarra
     ``path_error_mean`` (distance of the position to tau_opt's path, not its time-indexed point)."""
     from mjadapt.scenarios import scenario_module
 
-    a = np.asarray(actions, float).reshape(len(actions), -1)
+    a = np.asarray(actions, float).reshape(len(actions), len(task.episode.action_names))
     low, high = np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float)
     tol = SATURATION_TOLERANCE * (high - low)
     at_bound = ((a <= low + tol) | (a >= high - tol)).any(1)
@@ -287,7 +346,7 @@ def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarra
            "action_saturation": float(at_bound.mean()) if len(a) else None,
            "path_error_mean": None}
     idx = getattr(scenario_module(task.scenario), "PATH_INDICES", None)
-    if idx is not None and tau_opt is not None:
+    if idx is not None and tau_opt is not None and len(states) > 1:
         pts = np.asarray(states, float)[1:, list(idx)]
         out["path_error_mean"] = float(distance_to_polyline(pts, np.asarray(tau_opt)[:, list(idx)]).mean())
     return out
