@@ -171,6 +171,7 @@ class AdapterSpec:
     certify_every: int = 1
     lookahead_steps: int = 10      # H of the default roster's lookahead combinations (@H)
     action_rate_weight: float = 0.0   # w in every optimiser's w ||a_t - a_{t-1}||^2 (Objective)
+    horizon_box: float = 0.1       # lifted-sdp@H: action box half-width around pi*, fraction of range
     cem_population: int = 64       # CEM: sequences per iteration
     cem_elites: int = 8
     cem_iterations: int = 4
@@ -194,6 +195,7 @@ class AdapterSpec:
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require_range(self, "certify_every", 1, MAX_STEPS)
         require_range(self, "lookahead_steps", 1, MAX_STEPS)
+        require(0 < self.horizon_box <= 0.5, "horizon_box", self.horizon_box, "must be in (0, 0.5]")
         require(self.action_rate_weight >= 0, "action_rate_weight", self.action_rate_weight,
                 "must be >= 0")
         require_range(self, "cem_population", 2, 100_000)
@@ -340,8 +342,15 @@ class Task:
 
 
 def _jsonable(obj: Any) -> Any:
+    """Fields declared with metadata {"late": True} (added after artifacts were shipped) are
+    hashed only when one of them leaves its default, so existing artifacts keep their keys."""
     if dataclasses.is_dataclass(obj):
-        return as_dict(obj)
+        out = as_dict(obj)
+        late = [f for f in dataclasses.fields(obj) if f.metadata.get("late")]
+        if late and all(getattr(obj, f.name) == f.default for f in late):
+            for f in late:
+                out.pop(f.name)
+        return out
     return obj
 
 
