@@ -113,15 +113,36 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     return MethodSpec(name, horizon, compare, cls.model, given)
 
 
+#: What the default roster leaves out of the full factorial grid, and why (measured on the
+#: car, 2 cores). Every spec here still runs by name (``--method lifted-sdp@10``).
+ROSTER_EXCLUDED = {
+    # H = 1: the same problem another roster member already solves
+    ("lifted-sdp-seq", 1): "a one-action sequence is lifted-sdp",
+    ("cem-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
+    ("mppi-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
+    # H > 1: decision times that rule out a 2000-step cruise episode in a benchmark
+    ("paper-sdp", "H"): "Theorem 1 on the 10-step net: ~100 s per decision",
+    ("lifted-sdp", "H"): "the 10-step lifted program recompiles per stability pattern: ~3 s per decision",
+    ("lifted-sdp-seq", "H"): "as lifted-sdp@H",
+    ("pso-deep", "H"): "24 x 30 ten-step rollouts of the deep net per decision",
+    ("pso-p95", "H"): "its budget is paper-sdp's one-step p95, meaningless for a 10-step search",
+    ("cem-deep", "H"): "~0.2 s per decision; exploits mu*_NN (tracking 3.4 on the car at w = 0)",
+    ("mppi-deep", "H"): "~0.2 s per decision, as cem-deep",
+}
+
+
 def default_roster(task=None) -> list[str]:
     """The factorial roster: every optimiser with and without +cmp at H = 1, and every
-    optimiser that honours a horizon at H = the task's ``lookahead_steps`` (with and without)."""
+    optimiser that honours a horizon at H = the task's ``lookahead_steps`` (with and
+    without), less :data:`ROSTER_EXCLUDED` (duplicates and combinations too slow to bench)."""
     h = task.adapter.lookahead_steps if task is not None else ROSTER_HORIZON
     out = []
     for name in OPTIMISERS:
         cls = optimiser_class(name)
         horizons = [1] + ([h] if h > 1 and (cls.max_horizon is None or cls.max_horizon >= h) else [])
         for hh in horizons:
+            if (name, 1 if hh == 1 else "H") in ROSTER_EXCLUDED:
+                continue
             for cmp in ([False, True] if cls.comparable else [False]):
                 out.append(MethodSpec(name, hh, cmp, cls.model).text)
     return out

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from mjadapt.adapters import OPTIMISERS, Context, StepInput
+from mjadapt.adapters import OPTIMISERS, Context, StepInput, optimiser_class
 from mjadapt.adapters.base import Objective, compare_with_policy, residual_norm
 from mjadapt.adapters.planners import cross_entropy, mppi
 from mjadapt.episode import Trace, distance_to_polyline, metrics, run_method
@@ -71,6 +71,8 @@ def test_bad_spec_through_the_cli_exits_2_with_one_line():
 
 
 def test_default_roster_is_factorial_and_every_spec_names_its_components():
+    from mjadapt.methods import ROSTER_EXCLUDED
+
     task = load_task("car")
     roster = default_roster(task)
     h = task.adapter.lookahead_steps
@@ -79,10 +81,17 @@ def test_default_roster_is_factorial_and_every_spec_names_its_components():
         if name == "none":
             assert "none" in roster and "none+cmp" not in roster
             continue
-        assert {name, f"{name}+cmp"} <= set(roster)          # every optimiser, with and without
+        for hh, key in ((1, 1), (h, "H")):
+            pair = {parse_spec(f"{name}@{hh}").text, parse_spec(f"{name}@{hh}+cmp").text} \
+                if hh == 1 or optimiser_class(name).max_horizon is None else set()
+            if (name, key) in ROSTER_EXCLUDED:      # left out by name, with a reason
+                assert not pair & set(roster) and ROSTER_EXCLUDED[(name, key)]
+            else:                                   # every other optimiser, with and without
+                assert pair <= set(roster), name
     for lookahead in ("grid", "sim-oracle", "pso", "cem", "mppi"):
         assert {f"{lookahead}@{h}", f"{lookahead}@{h}+cmp"} <= set(roster)
-    assert {f"lifted-sdp@{h}", f"lifted-sdp-seq@{h}", f"paper-sdp@{h}"} <= set(roster)  # unrolled nets
+    for excluded in ("lifted-sdp@10", "paper-sdp@10", "cem-deep@10"):   # still run by name
+        assert parse_spec(excluded).text == excluded
     for text in roster:
         spec = parse_spec(text)
         assert set(spec.components) == COMPONENTS and spec.text == text
