@@ -148,7 +148,8 @@ def _cmd_bench(args) -> None:
         print("mjadapt bench: --methods is deprecated; repeat --method instead", file=sys.stderr)
     out = Path(args.out) if args.out else fresh_bench_dir()
     out = bench(tasks=args.tasks, methods=methods or None, seeds=args.seeds, quick=args.quick,
-                out=out, jobs=args.jobs, progress=not args.quiet)
+                out=out, jobs=args.jobs, progress=not args.quiet,
+                backend=args.backend, address=args.address, retrain=args.retrain)
     print(f"wrote {out / 'README.md'}")
 
 
@@ -313,6 +314,11 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--out", metavar="DIR",
                    help="results folder; an existing one is resumed, so the committed results are "
                         "regenerated with --out results (default: a fresh ./bench-<time>/)")
+    b.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local process pool (default) or Ray tasks (pip install -e '.[ray]')")
+    b.add_argument("--address", help="Ray cluster address (default: a local Ray instance of --jobs CPUs)")
+    b.add_argument("--retrain", action="store_true",
+                   help="shift maps: train surrogates at every grid point (default: deploy's, a model mismatch)")
     b.add_argument("--quiet", action="store_true", help="no progress output")
     b.set_defaults(func=_cmd_bench)
 

@@ -171,6 +171,7 @@ class AdapterSpec:
     certify_every: int = 1
     lookahead_steps: int = 10      # H of the default roster's lookahead combinations (@H)
     action_rate_weight: float = 0.0   # w in every optimiser's w ||a_t - a_{t-1}||^2 (Objective)
+    horizon_box: float = 0.1       # lifted-sdp@H: action box half-width around pi*, fraction of range
     cem_population: int = 64       # CEM: sequences per iteration
     cem_elites: int = 8
     cem_iterations: int = 4
@@ -195,6 +196,7 @@ class AdapterSpec:
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require_range(self, "certify_every", 1, MAX_STEPS)
         require_range(self, "lookahead_steps", 1, MAX_STEPS)
+        require(0 < self.horizon_box <= 0.5, "horizon_box", self.horizon_box, "must be in (0, 0.5]")
         require(self.action_rate_weight >= 0, "action_rate_weight", self.action_rate_weight,
                 "must be >= 0")
         require_range(self, "cem_population", 2, 100_000)
@@ -221,6 +223,17 @@ class Variant:
 
 
 @dataclass(frozen=True)
+class ShiftMap:
+    """A two-parameter grid of deployment shifts (``[sweep.maps.NAME]``): x by y values."""
+
+    name: str
+    x: str
+    y: str
+    x_values: tuple[float, ...]
+    y_values: tuple[float, ...]
+
+
+@dataclass(frozen=True)
 class Task:
     id: str
     scenario: str
@@ -236,6 +249,7 @@ class Task:
     variants: tuple[tuple[str, dict], ...]
     sweep: tuple[tuple[str, tuple[float, ...]], ...]
     raw: dict = field(repr=False, compare=False, hash=False)
+    maps: tuple[ShiftMap, ...] = ()
 
     @property
     def variant_names(self) -> list[str]:
@@ -300,6 +314,12 @@ class Task:
         base = self.variant(DEFAULT_VARIANT).deployment
         return Variant(f"sweep-{parameter}={value:g}", dataclasses.replace(base, **{parameter: value}))
 
+    def point_variant(self, point: tuple[tuple[str, float], ...]) -> Variant:
+        """The default variant with several parameters set (a point of a shift map)."""
+        base = self.variant(DEFAULT_VARIANT).deployment
+        name = "map-" + "-".join(f"{p}={v:g}" for p, v in point)
+        return Variant(name, dataclasses.replace(base, **dict(point)))
+
     def fingerprint(self, *parts: Any) -> str:
         """Stable hash of the task id and the parts an artifact depends on (for caches)."""
         blob = json.dumps([self.id, [_jsonable(p) for p in parts]], sort_keys=True, default=str)
@@ -325,8 +345,15 @@ class Task:
 
 
 def _jsonable(obj: Any) -> Any:
+    """Fields declared with metadata {"late": True} (added after artifacts were shipped) are
+    hashed only when one of them leaves its default, so existing artifacts keep their keys."""
     if dataclasses.is_dataclass(obj):
-        return as_dict(obj)
+        out = as_dict(obj)
+        late = [f for f in dataclasses.fields(obj) if f.metadata.get("late")]
+        if late and all(getattr(obj, f.name) == f.default for f in late):
+            for f in late:
+                out.pop(f.name)
+        return out
     return obj
 
 
@@ -486,7 +513,10 @@ def load_task_file(path: Path) -> Task:
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
-    raw_sweep = data.get("sweep", {})
+    raw_sweep, raw_maps = data.get("sweep", {}), {}
+    if isinstance(raw_sweep, dict):   # [sweep.maps.NAME]: two-parameter grids, parsed below
+        raw_maps = raw_sweep.get("maps", {})
+        raw_sweep = {k: v for k, v in raw_sweep.items() if k != "maps"}
     if not isinstance(raw_sweep, dict) or not raw_sweep:
         raise TaskError(f"{name}: [sweep]: declare at least one swept deployment parameter")
     sweep = []
@@ -501,8 +531,45 @@ def load_task_file(path: Path) -> Task:
         for v in values:
             build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} value")
         sweep.append((param, tuple(float(v) for v in values)))
+    maps = _shift_maps(name, raw_maps, dict(sweep), scenario, deployment_table)
 
     return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
-                variants=tuple(variants), sweep=tuple(sweep), raw=data)
+                variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps)
+
+
+def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: dict) -> tuple[ShiftMap, ...]:
+    """``[sweep.maps.NAME] x = "p", y = "q"`` (values: the [sweep] lists of p and q, or
+    ``x_values`` / ``y_values``), checked like the one-parameter sweep."""
+    if not isinstance(raw, dict):
+        raise TaskError(f"{name}: [sweep] maps = {raw!r}: expected tables [sweep.maps.NAME]")
+    out = []
+    for mname, spec in raw.items():
+        where = f"{name}: [sweep.maps.{mname}]"
+        try:
+            check_name("map", mname)
+        except TaskError as err:
+            raise TaskError(f"{name}: [sweep.maps]: {err}") from None
+        if not isinstance(spec, dict):
+            raise TaskError(f"{where} = {spec!r}: expected a table with x and y")
+        unknown = set(spec) - {"x", "y", "x_values", "y_values"}
+        if unknown:
+            raise TaskError(f"{where}: unknown key {sorted(unknown)[0]!r} (known: x, x_values, y, y_values)")
+        axes = []
+        for axis in ("x", "y"):
+            param = spec.get(axis)
+            if param not in sweep:
+                raise TaskError(f"{where} {axis} = {param!r}: must name a swept parameter "
+                                f"(known: {', '.join(sweep)})")
+            values = spec.get(f"{axis}_values", list(sweep[param]))
+            if not isinstance(values, list) or len(values) < 2 or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+                raise TaskError(f"{where} {axis}_values = {values!r}: expected a list of at least two numbers")
+            for v in values:
+                build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} {axis}_values")
+            axes.append((param, tuple(sorted(float(v) for v in values))))
+        if axes[0][0] == axes[1][0]:
+            raise TaskError(f"{where}: x and y name the same parameter {axes[0][0]!r}")
+        out.append(ShiftMap(mname, axes[0][0], axes[1][0], axes[0][1], axes[1][1]))
+    return tuple(out)
