@@ -63,7 +63,7 @@ def test_h_step_certificate_covers_samples_through_the_unrolled_net():
     action, target = np.array([0.3]), rng.normal(size=4)
     res = ReachCertifier(u).certify(mean, cov, rho, action, target)
     assert res.ok, res.reason
-    assert coverage(u, mean, cov, rho, action, target, res.omega, 3000, rng) == 1.0
+    assert coverage(u, mean, cov, rho, action, target, res.omega, 3000, rng, centre=res.centre) == 1.0
 
 
 def test_lifted_sdp_on_the_unrolled_net_brackets_and_matches_the_grid():
