@@ -317,7 +317,8 @@ class HorizonReach:
         if not res.ok:
             self.failed += 1
             return
-        self.pending[k + self.h] = (target, res.omega)
+        centre = np.zeros_like(target) if res.centre is None else res.centre
+        self.pending[k + self.h] = (target - centre, res.omega)   # {r: (r - c)' Omega (r - c) <= 1}
         self.volumes.append(-0.5 * float(np.linalg.slogdet(res.omega)[1]))
 
     def arrive(self, k, state) -> None:
