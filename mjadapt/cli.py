@@ -309,7 +309,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--tasks", nargs="+", metavar="TASK", help=_Lazy(lambda: f"task ids (default: all: {_task_list()})"))
     b.add_argument("--method", action="append", metavar="SPEC", help=_method_help("the default roster"))
     b.add_argument("--methods", nargs="+", help=argparse.SUPPRESS)  # deprecated alias of --method
-    b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 (default: 3; --quick: 1)")
+    b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 for every task (default: 3, cruise 1, shift maps 1; --quick: 1)")
     b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")
     b.add_argument("--out", metavar="DIR",
                    help="results folder; an existing one is resumed, so the committed results are "

@@ -68,7 +68,8 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     """Run (or resume) the benchmark into ``out`` and write its tables and plots; returns ``out``.
 
     tasks/methods: ids (default: all tasks; every available method). seeds: a count K
-    (seeds 0..K-1) or a list (default 3, quick 1). quick: one seed, short horizons
+    (seeds 0..K-1) or a list (default 3, quick 1), or a dict {task id: count or list,
+    "*": the others} when tasks differ in cost (the committed results: cruise one seed). quick: one seed, short horizons
     (QUICK_STEPS), a 2-value sweep, the 4 corners of one map and a small scaling table.
     jobs: parallel workers of the local backend (default os.cpu_count(); 1 = in this
     process). variants: default ["deploy"]. steps: override the horizon (int, or

@@ -20,15 +20,20 @@ from mjadapt.tasks import DEFAULT_VARIANT, load_task, task_ids
 
 BENCH_VERSION = 1
 DEFAULT_SEEDS = 3
+#: Full mode without --seeds: fewer seeds where one run of the whole roster costs most
+#: (cruise: 2000 steps x 29 methods, ~20 min of CPU per seed on this 2-core machine).
+DEFAULT_TASK_SEEDS = {"cruise": 1}
+#: Full mode: the shift maps' seeds (one 2000-step cruise episode per point, method, seed).
+DEFAULT_MAP_SEEDS = (0,)
 #: Quick-mode horizons (steps): short, but long enough for every method to act.
 QUICK_STEPS = {"car": 150, "linear-car": 60, "cruise": 400}
 QUICK_STEPS_DEFAULT = 60
 #: Methods of the shift sweep (those available and requested).
-SWEEP_METHODS = ("none", "grid", "lifted-sdp", "grid@10")
+SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10")
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
 #: ratios): the fair method grid's best convex method and its best planner. The one
 #: place to change them; ``bench(map_methods=...)`` overrides per call.
-MAP_METHODS = ("lifted-sdp", "grid@10")
+MAP_METHODS = ("lifted-sdp+cmp", "cem@10")
 #: Methods that read the real deployment model: physical limits, not adapters.
 ORACLES = ("sim-oracle", "sim-oracle+cmp", "sim-oracle@10", "sim-oracle@10+cmp")
 #: Rough per-step cost of an optimiser at H = 1 (ms; x H for OPTIMISER@H) for ordering
@@ -221,13 +226,19 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         rosters[task.id], why = resolve(methods, task)
         skipped.update(why)
     mlist = list(dict.fromkeys(m for r in rosters.values() for m in r))
-    seeds_ = seed_list(seeds, quick)
+    if seeds is None and not quick:
+        seeds = {**DEFAULT_TASK_SEEDS, "*": DEFAULT_SEEDS}
+    if map_seeds is None and not quick:
+        map_seeds = list(DEFAULT_MAP_SEEDS)
+    per_task = seeds if isinstance(seeds, dict) else {}
+    seeds_ = seed_list(per_task.get("*") if per_task else seeds, quick)
     main, sweep_jobs, map_jobs, notes = [], [], [], []
     for task in task_list:
         n = steps_for(task, quick, steps)
+        task_seeds = seed_list(per_task[task.id], quick) if task.id in per_task else seeds_
         for vname in variants or [DEFAULT_VARIANT]:
             task.variant(vname)  # validates
-            for i, s in enumerate(seeds_):
+            for i, s in enumerate(task_seeds):
                 main.append(Job(task.id, vname, s, n, tuple(rosters[task.id]),
                                 record=record_first_seed and i == 0))
 
