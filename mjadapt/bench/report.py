@@ -11,7 +11,7 @@ from typing import Iterable
 from mjadapt import cache
 from mjadapt.bench import maps as maps_mod
 from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished
-from mjadapt.bench.tables import (LOWER, _best, aggregate, first_collisions, fmt, load_rows,
+from mjadapt.bench.tables import (FACTORIAL_METRICS, component_effects, factorial_table, LOWER, _best, aggregate, first_collisions, fmt, load_rows,
                                   markdown_table, method_order, reading, write_csv)
 from mjadapt.bench.work import read_trajectories
 from mjadapt.tasks import DEFAULT_VARIANT, load_task
@@ -134,7 +134,7 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
           f"* Solve times are wall-clock per step, measured while up to {concurrency} runs shared "
           f"{status['cores']} cores: contention inflates them. `pso*` methods have a wall-clock "
           "budget, so their results depend on load; every other method is deterministic given the seed.",
-          "* Tracking error at step t is ‖τ_opt(t) − s_t‖₂ over the task's state vector (DESIGN §2), "
+          "* Tracking error at step t is ‖τ_opt(t) − s_t‖₂ over the task's state vector, "
           "averaged over the episode; **bold** marks the best value of a column (none when all are equal).",
           "* Per-run data: `summary.csv` (one row per run × method, every metrics field), "
           "`runs/*/metrics.json`, `runs/*/trajectories.npz`.", ""]
@@ -163,9 +163,26 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
         agg = aggregate(rows)
         L += [markdown_table(agg), "",
               "Mean ± std over seeds of the per-run mean error; max error, min gap: worst seed; "
-              "gap < D_safe, fallbacks, coverage: mean over seeds (coverage: fraction of Monte-Carlo "
-              "samples inside the certified reach ellipsoid); solve ms: median of per-seed medians, "
-              "largest per-seed p95.", ""]
+              "gap < D_safe, fallbacks, coverages: mean over seeds; solve ms: median of per-seed "
+              "medians, largest per-seed p95. State-set coverage: fraction of steps whose real next "
+              "MuJoCo state lay in Algorithm 1's predicted set (calibrated / the paper's Σ_NN; nominal "
+              "p = 0.9). Reach coverage: fraction of certified steps whose real next state lay in the "
+              "certified reach set (it bounds μ_NN's prediction over the state set, not process noise "
+              "or model error, so below 1 is expected). Volume ratio: certified volume over the "
+              "minimum-volume ellipsoid of sampled residuals (1 is tight). True-set samples outside: "
+              "samples of the true state set pushed through embedder and μ_NN that left the "
+              "certificate (soundness; must be 0). Self-check: samples of the SDP's own input set "
+              "inside its ellipsoid (solver sanity; must be 1).", ""]
+        L += ["**Factorial tables** (one row per optimiser, one column per horizon H and "
+              "comparison step `+cmp`; mean over seeds, in brackets the ratio to `none`, π* unchanged; "
+              "— : not in the roster, see the methods section of the repository README):", ""]
+        for title, key in FACTORIAL_METRICS:
+            table = factorial_table(agg, key)
+            if table is not None:
+                L += [f"*{title}*", "", table, ""]
+        L += ["**Components.** Tracking error: " + " ".join(component_effects(agg)), ""]
+        if any(a.get("path_error_mean") is not None for a in agg):
+            L += ["**Components.** Path error: " + " ".join(component_effects(agg, "path_error_mean")), ""]
         hits = first_collisions(out / "runs", jobs) if any(a["collisions"] for a in agg) else {}
         L += ["**Reading.** " + " ".join(reading(agg, task, steps, hits)), ""]
         for title, rel in figures.get(f"{tid}/{variant}", []):

@@ -86,6 +86,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
             "state_set_coverage_uncalibrated": np.mean, "reach_coverage": np.mean,
             "certificate_failures": sum, "certificate_volume_ratio": np.median,
             "certificate_volume_ratio_max": max, "certificate_soundness_outside": sum,
+            "path_error_mean": np.mean, "action_total_variation": np.mean,
+            "action_saturation": np.mean, "compare_kept_policy_steps": np.mean,
         }
         agg = {"method": m, "seeds": len(rs), "steps": rs[0]["steps"],
                "tracking_error_mean": float(np.mean(err)) if err else None,
@@ -93,6 +95,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
         for key, fn in pick.items():
             v = _vals(rs, key)
             agg[key] = float(fn(v)) if v else None
+        agg["components"] = rs[0].get("components")
+        agg["diverged"] = sum(r.get("diverged_at") is not None for r in rs)
         col = _vals(rs, "collided")
         agg["collisions"] = int(sum(bool(c) for c in col)) if col else None
         out.append(agg)
@@ -293,3 +297,86 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
                    f"({steps * task.episode.dt:g} s of {task.episode.steps * task.episode.dt:g} s).")
     return out
 
+
+
+#: Metrics of the factorial tables: (title, key, unit note).
+FACTORIAL_METRICS = (("mean tracking error ‖τ_opt(t) − s_t‖", "tracking_error_mean"),
+                     ("normalized tracking error (each component over τ_opt's range)", "tracking_error_normalized"),
+                     ("path error (m: distance to τ_opt's path)", "path_error_mean"),
+                     ("action total variation Σ‖a_t − a_{t−1}‖", "action_total_variation"))
+
+
+def _factorial_cells(agg: list[dict]) -> tuple[dict, list[str], list[int]]:
+    """{(optimiser, H, cmp): aggregate}, optimisers in registry order, horizons present."""
+    from mjadapt.methods import parse_spec
+
+    cells, opts, hs = {}, [], set()
+    for a in agg:
+        try:
+            spec = parse_spec(a["method"])
+        except Exception:   # a spec this checkout no longer knows: leave it to the main table
+            continue
+        cells[(spec.optimiser, spec.horizon, spec.compare)] = a
+        if spec.optimiser not in opts:
+            opts.append(spec.optimiser)
+        hs.add(spec.horizon)
+    return cells, opts, sorted(hs)
+
+
+def factorial_table(agg: list[dict], key: str) -> str | None:
+    """One row per optimiser, one column per (H, +cmp): the effect of each component reads
+    off along a row. Cells: the mean over seeds and its ratio to ``none``."""
+    cells, opts, hs = _factorial_cells(agg)
+    if not any(a.get(key) is not None for a in cells.values()):
+        return None
+    ref = cells.get(("none", 1, False), {}).get(key)
+    cols = [(h, c) for h in hs for c in (False, True)]
+    head = ["optimiser"] + [f"H={h}" + ("+cmp" if c else "") for h, c in cols]
+    lines = ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * len(cols)]
+    for o in opts:
+        row = [f"`{o}`"]
+        for h, c in cols:
+            a = cells.get((o, h, c))
+            v = None if a is None else a.get(key)
+            if v is None:
+                row.append("—")
+                continue
+            text = fmt(v)
+            if ref and key != "action_total_variation" and not (o == "none"):
+                text += f" ({v / ref:.2f}×)"
+            if a.get("diverged"):
+                text += f" ⚠{a['diverged']} diverged"
+            row.append(text)
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def component_effects(agg: list[dict], key: str = "tracking_error_mean") -> list[str]:
+    """Sentences re-derived from the factorial table: what +cmp and the horizon change,
+    optimiser by optimiser (ratios of the same optimiser with and without the component)."""
+    import numpy as np
+
+    cells, opts, hs = _factorial_cells(agg)
+    out = []
+
+    def effect(pairs, what):
+        ratios = [(o, b[key] / a[key]) for o, a, b in pairs
+                  if a.get(key) not in (None, 0) and b.get(key) is not None]
+        if not ratios:
+            return
+        better = [o for o, r in ratios if r < 1]
+        best = min(ratios, key=lambda t: t[1])
+        worst = max(ratios, key=lambda t: t[1])
+        out.append(f"{what} lowers it for {len(better)} of {len(ratios)} optimisers "
+                   f"(median ratio {np.median([r for _, r in ratios]):.2f}×; best `{best[0]}` "
+                   f"{best[1]:.2f}×, worst `{worst[0]}` {worst[1]:.2f}×).")
+
+    for h in hs:
+        effect([(o, cells[(o, h, False)], cells[(o, h, True)]) for o in opts
+                if (o, h, False) in cells and (o, h, True) in cells],
+               f"Adding `+cmp` (eq. 12) at H={h}")
+    for h in hs[1:]:
+        effect([(o, cells[(o, 1, False)], cells[(o, h, False)]) for o in opts
+                if (o, 1, False) in cells and (o, h, False) in cells],
+               f"Looking ahead H={h} instead of 1 (without `+cmp`)")
+    return out
