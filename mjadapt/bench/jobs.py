@@ -226,10 +226,10 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         rosters[task.id], why = resolve(methods, task)
         skipped.update(why)
     mlist = list(dict.fromkeys(m for r in rosters.values() for m in r))
-    if seeds is None and not quick:
+    if seeds is None and not quick:   # the full default (explicit seeds apply to maps too)
         seeds = {**DEFAULT_TASK_SEEDS, "*": DEFAULT_SEEDS}
-    if map_seeds is None and not quick:
-        map_seeds = list(DEFAULT_MAP_SEEDS)
+        if map_seeds is None:
+            map_seeds = list(DEFAULT_MAP_SEEDS)
     per_task = seeds if isinstance(seeds, dict) else {}
     seeds_ = seed_list(per_task.get("*") if per_task else seeds, quick)
     main, sweep_jobs, map_jobs, notes = [], [], [], []
