@@ -106,7 +106,12 @@ def test_csv_and_table_agree_with_metrics(quick):
     # the README table of linear-car: one line per method, cells formatted from metrics.json
     readme = (out / "README.md").read_text()
     section = readme.split("## `linear-car`", 1)[1].split("\n## ", 1)[0]
-    table = [line for line in section.splitlines() if line.startswith("| `")]
+    main_table, factorial = section.split("**Factorial tables**", 1)
+    table = [line for line in main_table.splitlines() if line.startswith("| `")]
+    # the factorial tables: one row per optimiser of the roster, `none` without ratio
+    rows = [line for line in factorial.split("**Components.**")[0].splitlines() if line.startswith("| `")]
+    none_row = next(line for line in rows if line.startswith("| `none`"))
+    assert fmt(next(r for r in main["runs"] if r["method"] == "none")["tracking_error_mean"]) in none_row
     assert len(table) == len(main["runs"])
     for line in table:
         cells = [c.strip().strip("*") for c in line.strip("|").split("|")]

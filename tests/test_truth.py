@@ -111,7 +111,8 @@ def _context(task_id: str, samples: int = 256):
     from mjadapt.adapters import Context
 
     task = load_task(task_id)
-    task = dataclasses.replace(task, adapter=dataclasses.replace(task.adapter, coverage_samples=samples))
+    task = dataclasses.replace(task, adapter=dataclasses.replace(task.adapter, coverage_samples=samples,
+                                                                 certify_every=1))   # every step here
     pi = policy_mod.load_or_train(task, progress=False)
     sur = sur_mod.load_or_train(task, "deploy", pi, progress=False)
     return task, Context(task=task, policy=pi, surrogates=sur, seed=0)
