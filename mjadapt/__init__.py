@@ -13,7 +13,7 @@ from mjadapt import threads as _threads  # noqa: E402
 
 _threads.set_env_defaults()  # BLAS thread variables, before numpy loads (see mjadapt.threads)
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 try:  # gymnasium.make("mjadapt/car-deploy-v0"): registration reads only the task files
     from mjadapt.gym import register_all as _register_gym
