@@ -501,10 +501,7 @@ def load_task_file(path: Path) -> Task:
     variants = []
     for vname, overrides in raw_variants.items():
         where = f"{name}: [variants.{vname}]"
-        try:
-            check_name("variant", vname)
-        except TaskError as err:
-            raise TaskError(f"{name}: [variants]: {err}") from None
+        _check_table_name(name, "variants", "variant", vname)
         if not isinstance(overrides, dict):
             raise TaskError(f"{where} = {overrides!r}: expected a table")
         if "mjcf" in overrides:
@@ -539,6 +536,14 @@ def load_task_file(path: Path) -> Task:
                 variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps)
 
 
+def _check_table_name(file: str, table: str, kind: str, value: str) -> None:
+    """A name declared as a table key (a variant, a map) follows the one name pattern."""
+    try:
+        check_name(kind, value)
+    except TaskError as err:
+        raise TaskError(f"{file}: [{table}]: {err}") from None
+
+
 def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: dict) -> tuple[ShiftMap, ...]:
     """``[sweep.maps.NAME] x = "p", y = "q"`` (values: the [sweep] lists of p and q, or
     ``x_values`` / ``y_values``), checked like the one-parameter sweep."""
@@ -547,10 +552,7 @@ def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: di
     out = []
     for mname, spec in raw.items():
         where = f"{name}: [sweep.maps.{mname}]"
-        try:
-            check_name("map", mname)
-        except TaskError as err:
-            raise TaskError(f"{name}: [sweep.maps]: {err}") from None
+        _check_table_name(name, "sweep.maps", "map", mname)
         if not isinstance(spec, dict):
             raise TaskError(f"{where} = {spec!r}: expected a table with x and y")
         unknown = set(spec) - {"x", "y", "x_values", "y_values"}
