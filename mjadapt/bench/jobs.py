@@ -30,6 +30,12 @@ QUICK_STEPS = {"car": 150, "linear-car": 60, "cruise": 400}
 QUICK_STEPS_DEFAULT = 60
 #: Methods of the shift sweep (those available and requested).
 SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10")
+#: Tasks whose one-parameter sweep the full bench leaves out, and why (the committed
+#: results must fit a 2-core session): they repeat what another sweep or map shows.
+SWEEP_SKIPPED = {
+    "car2": "its sweep repeats the car's parameters (wheelbase, speed)",
+    "cruise": "the v_set x ego_lag shift map holds both sweeps (its ego_lag = 0.55 row is the v_set sweep)",
+}
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
 #: ratios): the fair method grid's best convex method and its best planner. The one
 #: place to change them; ``bench(map_methods=...)`` overrides per call.
@@ -246,7 +252,10 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         return [min(ts, key=lambda t: steps_for(t, quick, steps))] if quick and ts else ts
 
     if sweep:
-        swept = cheapest([t for t in task_list if t.sweep])
+        skip = {} if tasks else SWEEP_SKIPPED   # named tasks are swept as asked
+        swept = cheapest([t for t in task_list if t.sweep and t.id not in skip])
+        notes += [f"The `{t}` shift sweep is left out: {why}." for t, why in skip.items()
+                  if not quick and t in {x.id for x in task_list}]
         for task in swept:
             roster = rosters[task.id]
             pick = set(resolve(sweep_methods, task)[0] if sweep_methods else SWEEP_METHODS)
