@@ -233,7 +233,7 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
             out.append("Mean tracking error relative to `none` (π* unchanged, "
                        f"{fmt(none['tracking_error_mean'])}): "
                        + ", ".join(f"`{m}` {r:.3g}×" for r, m in ratios) + ".")
-        paper = by.get("paper-sdp")
+        paper = by.get("paper-sdp+cmp") or by.get("paper-sdp")
         if paper and paper["tracking_error_mean"] is not None:
             d = (paper["tracking_error_mean"] - none["tracking_error_mean"]) / none["tracking_error_mean"]
             if abs(d) < 0.01:
@@ -246,10 +246,11 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
             if spread:
                 gap = abs(paper["tracking_error_mean"] - none["tracking_error_mean"])
                 verdict += (" — more than" if gap > max(spread) else " — within") + " the spread over seeds"
-            fb = paper["fallback_steps"]
-            tail = "" if fb is None else (f"; its comparison step kept π* (or its solver failed) in "
-                                          f"{fmt(fb)} of {steps} steps on average")
-            out.append(f"`paper-sdp` {verdict}{tail}.")
+            kept, fb = paper.get("compare_kept_policy_steps"), paper["fallback_steps"]
+            tail = "" if kept is None else (f"; its comparison step kept π* in {fmt(kept)} of {steps} steps "
+                                            "on average")
+            tail += "" if not fb else f", its solver failed in {fmt(fb)}"
+            out.append(f"The paper's method `{paper['method']}` {verdict}{tail}.")
     if any(a["collisions"] is not None for a in agg):
         n = agg[0]["seeds"]
         hit = [a["method"] for a in agg if a["collisions"]]
@@ -276,18 +277,25 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
                        f"without adaptation (t = {paper_t:g} s), so collisions cannot be compared with it here.")
         elif paper_t is not None:
             out.append(f"(The paper reports a collision without adaptation at t = {paper_t:g} s.)")
-    cov = [(a["certificate_self_check_min"], a["method"]) for a in agg if a["certificate_self_check_min"] is not None]
-    if cov:
-        low, m = min(cov)
-        if low >= 1.0:
-            out.append("Certificate coverage is 1 at every certified step of every run, as a sound "
-                       "reach certificate requires.")
-        elif low >= 0.99:
-            out.append(f"Certificate coverage is ≥ {fmt(low)} at every certified step (lowest: `{m}`): "
-                       "1 up to Monte-Carlo and solver tolerance.")
-        else:
-            out.append(f"**Certificate coverage falls to {fmt(low)}** (`{m}`): some Monte-Carlo samples left "
-                       "the certified ellipsoid; the certificate is wrong there.")
+    outside = sum(a.get("certificate_soundness_outside") or 0 for a in agg)
+    fails = sum(a.get("certificate_failures") or 0 for a in agg)
+    checked = [a for a in agg if a.get("certificate_soundness_outside") is not None]
+    if checked:
+        out.append(("No sample of the true state set left the certified reach set in any run"
+                    if outside == 0 else f"**{fmt(outside)} samples of the true state set left the "
+                    "certified reach set**: the certificate is wrong there")
+                   + (f"; certificate SDPs failed {fmt(fails)} times (counted, π*'s step unaffected)."
+                      if fails else "; no certificate SDP failed."))
+    reach = [a["reach_coverage"] for a in agg if a.get("reach_coverage") is not None]
+    if reach:
+        out.append(f"Against the real MuJoCo state the certified reach set held the next state in "
+                   f"{min(reach):.0%}–{max(reach):.0%} of certified steps (it bounds μ_NN's prediction, "
+                   "not the noise or the surrogate's error).")
+    if none and none.get("state_set_coverage") is not None:
+        unc = none.get("state_set_coverage_uncalibrated")
+        out.append(f"Algorithm 1's calibrated state set held the real next state in "
+                   f"{none['state_set_coverage']:.1%} of `none`'s steps (nominal 90 %)"
+                   + ("" if unc is None else f"; the paper's uncalibrated set in {unc:.1%}") + ".")
     timed = [(a["solve_ms_median"], a["method"]) for a in agg if a["solve_ms_median"] is not None]
     if len(timed) > 1:
         (lo, mlo), (hi, mhi) = min(timed), max(timed)
