@@ -217,8 +217,8 @@ def test_reading_states_facts_from_the_numbers():
     assert "`sim-oracle` tracks τ_opt best" in text
     assert "the best method on the learned surrogates is `lifted-sdp`" in text
     assert "`lifted-sdp` 0.5×" in text and "`sim-oracle` 0.25×" in text
-    assert "`paper-sdp` does not change the tracking error of `none`" in text
-    assert "80 of 2000 steps" in text
+    assert "The paper's method `paper-sdp` does not change the tracking error of `none`" in text
+    assert "its solver failed in 80" in text
     assert "`none` collided with the lead car in 2 of 2 seeds (first at t = 183.5 s)" in text
     assert "collision-free in every seed: `paper-sdp`, `lifted-sdp`, `sim-oracle`" in text
     table = bench_mod.markdown_table(agg)
