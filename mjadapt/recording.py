@@ -1156,17 +1156,11 @@ def read_boxes(path: Path, entity: str) -> dict[int, dict[str, np.ndarray]]:
 
 
 def _fmt(v: Any) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return f"{v:.4g}"
+    from mjadapt.style import number
+
     if isinstance(v, dict):
         return ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items()) or "-"
-    return str(v)
+    return number(v, none="-")
 
 
 def _metric_rows(runs: list[dict], dicts: bool = False) -> list[str]:

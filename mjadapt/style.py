@@ -83,3 +83,17 @@ def style(method: str) -> Style:
 
 
 REFERENCE = Style(REFERENCE_RGB, ":", 2.2, None)
+
+
+def number(v, none: str = "—") -> str:
+    """How a metric value reads in every table (bench README, inspect, --compare):
+    4 significant digits, yes/no for flags, ``none`` for null."""
+    if v is None:
+        return none
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)

@@ -113,13 +113,9 @@ def method_order(methods: Iterable[str]) -> list[str]:
 
 def fmt(x: Any) -> str:
     """How numbers appear in the tables (4 significant digits; '—' for null)."""
-    if x is None:
-        return "—"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, int):
-        return str(x)
-    return f"{x:.4g}"
+    from mjadapt.style import number
+
+    return number(x)
 
 
 def _best(values: list, better: str) -> set[int]:
