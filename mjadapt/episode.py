@@ -211,8 +211,8 @@ def run_method(context: Context, method: str | MethodSpec, env, steps: int, reco
             extras[key].append(np.asarray(obs[key], float))
         _check_step(checks, cert, tau[k + 1], s)
         if sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma
-            mean, cov = sur.state_set(prev_s[None], a[None], kind)
-            _, cov_other = sur.state_set(prev_s[None], a[None], other)
+            mean, covs = sur.state_sets(prev_s[None], a[None])
+            cov, cov_other = covs[kind], covs[other]
             state_set = (mean[0], cov[0])
             checks["in_state_set"][-1] = _inside(s, mean[0], rho_state * cov[0])
             checks["in_other_state_set"][-1] = _inside(s, mean[0], rho_state * cov_other[0])

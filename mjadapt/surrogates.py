@@ -868,15 +868,19 @@ class Surrogates:
         kind "paper": Sigma_NN as trained (the paper); "calibrated": kappa D Sigma_NN D,
         so that E(mu*_NN, rho Sigma) holds the real next state with probability ~p.
         """
+        mean, covs = self.state_sets(s, a)
+        if kind not in covs:
+            raise ValueError(f"state set kind {kind!r}: must be 'calibrated' or 'paper'")
+        return mean, covs[kind]
+
+    def state_sets(self, s, a) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Both kinds from one mu*_NN and one Sigma_NN evaluation: the per-step loop checks
+        the real state against both, and the deep net is the costliest call of a step."""
         mean = self.deep(s, a)
         cov = self.sigma(s, a)
-        if kind == "paper":
-            return mean, cov
-        if kind != "calibrated":
-            raise ValueError(f"state set kind {kind!r}: must be 'calibrated' or 'paper'")
         cal = self.calibration
         D = np.asarray(cal["dimension_scale"])
-        return mean, cal["kappa"] * cov * D[:, None] * D[None, :]
+        return mean, {"paper": cov, "calibrated": cal["kappa"] * cov * D[:, None] * D[None, :]}
 
     @property
     def n_state(self) -> int:
