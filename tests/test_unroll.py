@@ -103,3 +103,31 @@ def test_union_pattern_reuse_is_sound_and_compiles_less():
         f = float(((u.forward(s[None], v.action[None])[0] - target) ** 2).sum())
         assert v.extra["relaxed_objective"] <= f + 1e-6
     assert len(union.programs) <= len(exact.programs)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_direct_lifted_program_equals_the_cvxpy_program(m):
+    """The program assembled straight into Clarabel has the cvxpy program's optimum and action
+    (same bounds, pattern and objective incl. an action form), on an unrolled net and a box."""
+    rng = np.random.default_rng(6)
+    net = random_relu_net(rng, (4 + m, 8, 4), n_state=4, scale=0.6)
+    u = unroll(net, 3, "hold", action_low=-np.ones(m))
+    low, high = -0.4 * np.ones(m), 0.5 * np.ones(m)
+    ref = LiftedSDP(u, low, high, state_mode="observed")
+    fast = LiftedSDP(u, low, high, state_mode="observed", direct=True)
+    Q = 0.3 * np.eye(m) + 0.1
+    n_unstable = []
+    for k in range(4):
+        s = rng.normal(size=4)
+        target = u.forward(s[None], rng.uniform(low, high)[None])[0] + 0.05 * rng.normal(size=4)
+        q = 0.2 * rng.normal(size=m)
+        a, b = ref.solve(s, None, 1.0, target, action_form=(Q, q)), fast.solve(s, None, 1.0, target, action_form=(Q, q))
+        assert a.ok and b.ok, (a.reason, b.reason)
+        n_unstable.append(fast.last.lift.H)
+        np.testing.assert_allclose(b.extra["relaxed_objective"], a.extra["relaxed_objective"], rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(b.action, a.action, atol=1e-4)
+        f = float(((u.forward(s[None], b.action[None])[0] - target) ** 2).sum() + b.action @ Q @ b.action - 2 * q @ b.action)
+        assert b.extra["relaxed_objective"] <= f + 1e-6   # still a lower bound
+    assert max(n_unstable) > 0   # the ReLU families were exercised
+    with pytest.raises(ValueError, match="observed"):
+        LiftedSDP(u, low, high, state_mode="set", direct=True)

@@ -81,11 +81,6 @@ class LiftedSdpSeqAdapter(LiftedSdpAdapter):
     sequence = True
 
 
-#: Unstable neurons a reused (union-pattern) program may hold: the pattern of the
-#: unrolled net changes almost every step, and a compilation costs ~10x a solve.
-MAX_UNION = 24
-
-
 class HorizonLiftedSDP:
     """The lifted relaxation on the unrolled net, in box coordinates a = c + d·ã, ã ∈ [-1, 1]."""
 
@@ -100,8 +95,10 @@ class HorizonLiftedSDP:
         if h not in self.programs:
             outputs = "all" if self.form == "sequence" else "terminal"
             net = self.nets.box_net(h, self.form, outputs, self.half)
+            # direct: the unrolled net's stability pattern changes almost every step, and a
+            # cvxpy compilation per pattern cost more than the solve (lifted10.md)
             self.programs[h] = LiftedSDP(net, -np.ones(net.n_action), np.ones(net.n_action),
-                                         state_mode="observed", max_union=MAX_UNION)
+                                         state_mode="observed", direct=True)
         return self.programs[h]
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:

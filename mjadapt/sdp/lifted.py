@@ -12,13 +12,16 @@ One compiled program per stability pattern (quadratic.Lift); DPP within it.
 """
 from __future__ import annotations
 
+import clarabel
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
+from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
 from .network import ReluNet
 from .quadratic import UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
-from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
+from .solve import OK_STATUSES, Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
 
 
 def _box_products(Paa, pa, low, high) -> list[cp.Constraint]:
@@ -58,6 +61,85 @@ class _LiftedProgram:
         self.compiled = Compiled(self.problem)
 
 
+def _sym(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Batched sym(u vᵀ) = (u vᵀ + v uᵀ)/2 for rows u, v (k, N) -> (k, N, N)."""
+    o = u[:, :, None] * v[:, None, :]
+    return 0.5 * (o + o.transpose(0, 2, 1))
+
+
+class _DirectProgram:
+    """The observed-state program of `_LiftedProgram`, assembled straight into Clarabel's
+    (q, A, b) for one step: no cvxpy, so a new stability pattern costs nothing to "compile".
+
+    Every constraint is written as ⟨M, P⟩ (= or ≥) 0 with its constant on the P_last,last = 1
+    entry, and x = svec(P) (Clarabel's PSD triangle: upper triangle column by column,
+    off-diagonals ×√2), so ⟨M, P⟩ = svec(M)·x. Same constraints, same objective as the cvxpy
+    program (tests/test_unroll.py compares the optima); used by the H-step adapters, whose
+    pattern changes almost every step.
+    """
+
+    def __init__(self, net: ReluNet, pattern, low, high, families):
+        self.lift = lift = Lift(net, pattern, with_state=False, with_action=True)
+        self.relu = ReluQC(lift, families)
+        N = lift.N
+        c, r = np.tril_indices(N)
+        self.iu, self.ju = r, c  # (i ≤ j), column-major upper triangle
+        self.w = np.where(r == c, 1.0, np.sqrt(2.0))
+        e = lift.e[None]
+        ea = np.eye(N)[lift.idx_a]
+        v = ea - low[:, None] * e        # v·z = a − ℓ
+        u = high[:, None] * e - ea       # u·z = u − a
+        m = len(low)
+        ii, jj = np.repeat(np.arange(m), m), np.tile(np.arange(m), m)
+        # pa ≥ ℓ, pa ≤ u and the lifted box products, as in _box_products
+        self.box = np.concatenate([_sym(v, np.repeat(e, m, 0)), _sym(u, np.repeat(e, m, 0)),
+                                   _sym(v[ii], v[jj]), _sym(u[ii], u[jj]), _sym(v[ii], u[jj])])
+
+    def svec(self, M: np.ndarray) -> np.ndarray:
+        return M[..., self.iu, self.ju] * self.w
+
+    def relu_forms(self, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(equality forms, inequality forms) of the ReLU families at the coefficient rows."""
+        lift, rows = self.lift, iter(coef)
+        e = np.broadcast_to(lift.e, (lift.H, lift.N))
+        eq, ineq = [], []
+        for f in self.relu.families:
+            M = np.zeros((lift.H, lift.N, lift.N))
+            for R, S, _ in f.quad:
+                M += next(rows)[:, None, None] * _sym(R, S)
+            for T, _ in f.lin:
+                M += next(rows)[:, None, None] * _sym(T, e)
+            if f.const:
+                M[:, lift.last, lift.last] += next(rows)
+            (eq if f.equality else ineq).append(M)
+        empty = np.zeros((0, lift.N, lift.N))
+        return (np.concatenate(eq) if eq else empty), (np.concatenate(ineq) if ineq else empty)
+
+    def solve(self, coef: np.ndarray, objective: np.ndarray, settings):
+        """Clarabel on min ⟨objective, P⟩ s.t. the constraints; returns (status, ms, P or None)."""
+        lift = self.lift
+        eq, ineq = self.relu_forms(coef)
+        one = np.zeros((1, lift.N, lift.N))
+        one[0, lift.last, lift.last] = 1.0
+        n = len(self.iu)
+        A = np.vstack([self.svec(one), self.svec(eq), -self.svec(self.box), -self.svec(ineq)])
+        b = np.zeros(len(A) + n)
+        b[0] = 1.0
+        A = sp.vstack([sp.csc_matrix(A), -sp.identity(n, format="csc")], format="csc")
+        cones = [clarabel.ZeroConeT(1 + len(eq)), clarabel.NonnegativeConeT(len(self.box) + len(ineq)),
+                 clarabel.PSDTriangleConeT(lift.N)]
+        sol = clarabel.DefaultSolver(sp.csc_matrix((n, n)), self.svec(objective), A, b, cones,
+                                     settings).solve()
+        status = CLARABEL.STATUS_MAP.get(str(sol.status), cp.SOLVER_ERROR)
+        if status not in OK_STATUSES:
+            return status, 1e3 * sol.solve_time, None
+        x = np.asarray(sol.x) / self.w
+        P = np.zeros((lift.N, lift.N))
+        P[self.iu, self.ju] = x
+        P[self.ju, self.iu] = x
+        return status, 1e3 * sol.solve_time, P
+
+
 class LiftedSDP:
     """Moment relaxation per network and action box.
 
@@ -67,15 +149,22 @@ class LiftedSDP:
 
     def __init__(self, net: ReluNet, low, high, state_mode: str = "observed",
                  solver_opts: dict | None = None, families: tuple[str, ...] = ReluQC.ALL,
-                 max_programs: int = 256, max_union: int | None = None):
+                 max_programs: int = 256, max_union: int | None = None, direct: bool = False):
         """max_union: reuse a compiled program whose pattern covers this step's (its
         unstable set ⊇ ours, the rest equal), growing the last pattern by union up to
         max_union unstable neurons before starting afresh. Sound: a stable neuron
         treated as unstable gets bounds widened to straddle 0 (still valid bounds).
         Trades a slightly larger program for far fewer compilations (unrolled nets,
-        whose pattern changes almost every step). None: one program per exact pattern."""
+        whose pattern changes almost every step). None: one program per exact pattern.
+        direct: assemble each step's program straight into Clarabel (`_DirectProgram`,
+        observed state only): no compilation, the exact pattern every step (max_union unused)."""
         if state_mode not in ("set", "observed"):
             raise ValueError(f"state_mode must be 'set' or 'observed', not {state_mode!r}")
+        if direct and state_mode != "observed":
+            raise ValueError("direct=True needs state_mode='observed'")
+        self.direct, self.families = direct, families
+        # one thread: measured 1.5-2x faster than Clarabel's default 2 on the 2-core machine
+        self._settings = CLARABEL.parse_solver_opts(False, {"max_threads": 1, **(solver_opts or {})})
         self.net, self.state_mode, self.solver_opts = net, state_mode, solver_opts
         self.low = np.atleast_1d(np.asarray(low, float))
         self.high = np.atleast_1d(np.asarray(high, float))
@@ -136,6 +225,8 @@ class LiftedSDP:
         observed = self.state_mode == "observed"
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
                                       rho, self.low, self.high)
+        if self.direct:
+            return self._attempt_direct(mean, bounds, target, Q, q)
         pattern = self._cover(stability(bounds))
         sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
         prog = self.last = self.programs.get(pattern, sbin, sc)
@@ -156,17 +247,44 @@ class LiftedSDP:
         P = prog.P.value
         if not finite(P):
             return fail("non-finite solution")
-        p = P[:, prog.lift.last]
-        raw = p[prog.lift.idx_a]
+        CtC = prog.out.form_value(np.eye(self.net.n_out), d0 - target)
+        res = self._result(P, prog.lift, CtC, Q, q, out.status, out.solver_ms)
+        if not observed:
+            res.extra["relaxed_state"] = mean + sc * P[prog.lift.idx_s, prog.lift.last]
+        return res
+
+    def _attempt_direct(self, mean, bounds, target, Q, q) -> SdpResult:
+        pattern = stability(bounds)
+        prog = self.last = _DirectProgram(self.net, pattern, self.low, self.high, self.families)
+        lift = prog.lift
+        c, d0 = lift.offsets(mean)
+        lo, hi = unstable_bounds(bounds, pattern)
+        coef = prog.relu.coefficients(c, lo, hi) if prog.relu.families else np.zeros((0, 0))
+        scale = residual_scale(self.net, bounds, target)
+        C = lift.C0.copy()
+        C[:, lift.last] += d0 - target
+        CtC = C.T @ C
+        obj = CtC / scale ** 2  # the objective scaled by 1/σ² as in _LiftedProgram
+        ia = lift.idx_a
+        obj[np.ix_(ia, ia)] += Q / scale ** 2
+        obj[ia, lift.last] -= q / scale ** 2
+        obj[lift.last, ia] -= q / scale ** 2
+        status, solver_ms, P = prog.solve(coef, obj, self._settings)
+        if P is None or not finite(P):
+            why = f"solver status {status}" if P is None else "non-finite solution"
+            return SdpResult(None, None, status, False, 0.0, solver_ms, why)
+        return self._result(P, lift, CtC, Q, q, status, solver_ms)
+
+    def _result(self, P, lift, CtC, Q, q, status, solver_ms) -> SdpResult:
+        """The action (a-block of p, clipped), the relaxation's bounds and P's rank-one ratio."""
+        p = P[:, lift.last]
+        raw = p[lift.idx_a]
         action = np.clip(raw, self.low, self.high)
         eig = np.linalg.eigvalsh(0.5 * (P + P.T))
-        CtC = prog.out.form_value(np.eye(self.net.n_out), d0 - target)
-        Paa = P[np.ix_(prog.lift.idx_a, prog.lift.idx_a)]
+        Paa = P[np.ix_(lift.idx_a, lift.idx_a)]
         extra = {"raw_action": raw,
                  "relaxed_residual2": float(np.sum(CtC * P)),  # lower bound of min ‖r‖²
                  # lower bound of min ‖r‖² + aᵀQa − 2qᵀa (the whole objective, Q ⪰ 0)
                  "relaxed_objective": float(np.sum(CtC * P) + np.sum(Q * Paa) - 2 * q @ raw),
                  "rank1_ratio": float(eig[-2] / eig[-1]) if len(eig) > 1 else 0.0}
-        if not observed:
-            extra["relaxed_state"] = mean + sc * p[prog.lift.idx_s]
-        return SdpResult(action, None, out.status, True, 0.0, out.solver_ms, "", extra)
+        return SdpResult(action, None, status, True, 0.0, solver_ms, "", extra)

@@ -227,6 +227,10 @@ class ReluQC:
         """Parameter values from the offsets c and the unstable neurons' bounds."""
         if not self.families:
             return
+        self.coef.value = self.coefficients(c, lo, hi)
+
+    def coefficients(self, c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """(slots, H) coefficient rows from the offsets c and the unstable neurons' bounds."""
         alpha = hi / (hi - lo)
         bp = alpha * c - lo * hi / (hi - lo)  # g = α(Lz) + bp − x
         coef = {
@@ -239,7 +243,7 @@ class ReluQC:
         # Each QC may be scaled by any positive number (its multiplier absorbs it):
         # dividing by the neuron's squared bound keeps the solver data O(1).
         norm = 1.0 / np.maximum(hi - lo, 1e-12) ** 2
-        self.coef.value = np.stack([coef[k] * norm for k in self.slots])
+        return np.stack([coef[k] * norm for k in self.slots])
 
     def multipliers(self) -> list[cp.Variable]:
         """One multiplier vector per family (signs: `sign_constraints`)."""
