@@ -30,7 +30,7 @@ import numpy as np
 from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.adapters.paper_sdp import sdp_decision
 from mjadapt.schema import TaskError
-from mjadapt.sdp.lifted import LiftedSDP
+from mjadapt.sdp.lifted import LiftedSDP, solve_pieces
 from mjadapt.sdp.unroll import HorizonNets
 
 
@@ -81,6 +81,12 @@ class LiftedSdpSeqAdapter(LiftedSdpAdapter):
     sequence = True
 
 
+#: The action box is split into pieces until each has at most SPLIT_UNSTABLE unstable
+#: neurons (at most MAX_PIECES pieces; sdp.lifted.solve_pieces): on the car's 10-step net
+#: the whole box leaves 16-37 unstable, a 30 x 30 moment matrix takes ~200 ms.
+SPLIT_UNSTABLE, MAX_PIECES = 8, 16
+
+
 class HorizonLiftedSDP:
     """The lifted relaxation on the unrolled net, in box coordinates a = c + d·ã, ã ∈ [-1, 1]."""
 
@@ -116,7 +122,7 @@ class HorizonLiftedSDP:
         # in box coordinates: aᵀQa − 2qᵀa = ãᵀ(DQD)ã − 2 ãᵀD(q − Qc) + const
         Qt, qt = d[:, None] * Q * d[None, :], d * (q - Q @ c)
         state = np.concatenate([sur.embed(step.state[None])[0], c])
-        res = prog.solve(state, None, 1.0, target, action_form=(Qt, qt))
+        res = solve_pieces(prog, state, target, (Qt, qt), SPLIT_UNSTABLE, MAX_PIECES)
         decision = sdp_decision(ctx, step, _first(res, c, d, m))
         if res.ok and res.action is not None:
             at = np.asarray(res.action, float)
@@ -125,6 +131,7 @@ class HorizonLiftedSDP:
             decision.info["relaxation_gap"] = value - res.extra["relaxed_objective"]
             decision.info["relaxed_objective"] = res.extra["relaxed_objective"]
             decision.info["rank1_ratio"] = res.extra["rank1_ratio"]
+            decision.info["box_pieces"] = res.extra["pieces"]
             decision.info["plan"] = (c + d * at).reshape(reps, m)
         return decision
 

@@ -12,6 +12,8 @@ One compiled program per stability pattern (quadratic.Lift); DPP within it.
 """
 from __future__ import annotations
 
+import copy
+
 import clarabel
 import cvxpy as cp
 import numpy as np
@@ -21,7 +23,8 @@ from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
 from .network import ReluNet
 from .quadratic import UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
-from .solve import OK_STATUSES, Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
+from .solve import (OK_STATUSES, Compiled, ProgramCache, SdpResult, Stopwatch, finite, guarded,
+                    over_cov_ladder, variable)
 
 
 def _box_products(Paa, pa, low, high) -> list[cp.Constraint]:
@@ -288,3 +291,65 @@ class LiftedSDP:
                  "relaxed_objective": float(np.sum(CtC * P) + np.sum(Q * Paa) - 2 * q @ raw),
                  "rank1_ratio": float(eig[-2] / eig[-1]) if len(eig) > 1 else 0.0}
         return SdpResult(action, None, status, True, 0.0, solver_ms, "", extra)
+
+
+def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarray,
+               max_unstable: int, max_pieces: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A partition of the action box [low, high]: the piece whose interval bounds leave the
+    most neurons unstable is bisected along its widest side while it has more than
+    max_unstable of them, up to max_pieces pieces (observed state)."""
+    zero = np.zeros((net.n_state, net.n_state))
+
+    def count(lo, hi):
+        return int((stability(preactivation_bounds(net, state, zero, 1.0, lo, hi)) == UNSTABLE).sum())
+
+    out = [(count(low, high), low, high)]
+    while len(out) < max_pieces:
+        i = max(range(len(out)), key=lambda j: out[j][0])
+        n, lo, hi = out[i]
+        if n <= max_unstable:
+            break
+        k = int(np.argmax(hi - lo))
+        mid = 0.5 * (lo[k] + hi[k])
+        hi1, lo2 = hi.copy(), lo.copy()
+        hi1[k], lo2[k] = mid, mid
+        out[i:i + 1] = [(count(lo, hi1), lo, hi1), (count(lo2, hi), lo2, hi)]
+    return [(lo, hi) for _, lo, hi in out]
+
+
+def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int = 8,
+                 max_pieces: int = 16) -> SdpResult:
+    """The relaxation on each piece of a partition of prog's action box (`box_pieces`).
+
+    min over pieces of their lower bounds is a lower bound of the whole box's objective
+    (each piece's relaxation is valid on it), and a tighter one; the interior-point cost
+    of a piece falls steeply with its unstable neurons (a 29 x 29 moment matrix: ~200 ms,
+    three of ~10 x 10: ~15 ms). The action is the extracted one with the lowest objective
+    (net output and action terms); relaxed_objective is the min over pieces, NaN when a
+    piece failed (no valid bound then). Direct (observed-state) programs only.
+    """
+    Q, q = (np.asarray(x, float) for x in action_form)
+    state, target = np.asarray(state, float).reshape(-1), np.asarray(target, float).reshape(-1)
+    best, best_value, bound, solver_ms, first, failed = None, np.inf, np.inf, 0.0, None, False
+    parts = box_pieces(prog.net, state, prog.low, prog.high, max_unstable, max_pieces)
+    with Stopwatch() as sw:
+        for lo, hi in parts:
+            piece = copy.copy(prog)
+            piece.low, piece.high = lo, hi
+            res = piece.solve(state, None, 1.0, target, action_form=(Q, q))
+            first = first or res
+            solver_ms += res.solver_ms if np.isfinite(res.solver_ms) else 0.0
+            if not res.ok or res.action is None:
+                failed = True
+                continue
+            bound = min(bound, res.extra["relaxed_objective"])
+            a = np.asarray(res.action, float)
+            value = float(np.sum((prog.net.forward(state[None], a[None])[0] - target) ** 2)
+                          + a @ Q @ a - 2 * q @ a)
+            if value < best_value:
+                best, best_value = res, value
+    out = best if best is not None else first
+    out.extra = {**out.extra, "relaxed_objective": np.nan if failed else float(bound), "pieces": len(parts),
+                 "objective_at_action": best_value}
+    out.solver_ms, out.solve_ms = solver_ms, sw.ms
+    return out
