@@ -131,3 +131,72 @@ def test_direct_lifted_program_equals_the_cvxpy_program(m):
     assert max(n_unstable) > 0   # the ReLU families were exercised
     with pytest.raises(ValueError, match="observed"):
         LiftedSDP(u, low, high, state_mode="set", direct=True)
+
+
+def test_pieces_of_the_box_give_a_valid_tighter_bound():
+    """min over the pieces' relaxations lies between the whole box's relaxation and the true
+    minimum (grid), and the chosen action's objective is the reported one."""
+    from mjadapt.sdp.lifted import box_pieces, solve_pieces
+    rng = np.random.default_rng(7)
+    net = random_relu_net(rng, (6, 10, 4), n_state=4, scale=0.7)
+    u = unroll(net, 3, "hold", action_low=[-1, -1])
+    prog = LiftedSDP(u, [-1.0, -1.0], [1.0, 1.0], state_mode="observed", direct=True)
+    Q, q = 0.05 * np.eye(2), np.array([0.01, -0.02])
+    g = np.linspace(-1, 1, 161)
+    grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    for k in range(3):
+        s = rng.normal(size=4)
+        target = u.forward(s[None], rng.uniform(-1, 1, size=(1, 2)))[0] + 0.1 * rng.normal(size=4)
+        parts = box_pieces(u, s, prog.low, prog.high, 2, 8)
+        assert 1 < len(parts) <= 8
+        np.testing.assert_allclose(sum(np.prod(hi - lo) for lo, hi in parts), 4.0)   # a partition
+        whole = prog.solve(s, None, 1.0, target, action_form=(Q, q))
+        split = solve_pieces(prog, s, target, (Q, q), max_unstable=2, max_pieces=8)
+        assert whole.ok and split.ok and split.extra["pieces"] == len(parts)
+        f = ((u.forward(np.repeat(s[None], len(grid), 0), grid) - target) ** 2).sum(1) \
+            + np.einsum("bi,ij,bj->b", grid, Q, grid) - 2 * grid @ q
+        a = split.action
+        f_a = float(((u.forward(s[None], a[None])[0] - target) ** 2).sum() + a @ Q @ a - 2 * q @ a)
+        assert whole.extra["relaxed_objective"] <= split.extra["relaxed_objective"] + 1e-6
+        assert split.extra["relaxed_objective"] <= f.min() + 1e-6
+        np.testing.assert_allclose(split.extra["objective_at_action"], f_a, rtol=1e-9)
+
+
+def test_direct_program_on_real_car_states_matches_cvxpy():
+    """The car's 10-step hold program (shipped surrogate, held-out car states, the adapter's box):
+    the direct Clarabel program has the cvxpy construction's optimum; the pieces' bound is
+    valid and at least as tight."""
+    from mjadapt import policy, surrogates
+    from mjadapt.adapters.lifted_sdp import MAX_PIECES, SPLIT_UNSTABLE
+    from mjadapt.sdp.lifted import solve_pieces
+    from mjadapt.sdp.unroll import HorizonNets
+    from mjadapt.tasks import load_task
+
+    task = load_task("car")
+    pi = policy.load_or_train(task, progress=False)
+    sur = surrogates.load_or_train(task, "deploy", pi, progress=False)
+    low, high = np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float)
+    half = np.minimum(task.adapter.horizon_box * (high - low), (high - low) / 2)
+    nets = HorizonNets(sur, low, high)
+    net = nets.box_net(10, "hold", "terminal", half)
+    box = (-np.ones(net.n_action), np.ones(net.n_action))
+    ref = LiftedSDP(net, *box, state_mode="observed")
+    fast = LiftedSDP(net, *box, state_mode="observed", direct=True)
+    states = sur.heldout["states"]
+    rng = np.random.default_rng(0)
+    Q, q = 0.01 * np.eye(net.n_action), 0.003 * np.ones(net.n_action)
+    unstable = []
+    for i in rng.choice(len(states), 3, replace=False):
+        s = states[i]
+        c = nets.centre(np.asarray(pi(s), float).reshape(-1), half)
+        state = np.concatenate([sur.embed(s[None])[0], c])
+        target = net.forward(state[None], rng.uniform(-1, 1, (1, net.n_action)))[0] + 0.05
+        a, b = ref.solve(state, None, 1.0, target, action_form=(Q, q)), fast.solve(state, None, 1.0, target, action_form=(Q, q))
+        assert a.ok and b.ok, (a.reason, b.reason)
+        unstable.append(fast.last.lift.H)
+        np.testing.assert_allclose(b.extra["relaxed_objective"], a.extra["relaxed_objective"], rtol=1e-4)
+        np.testing.assert_allclose(b.action, a.action, atol=2e-3)
+        split = solve_pieces(fast, state, target, (Q, q), SPLIT_UNSTABLE, MAX_PIECES)
+        assert b.extra["relaxed_objective"] <= split.extra["relaxed_objective"] + 1e-6
+        assert split.extra["relaxed_objective"] <= split.extra["objective_at_action"] + 1e-6
+    assert max(unstable) >= 5, unstable   # real ReLU constraints in play

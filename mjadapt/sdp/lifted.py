@@ -83,7 +83,7 @@ class _DirectProgram:
 
     def __init__(self, net: ReluNet, pattern, low, high, families):
         self.lift = lift = Lift(net, pattern, with_state=False, with_action=True)
-        self.relu = ReluQC(lift, families)
+        self.relu = ReluQC(lift, families, parameters=False)
         N = lift.N
         c, r = np.tril_indices(N)
         self.iu, self.ju = r, c  # (i ≤ j), column-major upper triangle
@@ -125,10 +125,11 @@ class _DirectProgram:
         one = np.zeros((1, lift.N, lift.N))
         one[0, lift.last, lift.last] = 1.0
         n = len(self.iu)
-        A = np.vstack([self.svec(one), self.svec(eq), -self.svec(self.box), -self.svec(ineq)])
-        b = np.zeros(len(A) + n)
+        A = np.vstack([self.svec(one), self.svec(eq), -self.svec(self.box), -self.svec(ineq),
+                       -np.eye(n)])
+        b = np.zeros(len(A))
         b[0] = 1.0
-        A = sp.vstack([sp.csc_matrix(A), -sp.identity(n, format="csc")], format="csc")
+        A = sp.csc_matrix(A)
         cones = [clarabel.ZeroConeT(1 + len(eq)), clarabel.NonnegativeConeT(len(self.box) + len(ineq)),
                  clarabel.PSDTriangleConeT(lift.N)]
         sol = clarabel.DefaultSolver(sp.csc_matrix((n, n)), self.svec(objective), A, b, cones,

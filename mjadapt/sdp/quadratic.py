@@ -200,7 +200,9 @@ class ReluQC:
 
     ALL = ("lambda", "nu", "eta", "tri", "xcut", "ycut", "xtri", "dtri")
 
-    def __init__(self, lift: Lift, families: tuple[str, ...] = ALL):
+    def __init__(self, lift: Lift, families: tuple[str, ...] = ALL, parameters: bool = True):
+        """parameters=False: only the families and `coefficients` (no cvxpy objects, for
+        programs assembled without cvxpy)."""
         self.lift = lift
         H = lift.H
         X, L = lift.X, lift.L
@@ -219,6 +221,8 @@ class ReluQC:
         self.families = [f for f in fams if f.name in families] if H else []
         # One Parameter holds every coefficient row (setting values is cvxpy's per-call cost).
         self.slots = [k for f in self.families for k in f.slots()]
+        if not parameters:
+            return
         self.coef = cp.Parameter((max(len(self.slots), 1), max(H, 1)), name="relu_coef")
         rows = iter(range(len(self.slots)))
         self.par = [[self.coef[next(rows)] for _ in f.slots()] for f in self.families]
