@@ -128,7 +128,8 @@ class HorizonLiftedSDP:
             at = np.asarray(res.action, float)
             pred = prog.net.forward(state[None], at[None])[0]
             value = float(np.sum((pred - target) ** 2) + at @ Qt @ at - 2 * qt @ at)
-            decision.info["relaxation_gap"] = value - res.extra["relaxed_objective"]
+            if np.isfinite(res.extra["relaxed_objective"]):   # NaN: a piece failed, no bound
+                decision.info["relaxation_gap"] = value - res.extra["relaxed_objective"]
             decision.info["relaxed_objective"] = res.extra["relaxed_objective"]
             decision.info["rank1_ratio"] = res.extra["rank1_ratio"]
             decision.info["box_pieces"] = res.extra["pieces"]
