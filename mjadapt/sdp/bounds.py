@@ -90,3 +90,35 @@ def residual_scale(net: ReluNet, bounds, target: np.ndarray) -> float:
     lo, hi = output_bounds(net, bounds)
     s = np.linalg.norm(0.5 * (lo + hi) - target) + np.linalg.norm(0.5 * (hi - lo))
     return float(max(s, 1e-12))
+
+
+def symbolic_bounds(net: ReluNet, x_low: np.ndarray, x_high: np.ndarray
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Pre-activation bounds on a box of x0 = [s; a] by linear bounds in the input
+    (symbolic intervals, as in DeepPoly without back-substitution), intersected with
+    interval arithmetic. Each neuron keeps a lower and an upper affine function of x0;
+    an unstable ReLU is bounded above by its triangle's upper edge and below by λy
+    (λ ∈ {0, 1}). Sound like `interval_bounds`, and much tighter on deep (unrolled) nets,
+    where interval arithmetic loses every input correlation at every layer.
+    """
+    lo, hi = np.asarray(x_low, float), np.asarray(x_high, float)
+    c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    Al = Au = np.diag(r)            # post-activation bounds: A t + b, t ∈ [−1, 1]^d
+    bl = bu = c
+    plo, phi = lo, hi               # concrete post-activation bounds (interval arithmetic)
+    out = []
+    for w, b in zip(net.weights[:-1], net.biases[:-1]):
+        wp, wn = np.maximum(w, 0.0), np.minimum(w, 0.0)
+        yAl, ybl = wp @ Al + wn @ Au, wp @ bl + wn @ bu + b
+        yAu, ybu = wp @ Au + wn @ Al, wp @ bu + wn @ bl + b
+        ic, ir = w @ (0.5 * (plo + phi)) + b, np.abs(w) @ (0.5 * (phi - plo))
+        yl = np.maximum(ybl - np.abs(yAl).sum(1), ic - ir)
+        yu = np.minimum(ybu + np.abs(yAu).sum(1), ic + ir)
+        out.append((yl, yu))
+        unstable = (yl < 0) & (yu > 0)
+        s = np.where(unstable, yu / np.where(unstable, yu - yl, 1.0), (yl >= 0).astype(float))
+        lam = np.where(unstable, (yu > -yl).astype(float), (yl >= 0).astype(float))
+        Au, bu = s[:, None] * yAu, s * ybu - np.where(unstable, s * yl, 0.0)
+        Al, bl = lam[:, None] * yAl, lam * ybl
+        plo, phi = np.maximum(yl, 0.0), np.maximum(yu, 0.0)
+    return out

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 
-from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
+from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale, symbolic_bounds
 from .network import ReluNet
 from .quadratic import UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
 from .solve import (OK_STATUSES, Compiled, ProgramCache, SdpResult, Stopwatch, finite, guarded,
@@ -125,11 +125,10 @@ class _DirectProgram:
         one = np.zeros((1, lift.N, lift.N))
         one[0, lift.last, lift.last] = 1.0
         n = len(self.iu)
-        A = np.vstack([self.svec(one), self.svec(eq), -self.svec(self.box), -self.svec(ineq),
-                       -np.eye(n)])
-        b = np.zeros(len(A))
+        A = np.vstack([self.svec(one), self.svec(eq), -self.svec(self.box), -self.svec(ineq)])
+        b = np.zeros(len(A) + n)
         b[0] = 1.0
-        A = sp.csc_matrix(A)
+        A = sp.vstack([sp.csc_matrix(A), -sp.identity(n, format="csc")], format="csc")
         cones = [clarabel.ZeroConeT(1 + len(eq)), clarabel.NonnegativeConeT(len(self.box) + len(ineq)),
                  clarabel.PSDTriangleConeT(lift.N)]
         sol = clarabel.DefaultSolver(sp.csc_matrix((n, n)), self.svec(objective), A, b, cones,
@@ -229,7 +228,8 @@ class LiftedSDP:
         observed = self.state_mode == "observed"
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
                                       rho, self.low, self.high)
-        if self.direct:
+        if self.direct:   # tighter, and cheap for the observed state's small input box
+            bounds = symbolic_bounds(self.net, np.r_[mean, self.low], np.r_[mean, self.high])
             return self._attempt_direct(mean, bounds, target, Q, q)
         pattern = self._cover(stability(bounds))
         sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
@@ -299,10 +299,8 @@ def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarra
     """A partition of the action box [low, high]: the piece whose interval bounds leave the
     most neurons unstable is bisected along its widest side while it has more than
     max_unstable of them, up to max_pieces pieces (observed state)."""
-    zero = np.zeros((net.n_state, net.n_state))
-
     def count(lo, hi):
-        return int((stability(preactivation_bounds(net, state, zero, 1.0, lo, hi)) == UNSTABLE).sum())
+        return int((stability(symbolic_bounds(net, np.r_[state, lo], np.r_[state, hi])) == UNSTABLE).sum())
 
     out = [(count(low, high), low, high)]
     while len(out) < max_pieces:
