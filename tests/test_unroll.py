@@ -114,7 +114,7 @@ def test_direct_lifted_program_equals_the_cvxpy_program(m):
     u = unroll(net, 3, "hold", action_low=-np.ones(m))
     low, high = -0.4 * np.ones(m), 0.5 * np.ones(m)
     ref = LiftedSDP(u, low, high, state_mode="observed")
-    fast = LiftedSDP(u, low, high, state_mode="observed", direct=True)
+    fast = LiftedSDP(u, low, high, state_mode="observed", direct=True, symbolic=False)
     Q = 0.3 * np.eye(m) + 0.1
     n_unstable = []
     for k in range(4):
@@ -149,7 +149,8 @@ def test_pieces_of_the_box_give_a_valid_tighter_bound():
         target = u.forward(s[None], rng.uniform(-1, 1, size=(1, 2)))[0] + 0.1 * rng.normal(size=4)
         parts = box_pieces(u, s, prog.low, prog.high, 2, 8)
         assert 1 < len(parts) <= 8
-        np.testing.assert_allclose(sum(np.prod(hi - lo) for lo, hi in parts), 4.0)   # a partition
+        np.testing.assert_allclose(sum(np.prod(hi - lo) for lo, hi, _ in parts), 4.0)   # a partition
+        assert max(n for *_, n in parts) <= 2 or len(parts) == 8
         whole = prog.solve(s, None, 1.0, target, action_form=(Q, q))
         split = solve_pieces(prog, s, target, (Q, q), max_unstable=2, max_pieces=8)
         assert whole.ok and split.ok and split.extra["pieces"] == len(parts)
@@ -168,7 +169,7 @@ def test_direct_program_on_real_car_states_matches_cvxpy():
     valid and at least as tight."""
     from mjadapt import policy, surrogates
     from mjadapt.adapters.lifted_sdp import MAX_PIECES, SPLIT_UNSTABLE
-    from mjadapt.sdp.lifted import solve_pieces
+    from mjadapt.sdp.lifted import box_pieces, solve_pieces
     from mjadapt.sdp.unroll import HorizonNets
     from mjadapt.tasks import load_task
 
@@ -181,7 +182,8 @@ def test_direct_program_on_real_car_states_matches_cvxpy():
     net = nets.box_net(10, "hold", "terminal", half)
     box = (-np.ones(net.n_action), np.ones(net.n_action))
     ref = LiftedSDP(net, *box, state_mode="observed")
-    fast = LiftedSDP(net, *box, state_mode="observed", direct=True)
+    fast = LiftedSDP(net, *box, state_mode="observed", direct=True, symbolic=False)   # same bounds
+    tight = LiftedSDP(net, *box, state_mode="observed", direct=True)
     states = sur.heldout["states"]
     rng = np.random.default_rng(0)
     Q, q = 0.01 * np.eye(net.n_action), 0.003 * np.ones(net.n_action)
@@ -196,7 +198,26 @@ def test_direct_program_on_real_car_states_matches_cvxpy():
         unstable.append(fast.last.lift.H)
         np.testing.assert_allclose(b.extra["relaxed_objective"], a.extra["relaxed_objective"], rtol=1e-4)
         np.testing.assert_allclose(b.action, a.action, atol=2e-3)
-        split = solve_pieces(fast, state, target, (Q, q), SPLIT_UNSTABLE, MAX_PIECES)
+        split = solve_pieces(tight, state, target, (Q, q), SPLIT_UNSTABLE, MAX_PIECES)
         assert b.extra["relaxed_objective"] <= split.extra["relaxed_objective"] + 1e-6
         assert split.extra["relaxed_objective"] <= split.extra["objective_at_action"] + 1e-6
+    n = box_pieces(tight.net, state, tight.low, tight.high, 0, 1)[0][2]
+    refused = solve_pieces(tight, state, target, (Q, q), SPLIT_UNSTABLE, 1, refuse_above=n - 1)
+    assert not refused.ok and refused.status == "too_large"
     assert max(unstable) >= 5, unstable   # real ReLU constraints in play
+
+
+def test_symbolic_bounds_are_sound_and_tighter_than_intervals():
+    from mjadapt.sdp.bounds import interval_bounds, symbolic_bounds
+    rng = np.random.default_rng(8)
+    net = random_relu_net(rng, (6, 10, 10, 4), n_state=4, scale=0.8)
+    u = unroll(net, 6, "hold", action_low=[-1, -1])
+    s = rng.normal(size=4)
+    lo, hi = np.r_[s, -0.5, -0.5], np.r_[s, 0.5, 0.5]
+    ib, sb = interval_bounds(u, lo, hi), symbolic_bounds(u, lo, hi)
+    pre = u.preactivations(np.repeat(s[None], 20000, 0), rng.uniform(-0.5, 0.5, size=(20000, 2)))
+    for (l1, h1), (l2, h2), p in zip(ib, sb, pre):
+        assert np.all(p >= l2 - 1e-9) and np.all(p <= h2 + 1e-9)       # sound
+        assert np.all(l2 >= l1 - 1e-9) and np.all(h2 <= h1 + 1e-9)     # never looser
+    unstable = lambda b: sum(int(((l < 0) & (h > 0)).sum()) for l, h in b)
+    assert unstable(sb) < unstable(ib)

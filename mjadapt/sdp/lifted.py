@@ -152,7 +152,8 @@ class LiftedSDP:
 
     def __init__(self, net: ReluNet, low, high, state_mode: str = "observed",
                  solver_opts: dict | None = None, families: tuple[str, ...] = ReluQC.ALL,
-                 max_programs: int = 256, max_union: int | None = None, direct: bool = False):
+                 max_programs: int = 256, max_union: int | None = None, direct: bool = False,
+                 symbolic: bool = True):
         """max_union: reuse a compiled program whose pattern covers this step's (its
         unstable set ⊇ ours, the rest equal), growing the last pattern by union up to
         max_union unstable neurons before starting afresh. Sound: a stable neuron
@@ -160,12 +161,13 @@ class LiftedSDP:
         Trades a slightly larger program for far fewer compilations (unrolled nets,
         whose pattern changes almost every step). None: one program per exact pattern.
         direct: assemble each step's program straight into Clarabel (`_DirectProgram`,
-        observed state only): no compilation, the exact pattern every step (max_union unused)."""
+        observed state only): no compilation, the exact pattern every step (max_union unused);
+        with symbolic=True its bounds are `symbolic_bounds` (tighter than the cvxpy path's)."""
         if state_mode not in ("set", "observed"):
             raise ValueError(f"state_mode must be 'set' or 'observed', not {state_mode!r}")
         if direct and state_mode != "observed":
             raise ValueError("direct=True needs state_mode='observed'")
-        self.direct, self.families = direct, families
+        self.direct, self.families, self.symbolic = direct, families, symbolic
         # one thread: measured 1.5-2x faster than Clarabel's default 2 on the 2-core machine
         self._settings = CLARABEL.parse_solver_opts(False, {"max_threads": 1, **(solver_opts or {})})
         self.net, self.state_mode, self.solver_opts = net, state_mode, solver_opts
@@ -228,8 +230,9 @@ class LiftedSDP:
         observed = self.state_mode == "observed"
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
                                       rho, self.low, self.high)
-        if self.direct:   # tighter, and cheap for the observed state's small input box
-            bounds = symbolic_bounds(self.net, np.r_[mean, self.low], np.r_[mean, self.high])
+        if self.direct:
+            if self.symbolic:   # tighter, and cheap for the observed state's small input box
+                bounds = symbolic_bounds(self.net, np.r_[mean, self.low], np.r_[mean, self.high])
             return self._attempt_direct(mean, bounds, target, Q, q)
         pattern = self._cover(stability(bounds))
         sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
@@ -295,8 +298,8 @@ class LiftedSDP:
 
 
 def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarray,
-               max_unstable: int, max_pieces: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """A partition of the action box [low, high]: the piece whose interval bounds leave the
+               max_unstable: int, max_pieces: int) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """(low, high, unstable neurons) of a partition of the action box [low, high]: the piece whose interval bounds leave the
     most neurons unstable is bisected along its widest side while it has more than
     max_unstable of them, up to max_pieces pieces (observed state)."""
     def count(lo, hi):
@@ -313,11 +316,11 @@ def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarra
         hi1, lo2 = hi.copy(), lo.copy()
         hi1[k], lo2[k] = mid, mid
         out[i:i + 1] = [(count(lo, hi1), lo, hi1), (count(lo2, hi), lo2, hi)]
-    return [(lo, hi) for _, lo, hi in out]
+    return [(lo, hi, n) for n, lo, hi in out]
 
 
 def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int = 8,
-                 max_pieces: int = 16) -> SdpResult:
+                 max_pieces: int = 16, refuse_above: int = 30) -> SdpResult:
     """The relaxation on each piece of a partition of prog's action box (`box_pieces`).
 
     min over pieces of their lower bounds is a lower bound of the whole box's objective
@@ -325,14 +328,21 @@ def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int 
     of a piece falls steeply with its unstable neurons (a 29 x 29 moment matrix: ~200 ms,
     three of ~10 x 10: ~15 ms). The action is the extracted one with the lowest objective
     (net output and action terms); relaxed_objective is the min over pieces, NaN when a
-    piece failed (no valid bound then). Direct (observed-state) programs only.
+    piece failed (no valid bound then). Direct (observed-state) programs only. A piece still
+    above refuse_above unstable neurons is not solved (its moment matrix would take
+    seconds and gigabytes): the result is then a failure, and the caller falls back.
     """
     Q, q = (np.asarray(x, float) for x in action_form)
     state, target = np.asarray(state, float).reshape(-1), np.asarray(target, float).reshape(-1)
     best, best_value, bound, solver_ms, first, failed = None, np.inf, np.inf, 0.0, None, False
     parts = box_pieces(prog.net, state, prog.low, prog.high, max_unstable, max_pieces)
+    worst = max(n for *_, n in parts)
+    if worst > refuse_above:
+        return SdpResult(None, None, "too_large", False, 0.0, 0.0,
+                         f"{worst} unstable neurons in a piece of the box (> {refuse_above})",
+                         {"pieces": len(parts)})
     with Stopwatch() as sw:
-        for lo, hi in parts:
+        for lo, hi, _ in parts:
             piece = copy.copy(prog)
             piece.low, piece.high = lo, hi
             res = piece.solve(state, None, 1.0, target, action_form=(Q, q))
