@@ -16,11 +16,13 @@ run the same relaxation on mu_NN unrolled H times (mjadapt.sdp.unroll), with
 the Objective's cost: hold ||tau_opt(t+H) - s_{t+H}||^2 + w||a - a_{t-1}||^2,
 sequence (1/H) sum_k ||tau_opt(t+k) - s_{t+k}||^2 + w sum_k ||a_k - a_{k-1}||^2.
 The action box is pi*(s_t) +- ``horizon_box`` x range (shifted inside the
-bounds): over the whole box ~60 of the 80 ReLUs of the car's 10-step net are
-unstable (interval bounds are then nearly exact), which is a 70 x 70 moment
-matrix; the box keeps the program at 0-30 unstable neurons. The state is the
-observed one. The decision info carries the relaxation gap: the objective at
-the extracted action minus the relaxation's lower bound.
+bounds). The state is the observed one. Each step's program is assembled
+straight into Clarabel (no cvxpy compilation per stability pattern), with
+symbolic pre-activation bounds, on a partition of the box into pieces of at most
+SPLIT_UNSTABLE unstable neurons (sdp.lifted.solve_pieces: the min of the pieces'
+relaxations is a valid, tighter lower bound; interior-point time grows steeply
+with the moment matrix). The decision info carries the relaxation gap: the
+objective at the extracted action minus that lower bound.
 """
 
 from __future__ import annotations
