@@ -36,6 +36,7 @@ the step, and the run goes on with the next method.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -99,6 +100,8 @@ def error_scale(tau: np.ndarray) -> np.ndarray:
 def run_method(context: Context, method: str | MethodSpec, env, steps: int, recorder=None,
                certifier=None, progress: bool | str = False) -> Trace:
     task = context.task
+    # pi* reads its observation in this environment (cruise: v_err with its own v_set)
+    context = dataclasses.replace(context, policy=context.policy.for_environment(task, env.params))
     adapter = build(context, method)
     spec = adapter.spec
     method = spec.text

@@ -10,16 +10,18 @@ they depend on.
 from __future__ import annotations
 
 import functools
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from mjadapt import cache
-from mjadapt.scenarios import scenario_module, training_model
+from mjadapt.scenarios import policy_input_size, policy_observation, scenario_module, training_model
 from mjadapt.schema import TaskError
 
 POLICY_CODE_VERSION = "policy-1"
@@ -54,13 +56,22 @@ class PolicyNet(torch.nn.Module):
 
 @dataclass
 class Policy:
-    """pi* as a numpy callable on task state vectors, plus tau_opt."""
+    """pi* as a numpy callable on task state vectors, plus tau_opt.
+
+    ``observe`` maps task states (B, n) to what the net reads. It belongs to an
+    environment (cruise: its v_set): loaded, pi* reads as in training, and each
+    episode rebinds it to its own environment with ``for_environment``.
+    """
 
     net: PolicyNet
-    indices: list[int]
+    observe: Callable[[np.ndarray], np.ndarray]
     tau_opt: np.ndarray       # (T+1, n) states of the training-model rollout
     tau_actions: np.ndarray   # (T, m)
     report: dict
+
+    def for_environment(self, task, params) -> "Policy":
+        """The same pi* reading its observation with the set-points of ``params``' environment."""
+        return dataclasses.replace(self, observe=policy_observation(task, params))
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         """pi*(s) in numpy from the frozen weights: every method calls it every step, and
@@ -68,7 +79,7 @@ class Policy:
         s = np.asarray(state, dtype=np.float64)
         single = s.ndim == 1
         layers, act, mean, scale, low, high = self._numpy
-        h = (np.atleast_2d(s)[:, self.indices] - mean) / scale
+        h = (self.observe(np.atleast_2d(s)) - mean) / scale
         for i, (w, b) in enumerate(layers):
             h = h @ w + b
             if i < len(layers) - 1:
@@ -94,17 +105,16 @@ def policy_key(task) -> str:
 
 def _make_net(task) -> PolicyNet:
     ep, spec = task.episode, task.policy
-    return PolicyNet(len(ep.policy_indices), spec.hidden, spec.activation,
+    return PolicyNet(policy_input_size(task), spec.hidden, spec.activation,
                      np.asarray(ep.action_low), np.asarray(ep.action_high))
 
 
 def rollout(task, model, net: PolicyNet, full: torch.Tensor, steps: int,
             generator: torch.Generator | None, k0: int = 0):
     """Batched closed-loop rollout: states (B,T+1,n), actions (B,T,m), extras dict of (B,T+1)."""
-    idx = task.episode.policy_indices
     states, actions, extras = [model.observe(full)], [], [model.extras(full, k0)]
     for k in range(k0, k0 + steps):
-        a = net(states[-1][:, idx])
+        a = net(model.policy_observation(full))
         noise = None if generator is None else model.sample_noise(full.shape[0], generator)
         full = model.step(full, a, k, noise)
         states.append(model.observe(full))
@@ -142,7 +152,7 @@ def _train_policy(task, seed: int, progress: bool) -> tuple[PolicyNet, dict]:
 
     with torch.no_grad():  # input scaling from an open-loop rollout of the untrained net
         s, _, _ = rollout(task, model, net, model.initial(8), task.episode.steps, gen)
-        flat = s.reshape(-1, s.shape[-1])[:, task.episode.policy_indices]
+        flat = policy_observation(task, task.training)(s.reshape(-1, s.shape[-1]))
         net.in_mean.copy_(flat.mean(0))
         net.in_scale.copy_(flat.std(0).clamp_min(1e-3))
 
@@ -159,7 +169,7 @@ def _train_policy(task, seed: int, progress: bool) -> tuple[PolicyNet, dict]:
             k0 = int(torch.randint(0, task.episode.steps - steps + 1, (1,), generator=gen))
             with torch.no_grad():  # start the chunk where pi* itself would be at k0
                 for k in range(k0):
-                    a = net(model.observe(full)[:, task.episode.policy_indices])
+                    a = net(model.policy_observation(full))
                     full = model.step(full, a, k, model.sample_noise(full.shape[0], gen))
         states, actions, extras = rollout(task, model, net, full, steps, gen, k0)
         loss = cost_fn(task, states, actions, extras).mean()
@@ -232,7 +242,7 @@ def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
         arrays, meta = found
         try:
             net, tau, tau_a = _from_arrays(task, arrays)
-            return Policy(net, task.episode.policy_indices, tau, tau_a, {**meta, "cached": True})
+            return Policy(net, policy_observation(task, task.training), tau, tau_a, {**meta, "cached": True})
         except ValueError as err:   # unusable content under a valid header: rebuild
             warnings.warn(f"pi* {task.id}: unusable cache ({cache.one_line(err)}); rebuilding", stacklevel=2)
     net, report = train_policy(task, progress=progress)
@@ -240,4 +250,4 @@ def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
     _check_trained(task, net, tau, tau_a)
     cache.save(cache.artifact_path("policy", task.id, "training", key), key,
                {**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a}, report)
-    return Policy(net, task.episode.policy_indices, tau, tau_a, {**report, "cached": False})
+    return Policy(net, policy_observation(task, task.training), tau, tau_a, {**report, "cached": False})

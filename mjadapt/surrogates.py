@@ -194,6 +194,7 @@ def collect(task, variant: str | Variant | None = None, policy=None, seed: int =
     tau = np.asarray(policy.tau_opt)
 
     env = make_deployment_env(task, params=v.deployment, seed=seed)
+    policy = policy.for_environment(task, env.params)
     S, A, S1, K, R, J = [], [], [], [], [], []
     cS, cA, cM, cC = [], [], [], []
     env_steps, t0 = 0, time.perf_counter()

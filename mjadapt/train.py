@@ -53,9 +53,11 @@ def ship_artifacts(task, variant: str) -> list[Path]:
     shipped = []
     for kind, name, key in pairs:
         src = cache.artifact_path(kind, task.id, name, key)
+        dst = cache.shipped_path(kind, task.id, name)
+        if cache.load(src, key) is None and cache.load(dst, key) is not None:
+            continue   # loaded from the shipped artifact itself: it is already there
         if cache.load(src, key) is None:
             raise FileNotFoundError(f"{src}: no valid {kind} artifact to ship; run `mjadapt train {task.id}`")
-        dst = cache.shipped_path(kind, task.id, name)
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, dst)
         shipped.append(dst)

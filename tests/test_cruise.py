@@ -29,7 +29,8 @@ def _model_with(task, **changes):
 def test_task_layout(task):
     ep = task.episode
     assert ep.state_names == cruise.STATE_NAMES
-    assert ep.policy_indices == [0, 1, 2]          # the MathWorks observation
+    assert "v_err" not in ep.state_names            # a jump of the observation, not a state
+    assert cruise.POLICY_OBSERVATION == ("int_v_err", "v_err", "v_ego")   # MathWorks
     assert ep.dt == 0.1 and ep.steps * ep.dt >= 183.0 + 10.0   # past the paper's collision
     assert ep.action_low == (-3.0,) and ep.action_high == (2.0,)
     assert task.policy.hidden == (48, 48, 48) and task.policy.activation == "relu"
@@ -37,22 +38,23 @@ def test_task_layout(task):
 
 
 def test_initial_state_is_consistent_with_the_logic(task):
-    int0, v_err0, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = task.episode.initial_state
+    int0, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = task.episode.initial_state
     assert (a_lead, j_lead) == (0.0, 0.0)          # the lead starts coasting, as in MathWorks
     p = task.training
     assert (cruise.EGO_X0, cruise.EGO_X0 + d_rel) == (10.0, 50.0)
     assert (v_ego, v_ego + v_rel, a_ego, int0) == (20.0, 25.0, 0.0, 0.0)
-    assert v_err0 == pytest.approx(cruise.speed_error(d_rel, v_ego + v_rel, v_ego, p.v_set,
-                                                      p.d_default, p.t_gap))
+    v_err0 = cruise.speed_error(d_rel, v_ego + v_rel, v_ego, p.v_set, p.d_default, p.t_gap)
     assert v_err0 == pytest.approx(10.0)           # d_rel 40 >= D_safe 38: v_ref = v_set = 30
     # the training model and the MuJoCo nominal variant start in the same state
     m = training_model(task)
     np.testing.assert_allclose(m.observe(m.initial(2))[1].numpy(), task.episode.initial_state)
     obs = make_deployment_env(task, "nominal").reset().observation
     np.testing.assert_allclose(obs["state"], task.episode.initial_state, atol=1e-12)
-    # the deployment set speed changes the initial speed error: 34.5 - 20
-    obs = make_deployment_env(task, "deploy").reset().observation
-    assert obs["state"][1] == pytest.approx(14.5)
+    # pi* reads the MathWorks observation; the deployment set speed changes its v_err: 34.5 - 20
+    s0 = make_deployment_env(task, "deploy").reset().observation["state"]
+    for params, v_err in ((task.training, 10.0), (task.variant("deploy").deployment, 14.5)):
+        np.testing.assert_allclose(cruise.policy_observation(task, params, s0[None]), [[0.0, v_err, 20.0]])
+    np.testing.assert_allclose(m.policy_observation(m.initial(1)).numpy(), [[0.0, 10.0, 20.0]])
 
 
 # -- the signal-processing logic ------------------------------------------------------------
@@ -72,11 +74,14 @@ def test_safe_gap_and_reference_switch_at_the_boundary(task):
                                    torch.tensor([v_ego, v_ego], dtype=torch.float64),
                                    p.v_set, p.d_default, p.t_gap)
         assert t.tolist() == [p.v_set, min(v_lead, p.v_set)]
-    # the same switch inside the training model's observation (v_err = v_ref - v_ego)
+    # the same switch inside pi*'s observation (v_err = v_ref - v_ego), from the full state
+    # of the training model and from the task state alike
     m = training_model(task)
     full = torch.tensor([[10.0 + d_safe, 25.0, 0, 10.0, v_ego, 0, 0, 0],
                          [10.0 + d_safe - 1e-9, 25.0, 0, 10.0, v_ego, 0, 0, 0]], dtype=torch.float64)
-    assert m.observe(full)[:, 1].tolist() == pytest.approx([10.0, 5.0])
+    assert m.policy_observation(full)[:, 1].tolist() == pytest.approx([10.0, 5.0])
+    obs = cruise.policy_observation(task, p, m.observe(full))
+    assert obs[:, 1].tolist() == pytest.approx([10.0, 5.0])
 
 
 # -- training model -------------------------------------------------------------------------
@@ -92,7 +97,7 @@ def test_zoh_is_exact():
 def test_gap_constant_when_ego_matches_the_lead(task):
     # (a) lead profile off, both cars at 25 m/s with zero acceleration, ego command 0
     m = _model_with(task, lead_amplitude=0.0)
-    s0 = torch.tensor([[0.0, 0.0, 25.0, 0.0, 40.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    s0 = torch.tensor([[0.0, 25.0, 0.0, 40.0, 0.0, 0.0, 0.0]], dtype=torch.float64)
     full = m.initial(1, m.full_from_state(s0))
     for k in range(2000):
         full = m.step(full, torch.zeros(1, 1, dtype=torch.float64), k, None)
@@ -104,7 +109,7 @@ def test_gap_constant_when_ego_matches_the_lead(task):
         u = cruise.lead_command(torch.tensor(k * m.dt, dtype=torch.float64), m.params)
         full = m.step(full, u.reshape(1, 1), k, None)
     obs = m.observe(full)[0]
-    assert abs(float(obs[4]) - 40.0) < 1e-9 and abs(float(obs[5])) < 1e-12
+    assert abs(float(obs[3]) - 40.0) < 1e-9 and abs(float(obs[4])) < 1e-12
     assert float(full[0, 1]) != pytest.approx(25.0, abs=0.1)  # the lead really moved
 
 
@@ -149,14 +154,15 @@ def _rollout_cost(m, task, actions):
 
 def test_policy_cost_penalises_unsafe_gaps(task):
     T = 5
-    base = torch.tensor(task.episode.initial_state, dtype=torch.float64).expand(1, T + 1, 8).clone()
-    base[..., 1] = 0.0                     # no speed error: only the gap terms remain
+    base = torch.tensor(task.episode.initial_state, dtype=torch.float64).expand(1, T + 1, 7).clone()
+    base[..., 1] = task.training.v_set     # v_ego = v_set, no speed error: only the gap terms remain
+    base[..., 4] = 0.0                     # and v_lead = v_ego
     actions = torch.zeros(1, T, 1, dtype=torch.float64)
-    d_safe = 10.0 + 1.4 * 20.0
+    d_safe = 10.0 + 1.4 * task.training.v_set
     costs = []
     for gap in (d_safe + 5.0, d_safe - 5.0, -1.0):
         s = base.clone()
-        s[..., 4] = gap
+        s[..., 3] = gap
         costs.append(float(cruise.policy_cost(task, s, actions)))
     assert costs[0] == 0.0 < costs[1] < costs[2]
     obj = task.objective
@@ -193,7 +199,7 @@ def test_mujoco_lag_matches_first_order(task, variant):
     env.reset()
     with env.noise_free():
         s1 = env.step([2.0]).observation["state"]
-    assert s1[3] == pytest.approx(2.0 * (1 - math.exp(-task.episode.dt / params.ego_lag)), rel=2e-3)
+    assert s1[2] == pytest.approx(2.0 * (1 - math.exp(-task.episode.dt / params.ego_lag)), rel=2e-3)
 
 
 def test_variants_really_differ(task):
@@ -214,7 +220,7 @@ def test_variants_really_differ(task):
 def test_nominal_agrees_with_training_open_loop(task):
     """Same commands, 300 steps (30 s), no noise: MuJoCo nominal vs exact ZOH training model.
 
-    Tolerances: 2e-3 on int v_err, v_err, v_ego, a_ego, v_rel, a_lead, j_lead; 0.05 m on d_rel
+    Tolerances: 2e-3 on int v_err, v_ego, a_ego, v_rel, a_lead, j_lead; 0.05 m on d_rel
     (measured 5e-4 / 3.5e-4 / 3.5e-4 / 7e-4 / 3.5e-4 and 0.023 m: Euler filter and
     semi-implicit position update with 1 ms substeps).
     """
@@ -234,8 +240,8 @@ def test_nominal_agrees_with_training_open_loop(task):
                 tol = 0.05 if key in ("gap", "lead_x", "ego_x") else 2e-3
                 assert abs(float(ts.observation[key]) - float(value[0])) < tol, key
     err = np.max(err, axis=0)
-    assert np.all(err[[0, 1, 2, 3, 5, 6, 7]] < 2e-3), err
-    assert err[4] < 0.05, err
+    assert np.all(err[[0, 1, 2, 4, 5, 6]] < 2e-3), err
+    assert err[3] < 0.05, err
 
 
 def test_collision_is_visible_in_both_environments(task):
@@ -270,5 +276,5 @@ def test_the_lead_is_observed_like_a_radar_tracker(task):
             s_train = m.observe(full)[0].numpy()
             s_mj = env.step([0.0]).observation["state"]
             for s in (s_train, s_mj):
-                assert s[6] + task.training.lead_lag * s[7] == pytest.approx(u, abs=1e-9)
-    assert abs(s_train[6]) > 0.1   # the lead really accelerates
+                assert s[5] + task.training.lead_lag * s[6] == pytest.approx(u, abs=1e-9)
+    assert abs(s_train[5]) > 0.1   # the lead really accelerates

@@ -30,8 +30,8 @@ def test_both_environments_step_with_the_same_observation_layout(task_id):
         env = make_env(task, env_kind, seed=0, steps=5)
         ts = env.reset()
         assert ts.observation["state"].shape == (n,)
-        if env_kind == "training":  # derived components (cruise v_err) depend on the variant
-            np.testing.assert_allclose(ts.observation["state"], task.episode.initial_state, atol=1e-6)
+        # the state is physical (no component depends on the variant's set-points)
+        np.testing.assert_allclose(ts.observation["state"], task.episode.initial_state, atol=1e-6)
         assert env.action_spec().shape == (m,)
         for _ in range(5):
             ts = env.step(mid)

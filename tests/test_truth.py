@@ -145,11 +145,11 @@ def test_true_state_set_through_the_full_pipeline_stays_in_the_certificate(task_
     assert m["certified_steps"] == steps and m["certificate_failures"] == 0, m["certificate_failure_reasons"]
     assert m["certificate_soundness_outside"] == 0
     assert m["certificate_self_check"] == 1.0
-    if task_id == "cruise":
-        # Known and reported, not hidden: the calibrated cruise set is ~5 m/s wide in v_err
-        # (it must cover the v_ref switch), many ReLUs are unstable over it, and the DeepSDP
-        # relaxation then leaves the thin axes ~100x too long (see /work/notes/certs.md).
-        assert m["certificate_volume_ratio"] >= 1.0 - 0.05
-        return
     assert m["certificate_volume_ratio"] <= VOLUME_RATIO_MEDIAN_MAX, m["certificate_volume_ratio"]
+    if task_id == "cruise":
+        # Known and reported, not hidden: at the first steps more ReLUs are unstable over the
+        # state set and the relaxation leaves the certificate ~3e3 times the residuals' volume
+        # (in 7 dimensions: ~3x per semi-axis); from there on it is within 1.2x.
+        assert m["certificate_volume_ratio_max"] <= 1e4, m["certificate_volume_ratio_max"]
+        return
     assert m["certificate_volume_ratio_max"] <= VOLUME_RATIO_MAX, m["certificate_volume_ratio_max"]

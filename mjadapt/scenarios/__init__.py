@@ -25,6 +25,26 @@ def training_model(task: Any):
     return scenario_module(task.scenario).TrainingModel(task, task.training)
 
 
+def policy_observation(task: Any, params: Any):
+    """pi*'s input as a function of task states (numpy or torch, (..., n) -> (..., k)).
+
+    A scenario whose policy reads something other than state components (cruise: v_err
+    from the set speed of ``params``' environment) defines ``policy_observation(task,
+    params, states)``; otherwise pi* reads the task's ``policy_inputs``.
+    """
+    own = getattr(scenario_module(task.scenario), "policy_observation", None)
+    if own is not None:
+        return lambda states: own(task, params, states)
+    idx = task.episode.policy_indices
+    return lambda states: states[..., idx]
+
+
+def policy_input_size(task: Any) -> int:
+    """How many numbers pi* reads."""
+    names = getattr(scenario_module(task.scenario), "POLICY_OBSERVATION", None)
+    return len(names) if names is not None else len(task.episode.policy_indices)
+
+
 def make_training_env(task: Any, seed: int = 0, steps: int | None = None):
     from mjadapt.scenarios.base import AnalyticEnvironment
 

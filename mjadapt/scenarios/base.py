@@ -67,6 +67,11 @@ class TrainingModel(abc.ABC):
     def observe(self, full: torch.Tensor) -> torch.Tensor:
         """The task's state vector (batch, n) of full states."""
 
+    def policy_observation(self, full: torch.Tensor) -> torch.Tensor:
+        """pi*'s input (batch, k) of full states: the task's ``policy_inputs`` of the state
+        unless the scenario computes an observation of its own (cruise: v_err)."""
+        return self.observe(full)[:, self.task.episode.policy_indices]
+
     def extras(self, full: torch.Tensor, k: int) -> dict[str, torch.Tensor]:
         """Scenario quantities beside the state (e.g. gap, safe gap)."""
         return {}
@@ -144,6 +149,11 @@ class AnalyticEnvironment(dm_env.Environment):
         self._k = 0
         self._reset_next_step = False
         self._spec = None
+
+    @property
+    def params(self) -> Any:
+        """The training parameters this environment runs with."""
+        return self.model.params
 
     def reset(self) -> dm_env.TimeStep:
         self._generator.manual_seed(ENV_SEED_OFFSET + self.seed)  # never the tau_opt noise stream
@@ -317,6 +327,11 @@ class DeploymentEnvironment(control.Environment):
         self.steps = steps
         task.steps = steps  # the task's reward adds terminal costs on the last step
         self._k = 0
+
+    @property
+    def params(self) -> Any:
+        """The deployment parameters this environment runs with."""
+        return self.task.params
 
     def reset(self) -> dm_env.TimeStep:
         self._k = 0

@@ -11,19 +11,25 @@ turns positions and speeds into the speed error
     v_err  = v_ref - v_ego,      d_rel = x_lead - x_ego,
 
 and pi* reads [int v_err, v_err, v_ego] (the MathWorks observation). That
-observation is not Markov (the ego acceleration, the gap and the lead's motion
-are hidden), so the task's state vector, which the surrogates see, appends them:
+observation is neither Markov (the ego acceleration, the gap and the lead's
+motion are hidden) nor continuous (v_err jumps where v_ref switches), so the
+task's state vector, which the surrogates see and the adapters track, is the
+physical state behind it:
 
-    STATE_NAMES = (int_v_err, v_err, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead),
+    STATE_NAMES = (int_v_err, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead),
     v_rel = v_lead - v_ego,
 
 a_lead and j_lead = d a_lead/dt being the lead's lagged acceleration and its rate
 as a radar tracker estimates them from range. With j_lead the lead's command
 u_lead = a_lead + lead_lag * j_lead is known, and it changes by at most
-A w T_s per step, so one step is predictable from the state (without them
-mu*_NN's held-out RMSE was 0.58x persistence, dominated by v_rel and v_err).
+A w T_s per step, so one step is predictable from the state. pi*'s observation
+is computed from the state by the signal-processing block above with the
+environment's own v_set (``policy_observation``): v_err stays out of the state
+because no smooth surrogate can predict its jump at the switch (with v_err in
+the state, mu_NN's held-out RMSE was 0.59x persistence, all of it in v_err, and
+the calibrated state set was ~5 m/s wide in that one component).
 
-with ``policy_inputs = [0, 1, 2]`` in the task file. int v_err is a forward
+int v_err is a forward
 Euler sum (int += v_err * T_s per control step, v_err taken before the step)
 in both the training model and the MuJoCo task.
 
@@ -47,7 +53,8 @@ from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.schema import require
 
-STATE_NAMES = ("int_v_err", "v_err", "v_ego", "a_ego", "d_rel", "v_rel", "a_lead", "j_lead")
+STATE_NAMES = ("int_v_err", "v_ego", "a_ego", "d_rel", "v_rel", "a_lead", "j_lead")
+POLICY_OBSERVATION = ("int_v_err", "v_err", "v_ego")   # what pi* reads (MathWorks)
 ACTION_NAMES = ("ego_acceleration_command",)
 EGO_X0 = 10.0  # m; the lead starts at EGO_X0 + d_rel (50 m for the paper's d_rel = 40 m)
 FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_err", "u_lead")
@@ -158,6 +165,19 @@ def speed_error(d_rel, v_lead, v_ego, v_set: float, d_default: float, t_gap: flo
     return reference_speed(d_rel, v_lead, v_ego, v_set, d_default, t_gap) - v_ego
 
 
+def policy_observation(task, params, states):
+    """pi*'s MathWorks observation [int v_err, v_err, v_ego] of task states (B, 7).
+
+    v_err comes from the signal-processing block with ``params``' set speed, so pi*
+    sees the deployment's v_set in deployment and the training one in training.
+    numpy or torch in, the same out.
+    """
+    int_v_err, v_ego, d_rel, v_rel = (states[..., i] for i in (0, 1, 3, 4))
+    v_err = speed_error(d_rel, v_ego + v_rel, v_ego, params.v_set, params.d_default, params.t_gap)
+    stack = torch.stack if isinstance(states, torch.Tensor) else np.stack
+    return stack([int_v_err, v_err, v_ego], -1)
+
+
 def lead_command(t, p):
     """The lead's acceleration command at time ``t`` (s): A sin(w t), or -decel while braking."""
     is_torch = isinstance(t, torch.Tensor)
@@ -190,12 +210,9 @@ class TrainingModel(base.TrainingModel):
         self.high = float(task.episode.action_high[0])
 
     def full_from_state(self, state: torch.Tensor, x_ego: float = EGO_X0) -> torch.Tensor:
-        """Full states of task state vectors (B, 8) with the ego at ``x_ego``.
-
-        The state's v_err is not used (it is a function of the rest).
-        """
+        """Full states of task state vectors (B, 7) with the ego at ``x_ego``."""
         s = state.to(torch.float64)
-        v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = (s[:, i] for i in range(2, 8))
+        v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = (s[:, i] for i in range(1, 7))
         x_e = torch.full_like(v_ego, x_ego)
         u_lead = a_lead + self.params.lead_lag * j_lead
         return torch.stack([x_e + d_rel, v_ego + v_rel, a_lead,
@@ -204,7 +221,7 @@ class TrainingModel(base.TrainingModel):
     def initial(self, batch, initial_state=None):
         """Full states; ``initial_state`` is full states (B, 8) (policy training perturbs them).
 
-        Task states convert with ``full_from_state`` (state and full dims are both 8)."""
+        Task states (B, 7) convert with ``full_from_state``."""
         if initial_state is None:
             s0 = torch.tensor(self.task.episode.initial_state, dtype=torch.float64)
             return self.full_from_state(s0.expand(batch, len(STATE_NAMES)))
@@ -229,8 +246,11 @@ class TrainingModel(base.TrainingModel):
         d_rel = full[:, 0] - full[:, 3]
         v_rel = full[:, 1] - full[:, 4]
         j_lead = (full[:, 7] - full[:, 2]) / self.params.lead_lag
-        return torch.stack([full[:, 6], self.v_err(full), full[:, 4], full[:, 5], d_rel, v_rel,
-                            full[:, 2], j_lead], dim=1)
+        return torch.stack([full[:, 6], full[:, 4], full[:, 5], d_rel, v_rel, full[:, 2], j_lead], dim=1)
+
+    def policy_observation(self, full):
+        """[int v_err, v_err, v_ego] from the full state (v_err from the true lead speed)."""
+        return torch.stack([full[:, 6], self.v_err(full), full[:, 4]], dim=1)
 
     def extras(self, full, k):
         p = self.params
@@ -242,16 +262,17 @@ class TrainingModel(base.TrainingModel):
 def policy_cost(task, states: torch.Tensor, actions: torch.Tensor, extras=None) -> torch.Tensor:
     """Mean per-step ACC cost of each rollout (batch,).
 
-    ``states`` (B, T+1, 6), ``actions`` (B, T, 1). The gap and the safe gap are
-    read from the state vector (d_rel, v_ego), so ``extras`` (a dict of stacked
-    (B, T+1) tensors, or a list of per-step dicts) is accepted but not needed.
+    ``states`` (B, T+1, 7), ``actions`` (B, T, 1). v_err (training set speed), the
+    gap and the safe gap are computed from the state vector, so ``extras`` (a dict
+    of stacked (B, T+1) tensors, or a list of per-step dicts) is accepted but not needed.
     """
     obj, p = task.objective, task.training
     s = states[:, 1:]
-    gap = s[..., 4]
-    d_safe = safe_gap(s[..., 2], p.d_default, p.t_gap)
+    v_ego, gap = s[..., 1], s[..., 3]
+    d_safe = safe_gap(v_ego, p.d_default, p.t_gap)
+    v_err = speed_error(gap, v_ego + s[..., 4], v_ego, p.v_set, p.d_default, p.t_gap)
     u = actions[..., 0]
-    running = (obj.speed_weight * s[..., 1] ** 2
+    running = (obj.speed_weight * v_err ** 2
                + obj.action_weight * u ** 2
                + obj.safe_gap_weight * torch.relu(d_safe - gap) ** 2
                + obj.collision_weight * torch.relu(-gap) ** 2)
@@ -330,7 +351,7 @@ class DeploymentTask(base.DeploymentTask):
                                  p.v_set, p.d_default, p.t_gap))
 
     def reset_physics(self, physics: Physics) -> None:
-        int_v_err, _, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = self.task.episode.initial_state
+        int_v_err, v_ego, a_ego, d_rel, v_rel, a_lead, j_lead = self.task.episode.initial_state
         physics.named.data.qpos["ego_slide"] = EGO_X0
         physics.named.data.qvel["ego_slide"] = v_ego
         physics.named.data.qpos["lead_slide"] = EGO_X0 + d_rel
@@ -351,7 +372,7 @@ class DeploymentTask(base.DeploymentTask):
     def state(self, physics: Physics) -> np.ndarray:
         a_lead = physics.lead_a()   # the filter actuator: d a/dt = (ctrl - a) / lag exactly
         j_lead = (float(physics.named.data.ctrl["lead_throttle"]) - a_lead) / self.params.lead_lag
-        return np.array([self.int_v_err, self.v_err(physics), physics.ego_v(), physics.ego_a(),
+        return np.array([self.int_v_err, physics.ego_v(), physics.ego_a(),
                          physics.gap(), physics.lead_v() - physics.ego_v(), a_lead, j_lead])
 
     def add_noise(self, physics: Physics) -> None:

@@ -13,12 +13,21 @@ than its offset from 0, so the nominal centre is much tighter (measured in
 /work/notes/certs.md): with c = 0 the ellipsoid must contain the origin's
 direction of offset on both sides.
 
-Conditioning. The only non-certifying term of the objective is a small trace
-regulariser (it keeps log det bounded for flat reach sets). It is measured in
-whitened output units: tr(Ω S) with S = ρ J Σ Jᵀ the image of the state set
-under the net's Jacobian J at (μ_s, a), so it costs the same relative volume
-on every task, whatever the physical scale of the state (no cap on any
-semi-axis in physical units).
+Conditioning. The program is solved in a whitened frame: the state as
+s = A z with A Aᵀ = Σ (the state set becomes a ball) and the output as
+B⁻¹μ_NN with B Bᵀ = ρ J Σ Jᵀ, the image of the state set under the net's
+Jacobian J at (μ_s, a) (the reach set becomes ~ a ball). Both maps are folded
+into a copy of the net's first and last layers, an exact change of variables,
+so the certificate is as sound as in physical units; Ω = B⁻ᵀ Ω_w B⁻¹. Without
+it the cruise program saw semi-axes from 0.07 down to 2·10⁻⁶ in one matrix and
+Clarabel's tolerance left certificates 10⁴–10⁸ times the volume of the residuals
+they cover. The frame is kept while each new state set and image stay within
+a factor ``FRAME_TOLERANCE`` of it in every direction, so the programs (compiled
+per frame and stability pattern) are rebuilt only when the sets drift. The
+only non-certifying term of the objective, a small trace regulariser that keeps
+log det bounded for flat reach sets, is measured in the same whitened units.
+If the whitened program fails, the physical-units program is tried before a
+failure is reported.
 """
 from __future__ import annotations
 
@@ -34,7 +43,13 @@ from .solve import Compiled, ProgramCache, finite, guarded, over_cov_ladder, var
 
 # Smallest family set that matched the full set's log det on random nets (see ReluQC).
 CERT_FAMILIES = ("lambda", "xcut", "dtri")
-FLAT_FLOOR = 1e-3  # relative eigenvalue floor of the whitening shape (see linearised_image)
+FLAT_FLOOR = 1e-3  # relative eigenvalue floor of the regulariser's shape (see linearised_image)
+# Relative eigenvalue floors of the frame: the state set's (keeps A invertible) and the
+# image's, which is flat where fewer paths are active than outputs: there the frame must
+# not stretch the output, or Ω's flat semi-axes fall below what the solver resolves.
+STATE_FRAME_FLOOR = 1e-10
+IMAGE_FRAME_FLOOR = 1e-6
+FRAME_TOLERANCE = 10.0  # semi-axis drift (either way, any direction) before a new frame
 
 
 @dataclass
@@ -89,14 +104,50 @@ class _LemmaProgram:
         return max(0.0, -lam) * z2
 
 
+def _floored(cov: np.ndarray, floor: float) -> np.ndarray:
+    """Σ with its eigenvalues raised to at least floor·λ_max."""
+    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    w = np.maximum(w, floor * max(float(w[-1]), 1e-300))
+    return (V * w) @ V.T
+
+
+def _psd_factor(cov: np.ndarray) -> np.ndarray:
+    """F with F Fᵀ = Σ for a positive definite Σ (eigen-decomposition: no pivoting)."""
+    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
+    return V * np.sqrt(w)
+
+
+def _within(F: np.ndarray, cov: np.ndarray, tolerance: float) -> bool:
+    """Are the semi-axes of Σ in F's frame (F⁻¹ Σ F⁻ᵀ) all within ``tolerance`` of 1?"""
+    Fi = np.linalg.inv(F)
+    w = np.linalg.eigvalsh(0.5 * (Fi @ cov @ Fi.T + (Fi @ cov @ Fi.T).T))
+    return bool(w[0] > 0 and tolerance ** -2 <= w[0] and w[-1] <= tolerance ** 2)
+
+
+class _Frame:
+    """The net with the state map s = A z and the output map B⁻¹ folded in, and its programs."""
+
+    def __init__(self, net: ReluNet, A: np.ndarray, B: np.ndarray, factory, max_programs: int,
+                 parent: ProgramCache):
+        n = net.n_state
+        self.A, self.B = A, B
+        self.Ai, self.Bi = np.linalg.inv(A), np.linalg.inv(B)
+        ws, bs = list(net.weights), list(net.biases)
+        ws[0] = np.hstack([ws[0][:, :n] @ A, ws[0][:, n:]])
+        ws[-1], bs[-1] = self.Bi @ ws[-1], self.Bi @ bs[-1]
+        self.net = ReluNet(tuple(ws), tuple(bs), n, net.n_action)
+        self.programs = ProgramCache(lambda pat, sc: factory(self.net, pat, sc), max_programs, parent)
+
+
 class ReachCertifier:
-    """Lemma 2 per network; programs are compiled once per stability pattern.
+    """Lemma 2 per network; programs are compiled once per frame and stability pattern.
 
     The objective is log det Ω̃ − flat_reg·tr(Ω S) (Ω̃ = σ²Ω, σ the largest
     semi-axis of the linearised image S): the small trace term keeps the program
     bounded when the reach set is flat (e.g. every neuron stable and fewer active
     paths than outputs), where log det is unbounded; any feasible point is a
     valid certificate, so this is sound. centre: "nominal" or "origin" (module doc).
+    whiten: solve in the whitened frame (module doc); False keeps physical units.
     solver_opts: passed to Clarabel (e.g. {"max_iter": 1} to force a failure).
     """
 
@@ -104,12 +155,16 @@ class ReachCertifier:
 
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
-                 max_programs: int = 256, centre: str = "nominal"):
+                 max_programs: int = 256, centre: str = "nominal", whiten: bool = True):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
-        self.net, self.solver_opts, self.centre = net, solver_opts, centre
-        self.programs = ProgramCache(lambda pat, sc: _LemmaProgram(net, pat, sc, families, flat_reg),
-                                     max_programs)
+        self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
+        self._factory = lambda nn, pat, sc: _LemmaProgram(nn, pat, sc, families, flat_reg)
+        self._max_programs = max_programs
+        # physical-units programs; their `builds` counts every frame's compilations too
+        self.programs = ProgramCache(lambda pat, sc: self._factory(net, pat, sc), max_programs)
+        self.frame: _Frame | None = None
+        self.frames_built = 0
         self.last = None  # program of the latest call (for inspection/tests)
 
     @property
@@ -128,25 +183,50 @@ class ReachCertifier:
     def _certify(self, mean, cov, rho, action, target) -> CertResult:
         if not (finite(mean, cov, action, target) and np.isfinite(rho) and rho > 0):
             return CertResult(None, "bad_input", False, 0.0, float("nan"), "non-finite input")
-        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, action, target),
+        if self.whiten:
+            res = self._whitened(mean, cov, rho, action, target)
+            if res.ok:
+                return res
+        return self._physical(self.net, self.programs, mean, cov, rho, action, target)
+
+    def _physical(self, net, programs, mean, cov, rho, action, target) -> CertResult:
+        return over_cov_ladder(lambda c: self._attempt(net, programs, mean, c, rho, action, target),
                                cov, COV_EPS_LADDER)
 
-    def _attempt(self, mean, cov, rho, action, target) -> CertResult:
-        bounds = preactivation_bounds(self.net, mean, cov, rho, action, action)
+    def _whitened(self, mean, cov, rho, action, target) -> CertResult:
+        cov = 0.5 * (cov + cov.T)
+        J = jacobian(self.net, mean, action)
+        state = _floored(cov, STATE_FRAME_FLOOR)
+        image = _floored(rho * J @ cov @ J.T, IMAGE_FRAME_FLOOR)
+        f = self.frame
+        if f is None or not (_within(f.A, state, FRAME_TOLERANCE) and _within(f.B, image, FRAME_TOLERANCE)):
+            f = self.frame = _Frame(self.net, _psd_factor(state), _psd_factor(image), self._factory, self._max_programs,
+                                    self.programs)
+            self.frames_built += 1
+        res = self._physical(f.net, f.programs, f.Ai @ mean, f.Ai @ cov @ f.Ai.T, rho, action,
+                             f.Bi @ target)
+        if res.ok:   # back to physical units: r = B r_w, so Ω = B⁻ᵀ Ω_w B⁻¹ and c = B c_w
+            res.omega = f.Bi.T @ res.omega @ f.Bi
+            res.omega = 0.5 * (res.omega + res.omega.T)
+            res.centre = None if res.centre is None else f.B @ res.centre
+        return res
+
+    def _attempt(self, net, programs, mean, cov, rho, action, target) -> CertResult:
+        bounds = preactivation_bounds(net, mean, cov, rho, action, action)
         pattern = stability(bounds)
         sbin, sc = state_scale(cov, rho)
-        prog = self.last = self.programs.get(pattern, sbin, sc)
+        prog = self.last = programs.get(pattern, sbin, sc)
         c, d0 = prog.lift.offsets(mean, action)
         lo, hi = unstable_bounds(bounds, pattern)
         prog.relu.update(c, lo, hi)
         prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
         centre = np.zeros_like(target)
         if self.centre == "nominal":  # certify r − c, c = target − μ_NN(μ_s, a)
-            centre = target - self.net.forward(mean[None], action[None])[0]
+            centre = target - net.forward(mean[None], action[None])[0]
         aim = target - centre
-        shape = linearised_image(self.net, mean, cov, rho, action)
+        shape = linearised_image(net, mean, cov, rho, action)
         scale = (float(np.sqrt(np.linalg.eigvalsh(shape)[-1])) if self.centre == "nominal"
-                 else residual_scale(self.net, bounds, aim))
+                 else residual_scale(net, bounds, aim))
         prog.out.update(d0 - aim, scale)
         prog.shape_t.value = shape / scale ** 2
         out = prog.compiled.run(self.solver_opts)
@@ -192,24 +272,29 @@ def linearised_image(net: ReluNet, mean, cov, rho, action) -> np.ndarray:
     return S + floor * np.eye(k)
 
 
+def _set_factor(cov) -> np.ndarray:
+    """F with F Fᵀ = Σ exactly (eigenvalues below 0 from rounding clipped): the samplers
+    draw from the set itself, not from a regularised, larger one."""
+    w, V = np.linalg.eigh(0.5 * (np.atleast_2d(cov) + np.atleast_2d(cov).T))
+    return V * np.sqrt(np.clip(w, 0.0, None))
+
+
 def sample_ellipsoid(mean, cov, rho, n_samples, rng: np.random.Generator) -> np.ndarray:
-    """Uniform samples in E(mean, rho Σ) (Σ regularised as in the programs)."""
+    """Uniform samples in E(mean, rho Σ)."""
     mean = np.asarray(mean, float).reshape(-1)
     n = mean.size
-    chol = np.linalg.cholesky(regularised_cov(cov))
     g = rng.normal(size=(n_samples, n))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
     u = g * rng.uniform(size=(n_samples, 1)) ** (1.0 / n)
-    return mean + np.sqrt(rho) * u @ chol.T
+    return mean + np.sqrt(rho) * u @ _set_factor(cov).T
 
 
 def sample_surface(mean, cov, rho, n_samples, rng: np.random.Generator) -> np.ndarray:
     """Uniform directions on the boundary of E(mean, rho Σ): where residuals are extreme."""
     mean = np.asarray(mean, float).reshape(-1)
-    chol = np.linalg.cholesky(regularised_cov(cov))
     g = rng.normal(size=(n_samples, mean.size))
     g /= np.linalg.norm(g, axis=1, keepdims=True)
-    return mean + np.sqrt(rho) * g @ chol.T
+    return mean + np.sqrt(rho) * g @ _set_factor(cov).T
 
 
 def ellipsoid_form(r: np.ndarray, omega: np.ndarray, centre=None) -> np.ndarray:

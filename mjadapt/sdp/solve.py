@@ -260,10 +260,10 @@ class ProgramCache:
     benchmarks can report how often a new pattern appeared.
     """
 
-    def __init__(self, factory, max_size: int = 256):
-        self.factory, self.max_size = factory, max_size
+    def __init__(self, factory, max_size: int = 256, parent: "ProgramCache | None" = None):
+        self.factory, self.max_size, self.parent = factory, max_size, parent
         self._progs: dict[tuple[bytes, int], object] = {}
-        self.builds = 0
+        self.builds = 0   # compilations here and in the caches whose parent this is
 
     def get(self, pattern: np.ndarray, scale_bin: int = 0, scale: float = 1.0):
         key = (np.asarray(pattern, np.int8).tobytes(), scale_bin)
@@ -276,7 +276,10 @@ class ProgramCache:
         return prog
 
     def build(self, pattern: np.ndarray, scale: float):
-        self.builds += 1
+        cache = self
+        while cache is not None:
+            cache.builds += 1
+            cache = cache.parent
         return self.factory(pattern, scale)
 
     def __len__(self) -> int:
