@@ -108,6 +108,6 @@ def test_numpy_policy_equals_the_torch_net():
         rng = np.random.default_rng(0)
         s = pi.tau_opt[rng.integers(0, len(pi.tau_opt), 64)] + rng.normal(0, 0.1, (64, pi.tau_opt.shape[1]))
         with torch.no_grad():
-            ref = pi.net(torch.as_tensor(s[:, pi.indices])).numpy()
+            ref = pi.net(torch.as_tensor(pi.observe(s))).numpy()
         np.testing.assert_allclose(pi(s), ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(pi(s[0]), ref[0], rtol=0, atol=1e-12)
