@@ -165,6 +165,7 @@ class ReachCertifier:
         self.programs = ProgramCache(lambda pat, sc: self._factory(net, pat, sc), max_programs)
         self.frame: _Frame | None = None
         self.frames_built = 0
+        self._frame_is_new = False
         self.last = None  # program of the latest call (for inspection/tests)
 
     @property
@@ -185,6 +186,8 @@ class ReachCertifier:
             return CertResult(None, "bad_input", False, 0.0, float("nan"), "non-finite input")
         if self.whiten:
             res = self._whitened(mean, cov, rho, action, target)
+            if not res.ok and not self._frame_is_new:   # the kept frame may have drifted: fit one here
+                res = self._whitened(mean, cov, rho, action, target, refit=True)
             if res.ok:
                 return res
         return self._physical(self.net, self.programs, mean, cov, rho, action, target)
@@ -193,15 +196,18 @@ class ReachCertifier:
         return over_cov_ladder(lambda c: self._attempt(net, programs, mean, c, rho, action, target),
                                cov, COV_EPS_LADDER)
 
-    def _whitened(self, mean, cov, rho, action, target) -> CertResult:
+    def _whitened(self, mean, cov, rho, action, target, refit: bool = False) -> CertResult:
+        """Lemma 2 in the current frame (a new one if the sets left it, or ``refit``)."""
         cov = 0.5 * (cov + cov.T)
         J = jacobian(self.net, mean, action)
         state = _floored(cov, STATE_FRAME_FLOOR)
         image = _floored(rho * J @ cov @ J.T, IMAGE_FRAME_FLOOR)
         f = self.frame
-        if f is None or not (_within(f.A, state, FRAME_TOLERANCE) and _within(f.B, image, FRAME_TOLERANCE)):
-            f = self.frame = _Frame(self.net, _psd_factor(state), _psd_factor(image), self._factory, self._max_programs,
-                                    self.programs)
+        self._frame_is_new = (refit or f is None or not (_within(f.A, state, FRAME_TOLERANCE)
+                                                         and _within(f.B, image, FRAME_TOLERANCE)))
+        if self._frame_is_new:
+            f = self.frame = _Frame(self.net, _psd_factor(state), _psd_factor(image), self._factory,
+                                    self._max_programs, self.programs)
             self.frames_built += 1
         res = self._physical(f.net, f.programs, f.Ai @ mean, f.Ai @ cov @ f.Ai.T, rho, action,
                              f.Bi @ target)
