@@ -9,8 +9,8 @@ they depend on.
 
 from __future__ import annotations
 
-import functools
 import dataclasses
+import functools
 import time
 import warnings
 from dataclasses import dataclass
