@@ -122,8 +122,8 @@ ROSTER_EXCLUDED = {
     ("mppi-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
     # H > 1: decision times that rule out a 2000-step cruise episode in a benchmark
     ("paper-sdp", "H"): "Theorem 1 on the 10-step net: ~100 s per decision",
-    ("lifted-sdp", "H"): ("car ~20 ms per decision, but on cruise ~100 ms median with a third of the steps "
-                          "refused (> 30 unstable neurons), and its H-step reach certificate needs > 20 GB"),
+    ("lifted-sdp", "H"): ("fast enough now (car ~20 ms, cruise ~15 ms per decision), but the H-step reach "
+                          "certificate it runs (episode.HorizonReach) needs > 2 GB per solve on cruise"),
     ("lifted-sdp-seq", "H"): "as lifted-sdp@H",
     ("pso-deep", "H"): "24 x 30 ten-step rollouts of the deep net per decision",
     ("pso-p95", "H"): "its budget is paper-sdp's one-step p95, meaningless for a 10-step search",
