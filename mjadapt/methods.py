@@ -122,9 +122,7 @@ ROSTER_EXCLUDED = {
     ("mppi-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
     # H > 1: decision times that rule out a 2000-step cruise episode in a benchmark
     ("paper-sdp", "H"): "Theorem 1 on the 10-step net: ~100 s per decision",
-    ("lifted-sdp", "H"): ("fast enough now (car ~20 ms, cruise ~15 ms per decision), but the H-step reach "
-                          "certificate it runs (episode.HorizonReach) needs > 2 GB per solve on cruise"),
-    ("lifted-sdp-seq", "H"): "as lifted-sdp@H",
+    ("lifted-sdp-seq", "H"): "a 10-action box cannot be split finely enough: > 1.8 s per decision on the car",
     ("pso-deep", "H"): "24 x 30 ten-step rollouts of the deep net per decision",
     ("pso-p95", "H"): "its budget is paper-sdp's one-step p95, meaningless for a 10-step search",
     ("cem-deep", "H"): "~0.2 s per decision; exploits mu*_NN (tracking 3.4 on the car at w = 0)",

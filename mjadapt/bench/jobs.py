@@ -21,7 +21,7 @@ from mjadapt.tasks import DEFAULT_VARIANT, load_task, task_ids
 BENCH_VERSION = 1
 DEFAULT_SEEDS = 3
 #: Full mode without --seeds: fewer seeds where one run of the whole roster costs most
-#: (cruise: 2000 steps x 29 methods, ~20 min of CPU per seed on this 2-core machine).
+#: (cruise: 2000 steps x 31 methods, ~50 min of CPU per seed on this 2-core machine).
 DEFAULT_TASK_SEEDS = {"cruise": 1}
 #: Full mode: the shift maps' seeds (one 2000-step cruise episode per point, method, seed).
 DEFAULT_MAP_SEEDS = (0,)

@@ -103,7 +103,34 @@ def symbolic_bounds(net: ReluNet, x_low: np.ndarray, x_high: np.ndarray
     """
     lo, hi = np.asarray(x_low, float), np.asarray(x_high, float)
     c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    Al = Au = np.diag(r)            # post-activation bounds: A t + b, t ∈ [−1, 1]^d
+    return _symbolic(net, c, np.diag(r), 0, lo, hi)
+
+
+def symbolic_bounds_ellipsoid(net: ReluNet, state_mean: np.ndarray, state_cov: np.ndarray,
+                              rho: float, a_low: np.ndarray, a_high: np.ndarray
+                              ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`symbolic_bounds` for s ∈ E(mean, rho Σ), a ∈ [a_low, a_high]: the state enters as
+    s = mean + F t with ‖t‖ ≤ 1 (F Fᵀ = rho Σ), so an affine form's range over the state
+    is its coefficients' 2-norm (the support function), not their 1-norm over a box."""
+    mean = np.asarray(state_mean, float).reshape(-1)
+    w, V = np.linalg.eigh(0.5 * (state_cov + np.transpose(state_cov)))
+    F = V * np.sqrt(rho * np.clip(w, 0.0, None))
+    a_lo, a_hi = np.asarray(a_low, float).reshape(-1), np.asarray(a_high, float).reshape(-1)
+    n, m = mean.size, a_lo.size
+    R = np.zeros((n + m, n + m))
+    R[:n, :n], R[n:, n:] = F, np.diag(0.5 * (a_hi - a_lo))
+    half = np.sqrt(np.sum(F ** 2, axis=1))            # the ellipsoid's bounding box
+    return _symbolic(net, np.r_[mean, 0.5 * (a_lo + a_hi)], R, n,
+                     np.r_[mean - half, a_lo], np.r_[mean + half, a_hi])
+
+
+def _symbolic(net: ReluNet, c: np.ndarray, R: np.ndarray, n_ball: int, lo: np.ndarray, hi: np.ndarray):
+    """The recursion of `symbolic_bounds` for x0 = c + R t, t's first ``n_ball`` entries in
+    the unit ball and the rest in [−1, 1]; [lo, hi] bounds x0 for the interval part."""
+    def spread(A):   # max over t of A t
+        return np.linalg.norm(A[:, :n_ball], axis=1) + np.abs(A[:, n_ball:]).sum(1)
+
+    Al = Au = R                     # post-activation bounds: A t + b
     bl = bu = c
     plo, phi = lo, hi               # concrete post-activation bounds (interval arithmetic)
     out = []
@@ -112,8 +139,8 @@ def symbolic_bounds(net: ReluNet, x_low: np.ndarray, x_high: np.ndarray
         yAl, ybl = wp @ Al + wn @ Au, wp @ bl + wn @ bu + b
         yAu, ybu = wp @ Au + wn @ Al, wp @ bu + wn @ bl + b
         ic, ir = w @ (0.5 * (plo + phi)) + b, np.abs(w) @ (0.5 * (phi - plo))
-        yl = np.maximum(ybl - np.abs(yAl).sum(1), ic - ir)
-        yu = np.minimum(ybu + np.abs(yAu).sum(1), ic + ir)
+        yl = np.maximum(ybl - spread(yAl), ic - ir)
+        yu = np.minimum(ybu + spread(yAu), ic + ir)
         out.append((yl, yu))
         unstable = (yl < 0) & (yu > 0)
         s = np.where(unstable, yu / np.where(unstable, yu - yl, 1.0), (yl >= 0).astype(float))

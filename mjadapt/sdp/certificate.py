@@ -36,9 +36,11 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from .bounds import COV_EPS_LADDER, preactivation_bounds, regularised_cov, residual_scale
+from .bounds import (COV_EPS_LADDER, preactivation_bounds, regularised_cov, residual_scale,
+                     symbolic_bounds_ellipsoid)
 from .network import ReluNet
-from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed, unstable_bounds
+from .quadratic import (UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed,
+                        unstable_bounds)
 from .solve import Compiled, ProgramCache, finite, guarded, over_cov_ladder, variable
 
 # Smallest family set that matched the full set's log det on random nets (see ReluQC).
@@ -50,6 +52,9 @@ FLAT_FLOOR = 1e-3  # relative eigenvalue floor of the regulariser's shape (see l
 STATE_FRAME_FLOOR = 1e-10
 IMAGE_FRAME_FLOOR = 1e-6
 FRAME_TOLERANCE = 10.0  # semi-axis drift (either way, any direction) before a new frame
+# Largest program attempted: unstable neurons (the moment matrix grows with their square;
+# the 10-step cruise net reached 144 under interval bounds and a 20 GB compile).
+MAX_UNSTABLE = 48
 
 
 @dataclass
@@ -218,8 +223,13 @@ class ReachCertifier:
         return res
 
     def _attempt(self, net, programs, mean, cov, rho, action, target) -> CertResult:
-        bounds = preactivation_bounds(net, mean, cov, rho, action, action)
+        bounds = [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
+                  zip(preactivation_bounds(net, mean, cov, rho, action, action),
+                      symbolic_bounds_ellipsoid(net, mean, cov, rho, action, action))]
         pattern = stability(bounds)
+        if int(np.sum(pattern == UNSTABLE)) > MAX_UNSTABLE:
+            return CertResult(None, "too_large", False, 0.0, float("nan"),
+                              f"{int(np.sum(pattern == UNSTABLE))} unstable neurons (> {MAX_UNSTABLE})")
         sbin, sc = state_scale(cov, rho)
         prog = self.last = programs.get(pattern, sbin, sc)
         c, d0 = prog.lift.offsets(mean, action)
