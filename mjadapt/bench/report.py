@@ -102,27 +102,30 @@ def _group_sweep(rows: list[dict]) -> dict[tuple[str, str], list[dict]]:
     return groups
 
 
-def _finished_runs_info(runs_dir: Path, jobs: Iterable[Job]) -> tuple[float, int]:
-    """Summed wall time of the finished runs and the largest concurrency they ran at."""
-    total, conc = 0.0, 1
+def _finished_runs_info(runs_dir: Path, jobs: Iterable[Job]) -> tuple[float, int, list[str]]:
+    """Summed wall time of the finished runs, the largest concurrency they ran at, and the
+    git commits their code was at (a resumed folder can hold runs of several)."""
+    total, conc, gits = 0.0, 1, {}
     for j in jobs:
         try:
             conf = json.loads((runs_dir / j.name / CONFIG_FILE).read_text())
             total += float(conf["wall_s"])
             conc = max(conc, int(conf.get("concurrency", 1)))
+            gits.setdefault(str(conf.get("git") or "unknown"), None)
         except (OSError, ValueError, KeyError, TypeError):
             pass
-    return total, conc
+    return total, conc, list(gits)
 
 
 def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors) -> str:
     L: list[str] = []
     mode = "quick" if status["quick"] else "full"
     seeds = sorted({j.seed for j in p.main})
-    compute_s, concurrency = _finished_runs_info(out / "runs", p.jobs)
+    compute_s, concurrency, run_gits = _finished_runs_info(out / "runs", p.jobs)
+    made = ", ".join(f"git `{g}`" for g in run_gits) or "git `unknown`"
     L += ["# mjadapt benchmark results", "",
-          f"`mjadapt bench{' --quick' if status['quick'] else ''}` ({mode} mode), written "
-          f"{time.strftime('%Y-%m-%d %H:%M')}, code at git `{status.get('git') or 'unknown'}`.", "",
+          f"`mjadapt bench{' --quick' if status['quick'] else ''}` ({mode} mode): runs made at {made}; "
+          f"this report written {time.strftime('%Y-%m-%d %H:%M')} at `{status.get('git') or 'unknown'}`.", "",
           f"* Tasks: {', '.join(f'`{t}`' for t in dict.fromkeys(j.task for j in p.main))}; "
           f"variants: {', '.join(f'`{v}`' for v in dict.fromkeys(j.variant for j in p.main))}; "
           f"seeds: {', '.join(map(str, seeds))}.",
