@@ -130,18 +130,32 @@ def _within(F: np.ndarray, cov: np.ndarray, tolerance: float) -> bool:
 
 
 class _Frame:
-    """The net with the state map s = A z and the output map B⁻¹ folded in, and its programs."""
+    """The net's weights with the state map s = s_ref + A z and the output map
+    B⁻¹(μ − o_ref) folded in, and their programs. The references are each step's own
+    state-set centre and nominal output, entering only the biases (``at``), so the
+    frame's coordinates stay O(1) without a recompile: whitened around a fixed point, a
+    cruise state of 5·10⁴ m with a 10⁻⁶ m semi-axis became 10¹⁰ and lost the digits the
+    certificate needs."""
 
     def __init__(self, net: ReluNet, A: np.ndarray, B: np.ndarray, factory, max_programs: int,
                  parent: ProgramCache):
-        n = net.n_state
-        self.A, self.B = A, B
+        self.base, self.A, self.B = net, A, B
         self.Ai, self.Bi = np.linalg.inv(A), np.linalg.inv(B)
-        ws, bs = list(net.weights), list(net.biases)
+        n = net.n_state
+        ws = list(net.weights)
         ws[0] = np.hstack([ws[0][:, :n] @ A, ws[0][:, n:]])
-        ws[-1], bs[-1] = self.Bi @ ws[-1], self.Bi @ bs[-1]
-        self.net = ReluNet(tuple(ws), tuple(bs), n, net.n_action)
-        self.programs = ProgramCache(lambda pat, sc: factory(self.net, pat, sc), max_programs, parent)
+        ws[-1] = self.Bi @ ws[-1]
+        self.weights = tuple(ws)
+        template = self.at(np.zeros(n), np.zeros(net.n_out))   # the programs use weights only
+        self.programs = ProgramCache(lambda pat, sc: factory(template, pat, sc), max_programs, parent)
+
+    def at(self, s_ref: np.ndarray, o_ref: np.ndarray) -> ReluNet:
+        """The frame's net around (s_ref, o_ref): z = A⁻¹(s − s_ref), output B⁻¹(μ − o_ref)."""
+        base, n = self.base, self.base.n_state
+        bs = list(base.biases)
+        bs[0] = bs[0] + base.weights[0][:, :n] @ s_ref
+        bs[-1] = self.Bi @ (bs[-1] - o_ref)
+        return ReluNet(self.weights, tuple(bs), n, base.n_action)
 
 
 class ReachCertifier:
@@ -189,13 +203,16 @@ class ReachCertifier:
     def _certify(self, mean, cov, rho, action, target) -> CertResult:
         if not (finite(mean, cov, action, target) and np.isfinite(rho) and rho > 0):
             return CertResult(None, "bad_input", False, 0.0, float("nan"), "non-finite input")
+        res = None
         if self.whiten:
             res = self._whitened(mean, cov, rho, action, target)
             if not res.ok and not self._frame_is_new:   # the kept frame may have drifted: fit one here
                 res = self._whitened(mean, cov, rho, action, target, refit=True)
-            if res.ok:
-                return res
-        return self._physical(self.net, self.programs, mean, cov, rho, action, target)
+        if res is None or not res.ok:
+            res = self._physical(self.net, self.programs, mean, cov, rho, action, target)
+        if res.ok:
+            res.omega = res.omega / (1.0 + rounding_margin(self.net, res.omega, mean, cov, rho, action, target))
+        return res
 
     def _physical(self, net, programs, mean, cov, rho, action, target) -> CertResult:
         return over_cov_ladder(lambda c: self._attempt(net, programs, mean, c, rho, action, target),
@@ -208,14 +225,15 @@ class ReachCertifier:
         state = _floored(cov, STATE_FRAME_FLOOR)
         image = _floored(rho * J @ cov @ J.T, IMAGE_FRAME_FLOOR)
         f = self.frame
-        self._frame_is_new = (refit or f is None or not (_within(f.A, state, FRAME_TOLERANCE)
-                                                         and _within(f.B, image, FRAME_TOLERANCE)))
+        self._frame_is_new = refit or f is None or not (_within(f.A, state, FRAME_TOLERANCE)
+                                                         and _within(f.B, image, FRAME_TOLERANCE))
         if self._frame_is_new:
             f = self.frame = _Frame(self.net, _psd_factor(state), _psd_factor(image), self._factory,
                                     self._max_programs, self.programs)
             self.frames_built += 1
-        res = self._physical(f.net, f.programs, f.Ai @ mean, f.Ai @ cov @ f.Ai.T, rho, action,
-                             f.Bi @ target)
+        nominal = self.net.forward(mean[None], action[None])[0]
+        res = self._physical(f.at(mean, nominal), f.programs, np.zeros_like(mean), f.Ai @ cov @ f.Ai.T,
+                             rho, action, f.Bi @ (target - nominal))
         if res.ok:   # back to physical units: r = B r_w, so Ω = B⁻ᵀ Ω_w B⁻¹ and c = B c_w
             res.omega = f.Bi.T @ res.omega @ f.Bi
             res.omega = 0.5 * (res.omega + res.omega.T)
@@ -232,7 +250,7 @@ class ReachCertifier:
                               f"{int(np.sum(pattern == UNSTABLE))} unstable neurons (> {MAX_UNSTABLE})")
         sbin, sc = state_scale(cov, rho)
         prog = self.last = programs.get(pattern, sbin, sc)
-        c, d0 = prog.lift.offsets(mean, action)
+        c, d0 = prog.lift.offsets(mean, action, net=net)
         lo, hi = unstable_bounds(bounds, pattern)
         prog.relu.update(c, lo, hi)
         prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
@@ -262,6 +280,24 @@ class ReachCertifier:
                               f"certificate LMI violated (eta={eta:.3g})")
         return CertResult(prog.out.omega(om_t) / (1.0 + eta), out.status, True, 0.0,
                           out.solver_ms, "", eta, centre=centre)
+
+
+def rounding_margin(net: ReluNet, omega, mean, cov, rho, action, target) -> float:
+    """How much (r − c)ᵀΩ(r − c) can move from float64 rounding alone: of the state (one
+    ulp of its largest entry per component, through the net's Jacobian) and of the
+    residual (one ulp of its largest entry per component), with a factor 4 to spare.
+
+    A state of 5·10⁴ m with a 10⁻⁶ m semi-axis cannot be written closer than 7·10⁻¹² m:
+    5·10⁻⁶ of that axis, which a tight certificate would miss by that much.
+    """
+    half = np.sqrt(rho * np.clip(np.diag(cov), 0.0, None))
+    ds = np.spacing(np.max(np.abs(mean)) + np.max(half)) * np.sqrt(mean.size)
+    J = jacobian(net, mean, action)
+    w, V = np.linalg.eigh(0.5 * (omega + omega.T))
+    root = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T          # Ω^½
+    y = np.max(np.abs(target)) + np.max(np.abs(net.forward(mean[None], action[None])))
+    dr = np.linalg.norm(root @ J, 2) * ds + np.linalg.norm(root, 2) * np.spacing(y) * np.sqrt(target.size)
+    return float(4.0 * (2.0 * dr + dr * dr))
 
 
 def jacobian(net: ReluNet, state: np.ndarray, action: np.ndarray) -> np.ndarray:

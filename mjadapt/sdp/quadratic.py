@@ -124,10 +124,14 @@ class Lift:
         e[-1, self.last] = 1.0
         return e
 
-    def offsets(self, state_mean: np.ndarray, action: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """(c, d0): constants of y_U and of μ_NN, given the state mean (and fixed action)."""
-        net, n = self.net, self.net.n_state
+    def offsets(self, state_mean: np.ndarray, action: np.ndarray | None = None,
+                net: ReluNet | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(c, d0): constants of y_U and of μ_NN, given the state mean (and fixed action).
+
+        ``net``: a net with this lift's weights but other biases (the maps L, C0 do not
+        depend on biases, so one compiled program serves both)."""
+        net = self.net if net is None else net
+        n = net.n_state
         w0 = net.weights[0]
         ck = net.biases[0] + w0[:, :n] @ np.asarray(state_mean, float).reshape(-1)
         if not self.with_action:
