@@ -116,16 +116,11 @@ def _floored(cov: np.ndarray, floor: float) -> np.ndarray:
     return (V * w) @ V.T
 
 
-def _psd_factor(cov: np.ndarray) -> np.ndarray:
-    """F with F Fᵀ = Σ for a positive definite Σ (eigen-decomposition: no pivoting)."""
-    w, V = np.linalg.eigh(0.5 * (cov + cov.T))
-    return V * np.sqrt(w)
-
-
 def _within(F: np.ndarray, cov: np.ndarray, tolerance: float) -> bool:
     """Are the semi-axes of Σ in F's frame (F⁻¹ Σ F⁻ᵀ) all within ``tolerance`` of 1?"""
     Fi = np.linalg.inv(F)
-    w = np.linalg.eigvalsh(0.5 * (Fi @ cov @ Fi.T + (Fi @ cov @ Fi.T).T))
+    M = Fi @ cov @ Fi.T
+    w = np.linalg.eigvalsh(0.5 * (M + M.T))
     return bool(w[0] > 0 and tolerance ** -2 <= w[0] and w[-1] <= tolerance ** 2)
 
 
@@ -184,7 +179,6 @@ class ReachCertifier:
         self.programs = ProgramCache(lambda pat, sc: self._factory(net, pat, sc), max_programs)
         self.frame: _Frame | None = None
         self.frames_built = 0
-        self._frame_is_new = False
         self.last = None  # program of the latest call (for inspection/tests)
 
     @property
@@ -205,9 +199,9 @@ class ReachCertifier:
             return CertResult(None, "bad_input", False, 0.0, float("nan"), "non-finite input")
         res = None
         if self.whiten:
-            res = self._whitened(mean, cov, rho, action, target)
-            if not res.ok and not self._frame_is_new:   # the kept frame may have drifted: fit one here
-                res = self._whitened(mean, cov, rho, action, target, refit=True)
+            res, fresh = self._whitened(mean, cov, rho, action, target)
+            if not res.ok and not fresh:   # the kept frame may have drifted: fit one here
+                res, _ = self._whitened(mean, cov, rho, action, target, refit=True)
         if res is None or not res.ok:
             res = self._physical(self.net, self.programs, mean, cov, rho, action, target)
         if res.ok:
@@ -218,17 +212,18 @@ class ReachCertifier:
         return over_cov_ladder(lambda c: self._attempt(net, programs, mean, c, rho, action, target),
                                cov, COV_EPS_LADDER)
 
-    def _whitened(self, mean, cov, rho, action, target, refit: bool = False) -> CertResult:
-        """Lemma 2 in the current frame (a new one if the sets left it, or ``refit``)."""
+    def _whitened(self, mean, cov, rho, action, target, refit: bool = False) -> tuple[CertResult, bool]:
+        """Lemma 2 in the current frame (a new one if the sets left it, or ``refit``), and
+        whether the frame was fitted to this step."""
         cov = 0.5 * (cov + cov.T)
         J = jacobian(self.net, mean, action)
         state = _floored(cov, STATE_FRAME_FLOOR)
         image = _floored(rho * J @ cov @ J.T, IMAGE_FRAME_FLOOR)
         f = self.frame
-        self._frame_is_new = refit or f is None or not (_within(f.A, state, FRAME_TOLERANCE)
-                                                         and _within(f.B, image, FRAME_TOLERANCE))
-        if self._frame_is_new:
-            f = self.frame = _Frame(self.net, _psd_factor(state), _psd_factor(image), self._factory,
+        fresh = refit or f is None or not (_within(f.A, state, FRAME_TOLERANCE)
+                                           and _within(f.B, image, FRAME_TOLERANCE))
+        if fresh:
+            f = self.frame = _Frame(self.net, _set_factor(state), _set_factor(image), self._factory,
                                     self._max_programs, self.programs)
             self.frames_built += 1
         nominal = self.net.forward(mean[None], action[None])[0]
@@ -238,7 +233,7 @@ class ReachCertifier:
             res.omega = f.Bi.T @ res.omega @ f.Bi
             res.omega = 0.5 * (res.omega + res.omega.T)
             res.centre = None if res.centre is None else f.B @ res.centre
-        return res
+        return res, fresh
 
     def _attempt(self, net, programs, mean, cov, rho, action, target) -> CertResult:
         bounds = [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
