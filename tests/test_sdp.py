@@ -59,12 +59,33 @@ def test_certificate_contains_sampled_residuals(hidden, seed):
     assert res.solve_ms >= res.solver_ms > 0
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_branching_on_neuron_phases_is_sound_and_never_looser(seed):
+    """A state set wide enough that neurons straddle 0: the certificate that splits the
+    set by their phases still holds every sampled residual, and is no larger than the
+    single relaxed program's (branch=0), usually much smaller."""
+    from mjadapt.sdp.certificate import min_volume_ellipsoid, sample_surface
+
+    rng, net, mean, cov, action, target = _case(seed, (6, 6), sigma=0.3)
+    whole = ReachCertifier(net, branch=0).certify(mean, cov, RHO, action, target)
+    split = ReachCertifier(net).certify(mean, cov, RHO, action, target)
+    assert whole.ok and split.ok, (whole.reason, split.reason)
+    assert split.pieces > 1                                  # it did branch
+    assert coverage(net, mean, cov, RHO, action, target, split.omega, 4000, rng, centre=split.centre) == 1.0
+    surface = sample_surface(mean, cov, RHO, 4000, rng)
+    r = target - net.forward(surface, np.broadcast_to(action, (4000, 1)))
+    assert np.all(np.einsum("bi,ij,bj->b", r - split.centre, split.omega, r - split.centre) <= 1 + 1e-6)
+    assert np.linalg.slogdet(split.omega)[1] >= np.linalg.slogdet(whole.omega)[1] - 1e-9
+    assert min_volume_ellipsoid(r) is not None
+
+
 def test_certificate_reuses_compiled_program_and_handles_singular_cov():
     rng, net, mean, cov, action, target = _case(5, sigma=1e-3)
     cert = ReachCertifier(net)
     first = cert.certify(mean, cov, RHO, action, target)
+    built = cert.programs.builds          # the whole set's program (+ its pieces', if branched)
     again = cert.certify(mean + 1e-6, cov, RHO, action, target)
-    assert first.ok and again.ok and cert.programs.builds == 1
+    assert first.ok and again.ok and 1 <= built <= 2 and cert.programs.builds == built
     singular = np.diag([1e-4, 1e-4, 1e-4, 0.0])  # regularised before inverting
     res = cert.certify(mean, singular, RHO, action, target)
     assert res.ok, res.reason

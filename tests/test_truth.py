@@ -146,10 +146,6 @@ def test_true_state_set_through_the_full_pipeline_stays_in_the_certificate(task_
     assert m["certificate_soundness_outside"] == 0
     assert m["certificate_self_check"] == 1.0
     assert m["certificate_volume_ratio"] <= VOLUME_RATIO_MEDIAN_MAX, m["certificate_volume_ratio"]
-    if task_id == "cruise":
-        # Known and reported, not hidden: at the first steps more ReLUs are unstable over the
-        # state set and the relaxation leaves the certificate ~3e3 times the residuals' volume
-        # (in 7 dimensions: ~3x per semi-axis); from there on it is within 1.2x.
-        assert m["certificate_volume_ratio_max"] <= 1e4, m["certificate_volume_ratio_max"]
-        return
+    # cruise's first steps have unstable ReLUs over the state set: the phase branches keep
+    # the certificate within the bound there too (the single relaxed program was 3·10³×)
     assert m["certificate_volume_ratio_max"] <= VOLUME_RATIO_MAX, m["certificate_volume_ratio_max"]

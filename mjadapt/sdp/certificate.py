@@ -28,9 +28,20 @@ only non-certifying term of the objective, a small trace regulariser that keeps
 log det bounded for flat reach sets, is measured in the same whitened units.
 If the whitened program fails, the physical-units program is tried before a
 failure is reported.
+
+Branching. Where ReLUs are unstable over the state set, their triangle relaxation
+lets the widest direction of the reach set leak into its thinnest ones (cruise's
+first step: 2·10³ times the residuals' volume). The set is then also split by the
+phases of up to BRANCH_NEURONS of them: each piece not provably empty fixes those
+phases (y ≥ 0 or ≤ 0, and the products of every two such halfspace functions, as
+quadratic constraints), and one Ω must satisfy Lemma 2 on every piece — sound
+because the pieces cover the set. A second solve re-centres Ω on the middle of the
+sampled residuals (any fixed centre is sound). The smallest certificate is kept.
 """
 from __future__ import annotations
 
+import itertools
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -55,6 +66,10 @@ FRAME_TOLERANCE = 10.0  # semi-axis drift (either way, any direction) before a n
 # Largest program attempted: unstable neurons (the moment matrix grows with their square;
 # the 10-step cruise net reached 144 under interval bounds and a 20 GB compile).
 MAX_UNSTABLE = 48
+# Unstable neurons whose phases a certificate branches on (2^BRANCH_NEURONS pieces at most;
+# see ReachCertifier._branched) and the pattern code of a branched neuron (±, its phase).
+BRANCH_NEURONS = 6
+BRANCHED = 2
 
 
 @dataclass
@@ -68,28 +83,56 @@ class CertResult:
     inflation: float = 0.0  # η ≥ 0 of the a-posteriori repair Ω ← Ω/(1+η) (see _LemmaProgram.violation)
     cov_eps: float = 0.0  # regularisation of Σ that succeeded (bounds.COV_EPS_LADDER)
     centre: np.ndarray | None = None  # c of {r : (r − c)ᵀΩ(r − c) ≤ 1}; None means 0
+    pieces: int = 1  # state-set pieces certified (> 1: branched on neuron phases)
 
 
-class _LemmaProgram:
-    """Lemma 2 for one stability pattern (action folded into the offsets)."""
+class _LemmaPiece:
+    """Lemma 2's LMI for one piece of the state set, on a shared Ω̃ and state QC.
 
-    def __init__(self, net: ReluNet, pattern: np.ndarray, scale: float, families, flat_reg: float):
-        lift = self.lift = Lift(net, pattern, with_state=True, with_action=False, state_scale=scale)
+    ``code`` is the stability pattern, with ±BRANCHED for neurons whose phase the piece
+    fixes: they are eliminated like stable neurons and their phase y ≥ 0 (or ≤ 0)
+    enters as one more quadratic constraint, y(u − y) ≥ 0 (or (y − l)(−y) ≥ 0).
+    """
+
+    def __init__(self, net: ReluNet, code: np.ndarray, scale: float, families, omega_t, Qs):
+        code = np.asarray(code, np.int8)
+        lift = self.lift = Lift(net, np.sign(code), with_state=True, with_action=False, state_scale=scale)
+        self.pattern = lift.pattern
+        self.branched = np.flatnonzero(np.abs(code) == BRANCHED)
+        self.phase = np.sign(code[self.branched])
         self.relu = ReluQC(lift, families)
         self.out = OutputForm(lift)
-        n, k = net.n_state, net.n_out
-        self.Qs = cp.Parameter((n + 1, n + 1), name="Qs")
+        self.omega_t, self.Qs, N = omega_t, Qs, lift.N
         self.tau1, cons = variable(nonneg=True, name="tau1")
-        self.omega_t, _ = variable((k, k), symmetric=True, name="Omega_scaled")
         self.mults = self.relu.multipliers()
         cons += self.relu.sign_constraints(self.mults)
-        G = (np.outer(lift.e, lift.e) - sym_embed(self.tau1 * self.Qs, lift.E_s)
+        G = (np.outer(lift.e, lift.e) - sym_embed(self.tau1 * Qs, lift.E_s)
              - self.relu.matrix(self.mults))
-        # regulariser in whitened units: tr(Ω̃ S̃) = tr(Ω S), S the linearised image shape
-        self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")
-        obj = cp.log_det(self.omega_t) - flat_reg * cp.trace(self.omega_t @ self.shape_t)
-        self.problem = cp.Problem(cp.Maximize(obj), [self.out.lmi(G, self.omega_t)] + cons)
-        self.compiled = Compiled(self.problem)
+        # every product of two of the branch's nonnegative linear functions (2 per neuron)
+        self.pairs = list(itertools.combinations(range(2 * len(self.branched)), 2))
+        self.phase_qc = [cp.Parameter((N, N), symmetric=True, name=f"phase{p}_{q}") for p, q in self.pairs]
+        if self.phase_qc:
+            self.nu, c_nu = variable(len(self.phase_qc), nonneg=True, name="nu_phase")
+            cons += c_nu
+            G = G - sum(self.nu[i] * P for i, P in enumerate(self.phase_qc))
+        self.constraints = [self.out.lmi(G, omega_t)] + cons
+
+    def update_phases(self, c_all: np.ndarray, lo_all: np.ndarray, hi_all: np.ndarray) -> None:
+        """The branch constraints' matrices from every neuron's offset and bounds.
+
+        A neuron fixed active has y ∈ [0, u]: y ≥ 0 and u − y ≥ 0; fixed inactive,
+        y ∈ [l, 0]: y − l ≥ 0 and −y ≥ 0 (y = vᵀz). On the piece every product of two
+        such functions is ≥ 0: the own pair is the phase, the cross pairs tie the
+        branched neurons' halfspaces together (RLT products), which the S-procedure
+        cannot derive from the single pairs."""
+        e = self.lift.e
+        f = []
+        for j, sign in zip(self.branched, self.phase):
+            v = self.lift.L_all[j] + c_all[j] * e
+            f += [v, hi_all[j] * e - v] if sign > 0 else [v - lo_all[j] * e, -v]
+        for P, (p, q) in zip(self.phase_qc, self.pairs):
+            M = 0.5 * (np.outer(f[p], f[q]) + np.outer(f[q], f[p]))
+            P.value = M / max(float(np.abs(M).max()), 1e-300)
 
     def violation(self, rho: float, cov: np.ndarray, hi: np.ndarray, d: np.ndarray) -> float:
         """A-posteriori check of the solver's point, made rigorous.
@@ -101,12 +144,35 @@ class _LemmaProgram:
         """
         lift = self.lift
         tau = max(float(self.tau1.value), 0.0)
+        phases = sum((max(float(nu), 0.0) * P.value for nu, P in
+                      zip(np.atleast_1d(self.nu.value) if self.phase_qc else [], self.phase_qc)),
+                     np.zeros((lift.N, lift.N)))
         M = (np.outer(lift.e, lift.e) - tau * sym_embed(self.Qs.value, lift.E_s)
-             - self.relu.matrix_value(self.mults)
+             - self.relu.matrix_value(self.mults) - phases
              - self.out.form_value(self.out.omega(self.omega_t.value), d))
         lam = np.linalg.eigvalsh(0.5 * (M + M.T))[0]
         z2 = 1.0 + rho * np.trace(cov) / lift.state_scale ** 2 + float(np.sum(hi ** 2))
         return max(0.0, -lam) * z2
+
+
+class _LemmaProgram:
+    """Lemma 2 for one or more pieces of the state set (rows of ``codes``), one Ω for all.
+
+    Objective log det Ω̃ − flat_reg·tr(Ω̃ S̃), the regulariser in whitened units:
+    tr(Ω̃ S̃) = tr(Ω S), S the linearised image shape.
+    """
+
+    def __init__(self, net: ReluNet, codes: np.ndarray, scale: float, families, flat_reg: float):
+        codes = np.atleast_2d(np.asarray(codes, np.int8))
+        n, k = net.n_state, net.n_out
+        self.Qs = cp.Parameter((n + 1, n + 1), name="Qs")
+        self.omega_t, _ = variable((k, k), symmetric=True, name="Omega_scaled")
+        self.pieces = [_LemmaPiece(net, c, scale, families, self.omega_t, self.Qs) for c in codes]
+        self.lift = self.pieces[0].lift
+        self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")
+        obj = cp.log_det(self.omega_t) - flat_reg * cp.trace(self.omega_t @ self.shape_t)
+        self.problem = cp.Problem(cp.Maximize(obj), [c for p in self.pieces for c in p.constraints])
+        self.compiled = Compiled(self.problem)
 
 
 def _floored(cov: np.ndarray, floor: float) -> np.ndarray:
@@ -169,10 +235,12 @@ class ReachCertifier:
 
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
-                 max_programs: int = 256, centre: str = "nominal", whiten: bool = True):
+                 max_programs: int = 256, centre: str = "nominal", whiten: bool = True,
+                 branch: int = BRANCH_NEURONS):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
+        self.branch = branch
         self._factory = lambda nn, pat, sc: _LemmaProgram(nn, pat, sc, families, flat_reg)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
@@ -240,24 +308,87 @@ class ReachCertifier:
                   zip(preactivation_bounds(net, mean, cov, rho, action, action),
                       symbolic_bounds_ellipsoid(net, mean, cov, rho, action, action))]
         pattern = stability(bounds)
-        if int(np.sum(pattern == UNSTABLE)) > MAX_UNSTABLE:
+        n_unstable = int(np.sum(pattern == UNSTABLE))
+        if n_unstable > MAX_UNSTABLE:
             return CertResult(None, "too_large", False, 0.0, float("nan"),
-                              f"{int(np.sum(pattern == UNSTABLE))} unstable neurons (> {MAX_UNSTABLE})")
+                              f"{n_unstable} unstable neurons (> {MAX_UNSTABLE})")
+        best = self._lemma(net, programs, pattern[None], bounds, mean, cov, rho, action, target)
+        if n_unstable == 0:
+            return best
+        # Nonlinear over the set: also the branched pieces (their programs leak nothing, so
+        # they may solve where the whole one fails; fewer pieces if theirs fails), then a
+        # second centre; the tightest certificate is kept (all are sound).
+        spent, codes = _ms(best), pattern[None]
+        for m in range(min(self.branch, n_unstable), 0, -1):
+            branched = self._branches(net, pattern, bounds, mean, cov, rho, action, m)
+            res = self._lemma(net, programs, branched, bounds, mean, cov, rho, action, target)
+            spent += _ms(res)
+            if res.ok:
+                if _smaller(res, best):
+                    best, codes = res, branched
+                break
+        if best.ok and self.centre == "nominal":   # the image's middle is not the nominal residual
+            res = self._lemma(net, programs, codes, bounds, mean, cov, rho, action, target,
+                              _middle(net, best, mean, cov, rho, action, target))
+            spent += _ms(res)
+            if _smaller(res, best):
+                best = res
+        best.solver_ms = spent
+        return best
+
+    def _branches(self, net, pattern, bounds, mean, cov, rho, action, m: int) -> np.ndarray:
+        """The state set split by the phases of ``m`` unstable neurons (those
+        whose relaxation costs most): one pattern code per piece not provably empty.
+
+        Sound: every state has some phase vector, so the pieces cover the state set, and
+        one Ω must hold on each. Tight: with every unstable neuron branched a piece is an
+        affine image of (ellipsoid ∩ slabs), which the S-procedure bounds closely; the
+        single relaxed program leaked the widest direction of the reach set into its
+        thinnest ones (cruise, first step: 2·10³ times the residuals' volume, 3× branched).
+        """
+        lo = np.concatenate([b[0] for b in bounds])
+        hi = np.concatenate([b[1] for b in bounds])
+        unstable = np.flatnonzero(pattern == UNSTABLE)
+        # cost of a neuron's relaxation: its triangle's height times its weight on the output
+        lift = Lift(net, pattern, with_state=True, with_action=False)
+        effect = np.linalg.norm(lift.C0[:, lift.idx_x], axis=0)
+        height = -lo[unstable] * hi[unstable] / (hi[unstable] - lo[unstable])
+        chosen = unstable[np.argsort(-height * effect)[:m]]
+        codes = []
+        for signs in itertools.product((1, -1), repeat=len(chosen)):
+            code = pattern.copy()
+            code[chosen] = BRANCHED * np.asarray(signs, np.int8)
+            if _piece_feasible(net, code, lo, hi, mean, cov, rho, action):
+                codes.append(code)
+        return np.stack(codes) if codes else pattern[None]
+
+    def _lemma(self, net, programs, codes, bounds, mean, cov, rho, action, target,
+               centre: np.ndarray | None = None) -> CertResult:
+        """Lemma 2 for the pieces ``codes`` (one pattern code per row, see _LemmaPiece);
+        ``centre``: a fixed c of the residual set (default: from self.centre)."""
+        codes = np.atleast_2d(codes)
+        lo_all = np.concatenate([b[0] for b in bounds])
+        hi_all = np.concatenate([b[1] for b in bounds])
         sbin, sc = state_scale(cov, rho)
-        prog = self.last = programs.get(pattern, sbin, sc)
-        c, d0 = prog.lift.offsets(mean, action, net=net)
-        lo, hi = unstable_bounds(bounds, pattern)
-        prog.relu.update(c, lo, hi)
+        prog = self.last = programs.get(codes, sbin, sc)
         prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
-        centre = np.zeros_like(target)
-        if self.centre == "nominal":  # certify r − c, c = target − μ_NN(μ_s, a)
-            centre = target - net.forward(mean[None], action[None])[0]
+        if centre is None:
+            centre = np.zeros_like(target)
+            if self.centre == "nominal":  # certify r − c, c = target − μ_NN(μ_s, a)
+                centre = target - net.forward(mean[None], action[None])[0]
         aim = target - centre
         shape = linearised_image(net, mean, cov, rho, action)
         scale = (float(np.sqrt(np.linalg.eigvalsh(shape)[-1])) if self.centre == "nominal"
                  else residual_scale(net, bounds, aim))
-        prog.out.update(d0 - aim, scale)
         prog.shape_t.value = shape / scale ** 2
+        checks = []
+        for piece in prog.pieces:
+            c_all, d0 = piece.lift.all_offsets(mean, action, net=net)
+            unstable = piece.pattern == UNSTABLE
+            piece.relu.update(c_all[unstable], lo_all[unstable], hi_all[unstable])
+            piece.update_phases(c_all, lo_all, hi_all)
+            piece.out.update(d0 - aim, scale)
+            checks.append((piece, hi_all[unstable], d0 - aim))
         out = prog.compiled.run(self.solver_opts)
         if not out.ok:
             return CertResult(None, out.status, False, 0.0, out.solver_ms, out.reason)
@@ -269,12 +400,84 @@ class ReachCertifier:
         if eig[0] <= 0:
             return CertResult(None, out.status, False, 0.0, out.solver_ms,
                               f"Omega not positive definite (min eig {eig[0]:.3g})")
-        eta = prog.violation(rho, cov, hi, d0 - aim)
+        eta = max(piece.violation(rho, cov, hi, d) for piece, hi, d in checks)
         if not np.isfinite(eta) or eta > 1e-3:
             return CertResult(None, out.status, False, 0.0, out.solver_ms,
                               f"certificate LMI violated (eta={eta:.3g})")
-        return CertResult(prog.out.omega(om_t) / (1.0 + eta), out.status, True, 0.0,
-                          out.solver_ms, "", eta, centre=centre)
+        return CertResult(prog.pieces[0].out.omega(om_t) / (1.0 + eta), out.status, True, 0.0,
+                          out.solver_ms, "", eta, centre=centre, pieces=len(prog.pieces))
+
+
+def forced_forward(net: ReluNet, code: np.ndarray, state: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """μ_NN(state, action) with the phases of ±BRANCHED neurons in ``code`` forced."""
+    x = np.concatenate([state, action])
+    start = 0
+    for w, b in zip(net.weights[:-1], net.biases[:-1]):
+        y = w @ x + b
+        c = code[start:start + y.size]
+        x = np.where(c == BRANCHED, y, np.where(c == -BRANCHED, 0.0, np.maximum(y, 0.0)))
+        start += y.size
+    return net.weights[-1] @ x + net.biases[-1]
+
+
+def _piece_feasible(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> bool:
+    """False only when the piece is provably empty: its relaxation (state ellipsoid, every
+    neuron within its bounds, branched phases fixed, the rest triangle-relaxed, all with a
+    small slack) is infeasible. Anything else, solver trouble included, keeps the piece."""
+    n = net.n_state
+    s = cp.Variable(n)
+    F = np.linalg.cholesky(regularised_cov(cov))
+    cons = [cp.norm(np.linalg.solve(F, np.eye(n)) @ (s - mean)) <= np.sqrt(rho) * (1 + 1e-6)]
+    x = cp.hstack([s, action])
+    start = 0
+    for w, b in zip(net.weights[:-1], net.biases[:-1]):
+        y = w @ x + b
+        m = w.shape[0]
+        c, l, u = code[start:start + m], lo[start:start + m], hi[start:start + m]
+        tol = 1e-6 * (np.abs(l) + np.abs(u)) + 1e-12
+        cons += [y >= l - tol, y <= u + tol]
+        xk = cp.Variable(m)
+        on, off, free = c > 0, c < 0, c == UNSTABLE
+        if on.any():
+            cons += [xk[on] == y[on]]
+        if off.any():
+            cons += [xk[off] == 0]
+        if free.any():
+            alpha = u[free] / (u[free] - l[free])
+            cons += [xk[free] >= 0, xk[free] >= y[free],
+                     xk[free] <= cp.multiply(alpha, y[free] - l[free]) + tol[free]]
+        for sign, mask in ((1, c == BRANCHED), (-1, c == -BRANCHED)):
+            if mask.any():
+                cons += [sign * y[mask] >= -tol[mask]]
+        x, start = xk, start + m
+    prob = cp.Problem(cp.Minimize(0), cons)
+    try:
+        with warnings.catch_warnings():   # an inaccurate solve is not "infeasible": kept
+            warnings.simplefilter("ignore")
+            prob.solve(solver=cp.CLARABEL)
+    except Exception:   # an unsolved relaxation proves nothing: keep the piece
+        return True
+    return prob.status not in (cp.INFEASIBLE,)
+
+
+def _ms(res: CertResult) -> float:
+    return res.solver_ms if np.isfinite(res.solver_ms) else 0.0
+
+
+def _smaller(res: CertResult, than: CertResult) -> bool:
+    """Is ``res`` a certificate of smaller volume than ``than`` (or the only one)?"""
+    return res.ok and (not than.ok or np.linalg.slogdet(res.omega)[1] > np.linalg.slogdet(than.omega)[1])
+
+
+def _middle(net: ReluNet, res: CertResult, mean, cov, rho, action, target, n: int = 512) -> np.ndarray:
+    """A centre for a second solve: per principal axis of the first certificate, the
+    middle of the residuals of states on the set's surface (fixed draws, so a step is
+    deterministic). Any fixed centre is sound; this one only has to be near the middle."""
+    pts = sample_surface(mean, cov, rho, n, np.random.default_rng(0))
+    r = target - net.forward(pts, np.broadcast_to(action, (n, action.size)))
+    _, V = np.linalg.eigh(res.omega)
+    p = r @ V
+    return V @ (0.5 * (p.min(0) + p.max(0)))
 
 
 def rounding_margin(net: ReluNet, omega, mean, cov, rho, action, target) -> float:

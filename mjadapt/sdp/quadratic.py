@@ -101,7 +101,7 @@ class Lift:
         L_rows, start, ux = [], 0, 0
         for k, size in enumerate(net.hidden_sizes):
             pat = self.pattern[start:start + size]
-            L_rows.append(Lk[pat == UNSTABLE])
+            L_rows.append(Lk)
             Sk = np.zeros((size, N))  # x_k = Sk z + tk
             Sk[pat == ACTIVE] = Lk[pat == ACTIVE]
             iu = np.flatnonzero(pat == UNSTABLE)
@@ -109,7 +109,9 @@ class Lift:
             ux += len(iu)
             start += size
             Lk = net.weights[k + 1] @ Sk
-        self.L = np.vstack(L_rows) if L_rows else np.zeros((0, N))
+        # every neuron's pre-activation row (stable ones too: branch constraints use them)
+        self.L_all = np.vstack(L_rows) if L_rows else np.zeros((0, N))
+        self.L = self.L_all[self.unstable]
         self.C0 = Lk  # after the loop: the output layer's linear part
         self.X = np.zeros((self.H, N))
         self.X[np.arange(self.H), self.idx_x] = 1.0
@@ -130,6 +132,12 @@ class Lift:
 
         ``net``: a net with this lift's weights but other biases (the maps L, C0 do not
         depend on biases, so one compiled program serves both)."""
+        c_all, d0 = self.all_offsets(state_mean, action, net)
+        return c_all[self.unstable], d0
+
+    def all_offsets(self, state_mean: np.ndarray, action: np.ndarray | None = None,
+                    net: ReluNet | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Like `offsets`, with the constants of every neuron's pre-activation (y = L_all z + c)."""
         net = self.net if net is None else net
         n = net.n_state
         w0 = net.weights[0]
@@ -139,7 +147,7 @@ class Lift:
         c_rows, start = [], 0
         for k, size in enumerate(net.hidden_sizes):
             pat = self.pattern[start:start + size]
-            c_rows.append(ck[pat == UNSTABLE])
+            c_rows.append(ck)
             tk = np.where(pat == ACTIVE, ck, 0.0)
             start += size
             ck = net.weights[k + 1] @ tk + net.biases[k + 1]
