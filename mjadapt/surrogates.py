@@ -248,7 +248,6 @@ def collect(task, variant: str | Variant | None = None, policy=None, seed: int =
             S.append(s); A.append(a); S1.append(s1)
             K.append(ALL_KINDS.index(kind)); R.append(r); J.append(t)
             s = s1
-    seconds = time.perf_counter() - t0
 
     rollout, step = np.asarray(R), np.asarray(J)
     n_chunks_per = math.ceil(T / CHUNK_STEPS)
@@ -260,6 +259,27 @@ def collect(task, variant: str | Variant | None = None, policy=None, seed: int =
     if held_chunk[present].all():
         held_chunk[rng.choice(present)] = False
     heldout = held_chunk[chunk]
+    # pi*'s closed loop as deployed, held out whole: the calibration data of Sigma_NN.
+    # The held-out chunks of the 'policy' kind alone (~4 rollouts x 20 %) left the
+    # conformal quantile noisy (car2: 0.905 on its test fold, 0.84-0.87 closed loop).
+    # Own random stream, after the rest: the training data are unchanged by it.
+    n_train_part = len(S)
+    crng = np.random.default_rng([seed, 20231, 1])
+    for c in range(spec.calibration_rollouts):
+        env.task.random = np.random.RandomState(int(crng.integers(2**31)))
+        s = env.reset().observation["state"].copy()
+        for t in range(T):
+            a = np.clip(np.asarray(policy(s), dtype=np.float64).reshape(m), low, high)
+            s1 = env.step(a).observation["state"].copy()
+            env_steps += 1
+            if not (np.all(np.isfinite(s1)) and np.all(np.isfinite(s))):
+                break
+            S.append(s); A.append(a); S1.append(s1)
+            K.append(ALL_KINDS.index("policy")); R.append(len(kinds) + c); J.append(t)
+            s = s1
+    rollout, step = np.asarray(R), np.asarray(J)
+    heldout = np.concatenate([heldout, np.ones(len(S) - n_train_part, bool)])
+    seconds = time.perf_counter() - t0
     cov_held = rng.random(len(cC)) < spec.heldout_fraction
     if len(cC) >= 2 and not cov_held.any():
         cov_held[rng.integers(len(cC))] = True
@@ -267,6 +287,7 @@ def collect(task, variant: str | Variant | None = None, policy=None, seed: int =
         cov_held[rng.integers(len(cC))] = False
 
     info = {"seed": seed, "variant": v.name, "rollouts": {k: kinds.count(k) for k in ALL_KINDS},
+            "calibration_rollouts": spec.calibration_rollouts,
             "env_steps": env_steps, "collect_seconds": seconds,
             "covariance_samples": spec.covariance_samples}
     empty = np.zeros((0, n))

@@ -128,6 +128,8 @@ class SurrogateSpec:
     sigma_hidden: tuple[int, ...] = (64, 64)
     policy_rollouts: int = 16
     random_rollouts: int = 16
+    # pi*'s own closed loop, held out whole: the data Sigma_NN is calibrated on
+    calibration_rollouts: int = 8
     exploration_std: float = 0.2
     covariance_states: int = 200
     covariance_samples: int = 16
@@ -142,6 +144,7 @@ class SurrogateSpec:
         require_range(self, "embed_dim", 0, 256)
         require_range(self, "policy_rollouts", 0, 100_000)
         require_range(self, "random_rollouts", 0, 100_000)
+        require_range(self, "calibration_rollouts", 0, 100_000)
         require(self.policy_rollouts + self.random_rollouts > 0, "random_rollouts", self.random_rollouts,
                 "policy_rollouts + random_rollouts must be positive (no data otherwise)")
         require_range(self, "exploration_std", 0, 10)

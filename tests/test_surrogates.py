@@ -66,7 +66,7 @@ def sur(task, policy):
 # -- data ---------------------------------------------------------------------------------
 def test_collect_shapes_and_coverage(task, data):
     T, spec = task.episode.steps, task.surrogate
-    n_roll = spec.policy_rollouts + spec.random_rollouts
+    n_roll = spec.policy_rollouts + spec.random_rollouts + spec.calibration_rollouts
     assert data.states.shape == (n_roll * T, 3)
     assert data.actions.shape == (n_roll * T, 1)
     assert data.next_states.shape == data.states.shape
@@ -74,6 +74,10 @@ def test_collect_shapes_and_coverage(task, data):
     counts = data.counts()
     assert set(k for k, c in counts["by_kind"].items() if c) == set(sur_mod.ALL_KINDS)
     assert 0 < counts["heldout"] < counts["transitions"]
+    # the calibration rollouts (pi*'s own closed loop) are held out whole, never trained on
+    calib = data.rollout >= spec.policy_rollouts + spec.random_rollouts
+    assert calib.sum() == spec.calibration_rollouts * T > 0
+    assert np.all(data.heldout[calib]) and np.all(data.kind[calib] == sur_mod.ALL_KINDS.index("policy"))
     # consecutive transitions of a rollout chain up
     same = data.rollout[1:] == data.rollout[:-1]
     assert np.allclose(data.states[1:][same], data.next_states[:-1][same])
