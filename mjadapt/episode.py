@@ -25,7 +25,7 @@ Truth is measured against the real MuJoCo state, per step (Trace) and per run
   ``certificate_soundness_outside``: samples of the TRUE state set pushed through
   the full pipeline (embedder, mu_NN) that fall outside Omega (0 if sound end to end);
   ``certificate_volume_ratio``: certified volume over the minimum-volume ellipsoid
-  of those residuals (1 is perfectly tight); ``certificate_failures``: certified
+  of the residuals of TIGHTNESS_SAMPLES surface states (1 is perfectly tight); ``certificate_failures``: certified
   steps whose SDP failed, by reason (never dropped; per-step flags in the Trace).
 
 A non-finite state, action or tracking error (or a MuJoCo PhysicsError) ends
@@ -51,6 +51,10 @@ from mjadapt.scenarios.base import clip_action
 
 
 CERT_OK = "ok"   # Trace.cert_status of a step whose certificate succeeded
+# Surface samples of the true state set behind the tightness ratio (and the soundness
+# count): the minimum-volume ellipsoid of 256 residuals in 7-D is ~1.5x too small, which
+# made a certificate within 2x of the 20 000-sample figure read as 3x.
+TIGHTNESS_SAMPLES = 2000
 
 
 @dataclass
@@ -386,14 +390,34 @@ def _certify(context: Context, certifier, state_set, sdp_set, rho_state, action,
                                    n_mc, rng, centre=centre))
     # the truth: the state set itself (not the SDP's input set), through embedder and mu_NN
     s_mean, s_cov = state_set
-    pts = np.vstack([sample_surface(s_mean, s_cov, rho_state, n_mc, rng),
-                     sample_ellipsoid(s_mean, s_cov, rho_state, n_mc, rng)])
-    r = np.asarray(target, float) - sur.mu(pts, np.broadcast_to(action, (len(pts), len(action))))
+    mu = lambda states: sur.mu(states, np.broadcast_to(action, (len(states), len(action))))
+    surface = np.vstack([sample_surface(s_mean, s_cov, rho_state, TIGHTNESS_SAMPLES, rng),
+                         _extreme_states(mu, s_mean, s_cov, rho_state, res.omega, TIGHTNESS_SAMPLES, rng)])
+    pts = np.vstack([surface, sample_ellipsoid(s_mean, s_cov, rho_state, n_mc, rng)])
+    r = np.asarray(target, float) - mu(pts)
     out["outside"] = int(np.sum(ellipsoid_form(r, res.omega, centre) > 1.0 + 1e-6))
     # tightness from the surface images (the extreme residuals; interior points only slow
     # Khachiyan down, they are inside the hull for the near-linear maps of a step)
-    out["volume_ratio"] = volume_ratio(res.omega, r[:n_mc])
+    out["volume_ratio"] = volume_ratio(res.omega, r[:len(surface)])
     return out
+
+
+def _extreme_states(mu, mean, cov, rho, omega, n: int, rng) -> np.ndarray:
+    """States of E(mean, ρΣ) whose images reach furthest in n random output directions
+    (to first order: s = mean ± √ρ ΣJᵀu/‖·‖, J by finite differences of the whole
+    pipeline), so the residuals' minimum-volume ellipsoid sees the image's extremes:
+    uniform surface samples alone miss them in 7-D and make the ratio read high."""
+    mean = np.asarray(mean, float)
+    half = np.sqrt(rho * np.clip(np.diag(cov), 0.0, None))
+    h = np.maximum(1e-6 * half, 1e-12 * np.maximum(np.abs(mean), 1.0))
+    base = mu(mean[None])[0]
+    J = ((mu(mean[None] + np.diag(h)) - base) / h[:, None]).T          # ∂μ/∂s, (k, n)
+    w, V = np.linalg.eigh(0.5 * (omega + omega.T))
+    dirs = rng.normal(size=(n // 2, len(w))) @ (V / np.sqrt(np.clip(w, 1e-300, None))).T   # Ω-round
+    g = dirs @ J @ cov                                                  # ΣJᵀu per row
+    norm = np.sqrt(np.clip(np.einsum("bi,bi->b", dirs @ J @ cov, dirs @ J), 1e-300, None))
+    step = np.sqrt(rho) * g / norm[:, None]
+    return np.vstack([mean + step, mean - step])
 
 
 def _percentile(values: list[float | None], q: float) -> float | None:

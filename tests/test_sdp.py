@@ -83,9 +83,10 @@ def test_certificate_reuses_compiled_program_and_handles_singular_cov():
     rng, net, mean, cov, action, target = _case(5, sigma=1e-3)
     cert = ReachCertifier(net)
     first = cert.certify(mean, cov, RHO, action, target)
-    built = cert.programs.builds          # the whole set's program (+ its pieces', if branched)
-    again = cert.certify(mean + 1e-6, cov, RHO, action, target)
-    assert first.ok and again.ok and 1 <= built <= 2 and cert.programs.builds == built
+    cert.certify(mean + 1e-6, cov, RHO, action, target)
+    built = cert.programs.builds   # the whole set's programs (+ the pieces' and the free centre's)
+    again = cert.certify(mean + 2e-6, cov, RHO, action, target)
+    assert first.ok and again.ok and 1 <= built <= 5 and cert.programs.builds == built
     singular = np.diag([1e-4, 1e-4, 1e-4, 0.0])  # regularised before inverting
     res = cert.certify(mean, singular, RHO, action, target)
     assert res.ok, res.reason

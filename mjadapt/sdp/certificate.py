@@ -35,17 +35,20 @@ first step: 2·10³ times the residuals' volume). The set is then also split by 
 phases of up to BRANCH_NEURONS of them: each piece not provably empty fixes those
 phases (y ≥ 0 or ≤ 0, and the products of every two such halfspace functions, as
 quadratic constraints), and one Ω must satisfy Lemma 2 on every piece — sound
-because the pieces cover the set. A second solve re-centres Ω on the middle of the
-sampled residuals (any fixed centre is sound). The smallest certificate is kept.
+because the pieces cover the set. A second solve frees the centre too (Ω^½ and a
+shift as variables, through a Schur complement): the nonlinear image's middle is not
+the nominal residual. The smallest certificate is kept. A branched program that stalls
+keeps its last point: the a-posteriori check (Ω/(1 + η)) makes any point sound.
 """
 from __future__ import annotations
 
 import itertools
-import warnings
 from dataclasses import dataclass
 
+import clarabel
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sp
 
 from .bounds import (COV_EPS_LADDER, preactivation_bounds, regularised_cov, residual_scale,
                      symbolic_bounds_ellipsoid)
@@ -68,8 +71,9 @@ FRAME_TOLERANCE = 10.0  # semi-axis drift (either way, any direction) before a n
 MAX_UNSTABLE = 48
 # Unstable neurons whose phases a certificate branches on (2^BRANCH_NEURONS pieces at most;
 # see ReachCertifier._branched) and the pattern code of a branched neuron (±, its phase).
-BRANCH_NEURONS = 6
+BRANCH_NEURONS = 10
 BRANCHED = 2
+BRANCH_PRODUCTS = "all"
 
 
 @dataclass
@@ -84,6 +88,7 @@ class CertResult:
     cov_eps: float = 0.0  # regularisation of Σ that succeeded (bounds.COV_EPS_LADDER)
     centre: np.ndarray | None = None  # c of {r : (r − c)ᵀΩ(r − c) ≤ 1}; None means 0
     pieces: int = 1  # state-set pieces certified (> 1: branched on neuron phases)
+    branch_failed: bool = False  # a branched program failed (fewer pieces were used)
 
 
 class _LemmaPiece:
@@ -94,7 +99,8 @@ class _LemmaPiece:
     enters as one more quadratic constraint, y(u − y) ≥ 0 (or (y − l)(−y) ≥ 0).
     """
 
-    def __init__(self, net: ReluNet, code: np.ndarray, scale: float, families, omega_t, Qs):
+    def __init__(self, net: ReluNet, code: np.ndarray, scale: float, families, omega_t, Qs,
+                 shift=None):
         code = np.asarray(code, np.int8)
         lift = self.lift = Lift(net, np.sign(code), with_state=True, with_action=False, state_scale=scale)
         self.pattern = lift.pattern
@@ -109,13 +115,25 @@ class _LemmaPiece:
         G = (np.outer(lift.e, lift.e) - sym_embed(self.tau1 * Qs, lift.E_s)
              - self.relu.matrix(self.mults))
         # every product of two of the branch's nonnegative linear functions (2 per neuron)
-        self.pairs = list(itertools.combinations(range(2 * len(self.branched)), 2))
+        m = len(self.branched)
+        self.pairs = ([(2 * k, 2 * k + 1) for k in range(m)] + [(2 * i, 2 * j) for i, j in itertools.combinations(range(m), 2)]
+                      if BRANCH_PRODUCTS == "phases" else list(itertools.combinations(range(2 * m), 2)))
         self.phase_qc = [cp.Parameter((N, N), symmetric=True, name=f"phase{p}_{q}") for p, q in self.pairs]
         if self.phase_qc:
             self.nu, c_nu = variable(len(self.phase_qc), nonneg=True, name="nu_phase")
             cons += c_nu
             G = G - sum(self.nu[i] * P for i, P in enumerate(self.phase_qc))
-        self.constraints = [self.out.lmi(G, omega_t)] + cons
+        self.G, self.shift = G, shift
+        if shift is None:       # fixed centre: G − CᵀΩ̃C/σ² ⪰ 0
+            self.constraints = [self.out.lmi(G, omega_t)] + cons
+        else:                   # free centre: ‖Ã C z/σ + b̃‖² ≤ zᵀGz, Ã = σΩ^½ (omega_t), b̃ = shift
+            k = net.n_out
+            M = omega_t @ self._scaled_C() + cp.reshape(shift, (k, 1), order="C") @ lift.e[None, :]
+            self.constraints = [cp.bmat([[G, M.T], [M, np.eye(k)]]) >> 0] + cons
+
+    def _scaled_C(self):
+        out, k = self.out, self.lift.net.n_out
+        return out.inv_s * self.lift.C0 + cp.reshape(out.d_s1, (k, 1), order="C") @ self.lift.e[None, :]
 
     def update_phases(self, c_all: np.ndarray, lo_all: np.ndarray, hi_all: np.ndarray) -> None:
         """The branch constraints' matrices from every neuron's offset and bounds.
@@ -129,7 +147,7 @@ class _LemmaPiece:
         f = []
         for j, sign in zip(self.branched, self.phase):
             v = self.lift.L_all[j] + c_all[j] * e
-            f += [v, hi_all[j] * e - v] if sign > 0 else [v - lo_all[j] * e, -v]
+            f += [v, hi_all[j] * e - v] if sign > 0 else [-v, v - lo_all[j] * e]   # phase, bound
         for P, (p, q) in zip(self.phase_qc, self.pairs):
             M = 0.5 * (np.outer(f[p], f[q]) + np.outer(f[q], f[p]))
             P.value = M / max(float(np.abs(M).max()), 1e-300)
@@ -147,9 +165,15 @@ class _LemmaPiece:
         phases = sum((max(float(nu), 0.0) * P.value for nu, P in
                       zip(np.atleast_1d(self.nu.value) if self.phase_qc else [], self.phase_qc)),
                      np.zeros((lift.N, lift.N)))
+        if self.shift is None:
+            form = self.out.form_value(self.out.omega(self.omega_t.value), d)
+        else:
+            C = self.lift.C0.copy()
+            C[:, lift.last] += d
+            Mz = self.omega_t.value @ C / self.out.scale + np.outer(self.shift.value, lift.e)
+            form = Mz.T @ Mz
         M = (np.outer(lift.e, lift.e) - tau * sym_embed(self.Qs.value, lift.E_s)
-             - self.relu.matrix_value(self.mults) - phases
-             - self.out.form_value(self.out.omega(self.omega_t.value), d))
+             - self.relu.matrix_value(self.mults) - phases - form)
         lam = np.linalg.eigvalsh(0.5 * (M + M.T))[0]
         z2 = 1.0 + rho * np.trace(cov) / lift.state_scale ** 2 + float(np.sum(hi ** 2))
         return max(0.0, -lam) * z2
@@ -162,15 +186,21 @@ class _LemmaProgram:
     tr(Ω̃ S̃) = tr(Ω S), S the linearised image shape.
     """
 
-    def __init__(self, net: ReluNet, codes: np.ndarray, scale: float, families, flat_reg: float):
+    def __init__(self, net: ReluNet, codes: np.ndarray, scale: float, families, flat_reg: float,
+                 free_centre: bool = False):
         codes = np.atleast_2d(np.asarray(codes, np.int8))
         n, k = net.n_state, net.n_out
         self.Qs = cp.Parameter((n + 1, n + 1), name="Qs")
         self.omega_t, _ = variable((k, k), symmetric=True, name="Omega_scaled")
-        self.pieces = [_LemmaPiece(net, c, scale, families, self.omega_t, self.Qs) for c in codes]
+        self.shift = cp.Variable(k, name="shift") if free_centre else None
+        self.pieces = [_LemmaPiece(net, c, scale, families, self.omega_t, self.Qs, self.shift) for c in codes]
         self.lift = self.pieces[0].lift
-        self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")
-        obj = cp.log_det(self.omega_t) - flat_reg * cp.trace(self.omega_t @ self.shape_t)
+        self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")   # free: its square root
+        # free centre: omega_t is Ã = σΩ^½ and shape_t S̃^½, so log det Ã − √flat_reg·tr(Ã S̃^½)
+        # has the fixed program's optimum for a flat set (Ω̃ = S̃⁻¹/flat_reg): with flat_reg
+        # itself the flat semi-axes fell to flat_reg² of the image's, too thin for float64
+        reg = np.sqrt(flat_reg) if free_centre else flat_reg
+        obj = cp.log_det(self.omega_t) - reg * cp.trace(self.omega_t @ self.shape_t)
         self.problem = cp.Problem(cp.Maximize(obj), [c for p in self.pieces for c in p.constraints])
         self.compiled = Compiled(self.problem)
 
@@ -208,7 +238,8 @@ class _Frame:
         ws[-1] = self.Bi @ ws[-1]
         self.weights = tuple(ws)
         template = self.at(np.zeros(n), np.zeros(net.n_out))   # the programs use weights only
-        self.programs = ProgramCache(lambda pat, sc: factory(template, pat, sc), max_programs, parent)
+        self.programs = ProgramCache(lambda pat, sc, **kw: factory(template, pat, sc, **kw), max_programs,
+                                     parent)
 
     def at(self, s_ref: np.ndarray, o_ref: np.ndarray) -> ReluNet:
         """The frame's net around (s_ref, o_ref): z = A⁻¹(s − s_ref), output B⁻¹(μ − o_ref)."""
@@ -241,10 +272,10 @@ class ReachCertifier:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
         self.branch = branch
-        self._factory = lambda nn, pat, sc: _LemmaProgram(nn, pat, sc, families, flat_reg)
+        self._factory = lambda nn, pat, sc, **kw: _LemmaProgram(nn, pat, sc, families, flat_reg, **kw)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
-        self.programs = ProgramCache(lambda pat, sc: self._factory(net, pat, sc), max_programs)
+        self.programs = ProgramCache(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), max_programs)
         self.frame: _Frame | None = None
         self.frames_built = 0
         self.last = None  # program of the latest call (for inspection/tests)
@@ -268,8 +299,9 @@ class ReachCertifier:
         res = None
         if self.whiten:
             res, fresh = self._whitened(mean, cov, rho, action, target)
-            if not res.ok and not fresh:   # the kept frame may have drifted: fit one here
-                res, _ = self._whitened(mean, cov, rho, action, target, refit=True)
+            if (not res.ok or res.branch_failed) and not fresh:   # the kept frame may have drifted
+                refit, _ = self._whitened(mean, cov, rho, action, target, refit=True)
+                res = refit if _smaller(refit, res) or not res.ok else res
         if res is None or not res.ok:
             res = self._physical(self.net, self.programs, mean, cov, rho, action, target)
         if res.ok:
@@ -318,8 +350,9 @@ class ReachCertifier:
         # Nonlinear over the set: also the branched pieces (their programs leak nothing, so
         # they may solve where the whole one fails; fewer pieces if theirs fails), then a
         # second centre; the tightest certificate is kept (all are sound).
-        spent, codes = _ms(best), pattern[None]
-        for m in range(min(self.branch, n_unstable), 0, -1):
+        spent, codes, failed = _ms(best), pattern[None], False
+        full = min(self.branch, n_unstable)
+        for m in sorted({full, full // 2} - {0}, reverse=True):
             branched = self._branches(net, pattern, bounds, mean, cov, rho, action, m)
             res = self._lemma(net, programs, branched, bounds, mean, cov, rho, action, target)
             spent += _ms(res)
@@ -327,13 +360,13 @@ class ReachCertifier:
                 if _smaller(res, best):
                     best, codes = res, branched
                 break
+            failed = True
         if best.ok and self.centre == "nominal":   # the image's middle is not the nominal residual
-            res = self._lemma(net, programs, codes, bounds, mean, cov, rho, action, target,
-                              _middle(net, best, mean, cov, rho, action, target))
+            res = self._lemma(net, programs, codes, bounds, mean, cov, rho, action, target, free=True)
             spent += _ms(res)
             if _smaller(res, best):
                 best = res
-        best.solver_ms = spent
+        best.solver_ms, best.branch_failed = spent, failed
         return best
 
     def _branches(self, net, pattern, bounds, mean, cov, rho, action, m: int) -> np.ndarray:
@@ -353,34 +386,42 @@ class ReachCertifier:
         lift = Lift(net, pattern, with_state=True, with_action=False)
         effect = np.linalg.norm(lift.C0[:, lift.idx_x], axis=0)
         height = -lo[unstable] * hi[unstable] / (hi[unstable] - lo[unstable])
-        chosen = unstable[np.argsort(-height * effect)[:m]]
-        codes = []
-        for signs in itertools.product((1, -1), repeat=len(chosen)):
-            code = pattern.copy()
-            code[chosen] = BRANCHED * np.asarray(signs, np.int8)
-            if _piece_feasible(net, code, lo, hi, mean, cov, rho, action):
+        chosen = np.sort(unstable[np.argsort(-height * effect)[:m]])   # earlier layers first
+        # depth-first over the phases, pruning a partial assignment once it is provably empty
+        # (its extensions are too): ~pieces × depth checks instead of 2^m
+        codes, stack = [], [pattern.copy()]
+        while stack:
+            code = stack.pop()
+            depth = int(np.sum(np.abs(code[chosen]) == BRANCHED))
+            if depth and not _piece_feasible(net, code, lo, hi, mean, cov, rho, action):
+                continue
+            if depth == len(chosen):
                 codes.append(code)
+                continue
+            for sign in (-1, 1):
+                child = code.copy()
+                child[chosen[depth]] = sign * BRANCHED
+                stack.append(child)
         return np.stack(codes) if codes else pattern[None]
 
     def _lemma(self, net, programs, codes, bounds, mean, cov, rho, action, target,
-               centre: np.ndarray | None = None) -> CertResult:
+               free: bool = False) -> CertResult:
         """Lemma 2 for the pieces ``codes`` (one pattern code per row, see _LemmaPiece);
-        ``centre``: a fixed c of the residual set (default: from self.centre)."""
+        ``free``: the centre is a variable too, started from self.centre's."""
         codes = np.atleast_2d(codes)
         lo_all = np.concatenate([b[0] for b in bounds])
         hi_all = np.concatenate([b[1] for b in bounds])
         sbin, sc = state_scale(cov, rho)
-        prog = self.last = programs.get(codes, sbin, sc)
+        prog = self.last = programs.get(codes, sbin, sc, **({"free_centre": True} if free else {}))
         prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
-        if centre is None:
-            centre = np.zeros_like(target)
-            if self.centre == "nominal":  # certify r − c, c = target − μ_NN(μ_s, a)
-                centre = target - net.forward(mean[None], action[None])[0]
+        centre = np.zeros_like(target)
+        if self.centre == "nominal":  # certify r − c, c = target − μ_NN(μ_s, a)
+            centre = target - net.forward(mean[None], action[None])[0]
         aim = target - centre
         shape = linearised_image(net, mean, cov, rho, action)
         scale = (float(np.sqrt(np.linalg.eigvalsh(shape)[-1])) if self.centre == "nominal"
                  else residual_scale(net, bounds, aim))
-        prog.shape_t.value = shape / scale ** 2
+        prog.shape_t.value = _sqrtm(shape / scale ** 2) if free else shape / scale ** 2
         checks = []
         for piece in prog.pieces:
             c_all, d0 = piece.lift.all_offsets(mean, action, net=net)
@@ -389,8 +430,11 @@ class ReachCertifier:
             piece.update_phases(c_all, lo_all, hi_all)
             piece.out.update(d0 - aim, scale)
             checks.append((piece, hi_all[unstable], d0 - aim))
-        out = prog.compiled.run(self.solver_opts)
-        if not out.ok:
+        # A stalled solve's point is kept for the branched programs: the check below makes
+        # any point sound (Ω/(1+η)), and the smallest certificate wins anyway.
+        salvage = len(prog.pieces) > 1
+        out = prog.compiled.run(self.solver_opts, salvage=salvage)
+        if not (out.ok or out.salvaged):
             return CertResult(None, out.status, False, 0.0, out.solver_ms, out.reason)
         om_t = prog.omega_t.value
         if not finite(om_t):
@@ -401,63 +445,69 @@ class ReachCertifier:
             return CertResult(None, out.status, False, 0.0, out.solver_ms,
                               f"Omega not positive definite (min eig {eig[0]:.3g})")
         eta = max(piece.violation(rho, cov, hi, d) for piece, hi, d in checks)
-        if not np.isfinite(eta) or eta > 1e-3:
+        if not np.isfinite(eta) or eta > (1.0 if salvage else 1e-3):
             return CertResult(None, out.status, False, 0.0, out.solver_ms,
                               f"certificate LMI violated (eta={eta:.3g})")
-        return CertResult(prog.pieces[0].out.omega(om_t) / (1.0 + eta), out.status, True, 0.0,
+        omega = prog.pieces[0].out.omega(om_t)
+        if free:   # om_t = σΩ^½ and b̃ = shift: Ω = om_t²/σ², c = c₀ + σ om_t⁻¹ b̃
+            omega = om_t @ om_t / scale ** 2
+            centre = centre + scale * np.linalg.solve(om_t, prog.shift.value)
+        return CertResult(0.5 * (omega + omega.T) / (1.0 + eta),
+                          out.status if out.ok else "stalled_verified", True, 0.0,
                           out.solver_ms, "", eta, centre=centre, pieces=len(prog.pieces))
-
-
-def forced_forward(net: ReluNet, code: np.ndarray, state: np.ndarray, action: np.ndarray) -> np.ndarray:
-    """μ_NN(state, action) with the phases of ±BRANCHED neurons in ``code`` forced."""
-    x = np.concatenate([state, action])
-    start = 0
-    for w, b in zip(net.weights[:-1], net.biases[:-1]):
-        y = w @ x + b
-        c = code[start:start + y.size]
-        x = np.where(c == BRANCHED, y, np.where(c == -BRANCHED, 0.0, np.maximum(y, 0.0)))
-        start += y.size
-    return net.weights[-1] @ x + net.biases[-1]
 
 
 def _piece_feasible(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> bool:
     """False only when the piece is provably empty: its relaxation (state ellipsoid, every
     neuron within its bounds, branched phases fixed, the rest triangle-relaxed, all with a
-    small slack) is infeasible. Anything else, solver trouble included, keeps the piece."""
+    small slack) is infeasible for Clarabel. Anything else, solver trouble included, keeps
+    the piece. Written straight into Clarabel: it runs once per node of the branch search."""
     n = net.n_state
-    s = cp.Variable(n)
-    F = np.linalg.cholesky(regularised_cov(cov))
-    cons = [cp.norm(np.linalg.solve(F, np.eye(n)) @ (s - mean)) <= np.sqrt(rho) * (1 + 1e-6)]
-    x = cp.hstack([s, action])
-    start = 0
-    for w, b in zip(net.weights[:-1], net.biases[:-1]):
-        y = w @ x + b
-        m = w.shape[0]
+    sizes = list(net.hidden_sizes)
+    nv = n + sum(sizes)                       # variables: s, then every layer's x
+    eq_A, eq_b, in_A, in_b = [], [], [], []   # A v = b;  A v ≤ b
+    X = np.zeros((n + action.size, nv))       # the layer input as X v + x0
+    X[:n, :n] = np.eye(n)
+    x0 = np.concatenate([np.zeros(n), action])
+    col, start = n, 0
+    for w, b, m in zip(net.weights[:-1], net.biases[:-1], sizes):
+        Y, y0 = w @ X, w @ x0 + b             # pre-activations y = Y v + y0
         c, l, u = code[start:start + m], lo[start:start + m], hi[start:start + m]
         tol = 1e-6 * (np.abs(l) + np.abs(u)) + 1e-12
-        cons += [y >= l - tol, y <= u + tol]
-        xk = cp.Variable(m)
+        Xk = np.zeros((m, nv))
+        Xk[:, col:col + m] = np.eye(m)
+        in_A += [-Y, Y]
+        in_b += [y0 - l + tol, u + tol - y0]
         on, off, free = c > 0, c < 0, c == UNSTABLE
-        if on.any():
-            cons += [xk[on] == y[on]]
-        if off.any():
-            cons += [xk[off] == 0]
+        eq_A += [Xk[on] - Y[on], Xk[off]]
+        eq_b += [y0[on], np.zeros(int(off.sum()))]
         if free.any():
-            alpha = u[free] / (u[free] - l[free])
-            cons += [xk[free] >= 0, xk[free] >= y[free],
-                     xk[free] <= cp.multiply(alpha, y[free] - l[free]) + tol[free]]
-        for sign, mask in ((1, c == BRANCHED), (-1, c == -BRANCHED)):
-            if mask.any():
-                cons += [sign * y[mask] >= -tol[mask]]
-        x, start = xk, start + m
-    prob = cp.Problem(cp.Minimize(0), cons)
+            alpha = (u[free] / (u[free] - l[free]))[:, None]
+            in_A += [-Xk[free], Y[free] - Xk[free], Xk[free] - alpha * Y[free]]
+            in_b += [np.zeros(int(free.sum())), -y0[free] + tol[free],
+                     alpha[:, 0] * (y0[free] - l[free]) + tol[free]]
+        for sign in (1, -1):
+            mask = c == sign * BRANCHED
+            in_A.append(-sign * Y[mask])
+            in_b.append(sign * y0[mask] + tol[mask])
+        X, x0, col, start = Xk, np.zeros(m), col + m, start + m
+    # ‖F⁻¹(s − mean)‖ ≤ √ρ as (t, w) = b − A v ∈ SOC with t = √ρ, w = F⁻¹(s − mean)
+    Fi = np.linalg.inv(np.linalg.cholesky(regularised_cov(cov)))
+    soc_A = np.zeros((n + 1, nv))
+    soc_A[1:, :n] = -Fi
+    soc_b = np.concatenate([[np.sqrt(rho) * (1 + 1e-6)], -Fi @ mean])
+    A_eq, A_in = np.vstack(eq_A), np.vstack(in_A)
+    A = sp.csc_matrix(np.vstack([A_eq, A_in, soc_A]))
+    b_vec = np.concatenate([np.concatenate(eq_b), np.concatenate(in_b), soc_b])
+    cones = [clarabel.ZeroConeT(A_eq.shape[0]), clarabel.NonnegativeConeT(A_in.shape[0]),
+             clarabel.SecondOrderConeT(n + 1)]
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
     try:
-        with warnings.catch_warnings():   # an inaccurate solve is not "infeasible": kept
-            warnings.simplefilter("ignore")
-            prob.solve(solver=cp.CLARABEL)
+        sol = clarabel.DefaultSolver(sp.csc_matrix((nv, nv)), np.zeros(nv), A, b_vec, cones, settings).solve()
     except Exception:   # an unsolved relaxation proves nothing: keep the piece
         return True
-    return prob.status not in (cp.INFEASIBLE,)
+    return str(sol.status) != "PrimalInfeasible"
 
 
 def _ms(res: CertResult) -> float:
@@ -469,15 +519,10 @@ def _smaller(res: CertResult, than: CertResult) -> bool:
     return res.ok and (not than.ok or np.linalg.slogdet(res.omega)[1] > np.linalg.slogdet(than.omega)[1])
 
 
-def _middle(net: ReluNet, res: CertResult, mean, cov, rho, action, target, n: int = 512) -> np.ndarray:
-    """A centre for a second solve: per principal axis of the first certificate, the
-    middle of the residuals of states on the set's surface (fixed draws, so a step is
-    deterministic). Any fixed centre is sound; this one only has to be near the middle."""
-    pts = sample_surface(mean, cov, rho, n, np.random.default_rng(0))
-    r = target - net.forward(pts, np.broadcast_to(action, (n, action.size)))
-    _, V = np.linalg.eigh(res.omega)
-    p = r @ V
-    return V @ (0.5 * (p.min(0) + p.max(0)))
+def _sqrtm(S: np.ndarray) -> np.ndarray:
+    """The symmetric square root of a positive semidefinite S."""
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    return (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
 
 
 def rounding_margin(net: ReluNet, omega, mean, cov, rho, action, target) -> float:

@@ -48,6 +48,7 @@ class Outcome:
     ok: bool
     solver_ms: float
     reason: str
+    salvaged: bool = False  # not ok, but the solver's last point was stored (see Compiled.run)
 
 
 def run(problem: cp.Problem, solver_opts: dict | None) -> Outcome:
@@ -169,18 +170,21 @@ class Compiled:
         except Exception:  # cvxpy's tensor layout changed: canonicalise through cvxpy
             self._direct = None
 
-    def run(self, solver_opts: dict | None) -> Outcome:
+    def run(self, solver_opts: dict | None, salvage: bool = False) -> Outcome:
+        """salvage: on a stalled solve (insufficient progress, iteration limit) store the
+        last point anyway, for callers that verify it themselves (the reach certificate's
+        a-posteriori check makes any point sound)."""
         if self.fast:
             try:
                 if self._prog is None:
                     self._compile()
                 if self.fast:
-                    return self._run_fast(solver_opts or {})
+                    return self._run_fast(solver_opts or {}, salvage)
             except Exception:  # cvxpy internals changed: keep working, slower
                 self.fast = False
         return run(self.problem, solver_opts)
 
-    def _run_fast(self, opts: dict) -> Outcome:
+    def _run_fast(self, opts: dict, salvage: bool = False) -> Outcome:
         P, q, A, b = self._data()
         try:
             sol = self._solve(P, q, A, b, opts)
@@ -189,6 +193,10 @@ class Compiled:
         status = CLARABEL.STATUS_MAP.get(str(sol.status), cp.SOLVER_ERROR)
         solver_ms = 1e3 * sol.solve_time
         if status not in OK_STATUSES:
+            stalled = str(sol.status) in ("InsufficientProgress", "MaxIterations", "MaxTime")
+            if salvage and stalled and np.all(np.isfinite(sol.x)):
+                self._extract(np.asarray(sol.x))
+                return Outcome(status, False, solver_ms, f"solver status {status}", salvaged=True)
             return Outcome(status, False, solver_ms, f"solver status {status}")
         self._extract(np.asarray(sol.x))
         return Outcome(status, True, solver_ms, "")
@@ -265,22 +273,23 @@ class ProgramCache:
         self._progs: dict[tuple[bytes, int], object] = {}
         self.builds = 0   # compilations here and in the caches whose parent this is
 
-    def get(self, pattern: np.ndarray, scale_bin: int = 0, scale: float = 1.0):
-        key = (np.asarray(pattern, np.int8).tobytes(), scale_bin)
+    def get(self, pattern: np.ndarray, scale_bin: int = 0, scale: float = 1.0, **options):
+        """options: passed to the factory and part of the key (e.g. a program variant)."""
+        key = (np.asarray(pattern, np.int8).tobytes(), scale_bin, tuple(sorted(options.items())))
         prog = self._progs.pop(key, None)
         if prog is None:
-            prog = self.build(pattern, scale)
+            prog = self.build(pattern, scale, **options)
             if len(self._progs) >= self.max_size:
                 self._progs.pop(next(iter(self._progs)))
         self._progs[key] = prog  # most recent last
         return prog
 
-    def build(self, pattern: np.ndarray, scale: float):
+    def build(self, pattern: np.ndarray, scale: float, **options):
         cache = self
         while cache is not None:
             cache.builds += 1
             cache = cache.parent
-        return self.factory(pattern, scale)
+        return self.factory(pattern, scale, **options)
 
     def __len__(self) -> int:
         return len(self._progs)
