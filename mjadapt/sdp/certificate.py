@@ -72,6 +72,10 @@ MAX_UNSTABLE = 48
 # Unstable neurons whose phases a certificate branches on (2^BRANCH_NEURONS pieces at most;
 # see ReachCertifier._branched) and the pattern code of a branched neuron (±, its phase).
 BRANCH_NEURONS = 10
+# Largest branched program, in quadratic-constraint matrix entries (see _branched_size):
+# compile memory grows with it; unbounded, 40+ pieces took 24 GB and 13 pieces with 13
+# relaxed neurons each 8 GB. The cruise pieces of 8 fully branched neurons are ~7·10⁴.
+BRANCH_BUDGET = 2e5
 BRANCHED = 2
 BRANCH_PRODUCTS = "all"
 
@@ -351,16 +355,20 @@ class ReachCertifier:
         # they may solve where the whole one fails; fewer pieces if theirs fails), then a
         # second centre; the tightest certificate is kept (all are sound).
         spent, codes, failed = _ms(best), pattern[None], False
-        full = min(self.branch, n_unstable)
-        for m in sorted({full, full // 2} - {0}, reverse=True):
+        attempts = 0
+        for m in range(min(self.branch, n_unstable), 0, -1):
             branched = self._branches(net, pattern, bounds, mean, cov, rho, action, m)
+            if _branched_size(branched, m, n_unstable, net.n_state) > BRANCH_BUDGET:
+                continue
             res = self._lemma(net, programs, branched, bounds, mean, cov, rho, action, target)
-            spent += _ms(res)
+            spent, attempts = spent + _ms(res), attempts + 1
             if res.ok:
                 if _smaller(res, best):
                     best, codes = res, branched
                 break
             failed = True
+            if attempts == 2:
+                break
         if best.ok and self.centre == "nominal":   # the image's middle is not the nominal residual
             res = self._lemma(net, programs, codes, bounds, mean, cov, rho, action, target, free=True)
             spent += _ms(res)
@@ -508,6 +516,13 @@ def _piece_feasible(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> bool:
     except Exception:   # an unsolved relaxation proves nothing: keep the piece
         return True
     return str(sol.status) != "PrimalInfeasible"
+
+
+def _branched_size(codes: np.ndarray, m: int, n_unstable: int, n_state: int) -> float:
+    """Pieces × (phase products C(2m, 2) + 3 ReLU families per relaxed neuron) × N², N the
+    side of a piece's lifted matrix: the solver data a branched program compiles."""
+    relaxed = n_unstable - m
+    return float(len(codes) * (m * (2 * m - 1) + 3 * relaxed) * (n_state + relaxed + 1) ** 2)
 
 
 def _ms(res: CertResult) -> float:
