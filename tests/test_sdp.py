@@ -68,7 +68,7 @@ def test_branching_on_neuron_phases_is_sound_and_never_looser(seed):
 
     rng, net, mean, cov, action, target = _case(seed, (6, 6), sigma=0.3)
     whole = ReachCertifier(net, branch=0).certify(mean, cov, RHO, action, target)
-    split = ReachCertifier(net).certify(mean, cov, RHO, action, target)
+    split = ReachCertifier(net, branch=10).certify(mean, cov, RHO, action, target)
     assert whole.ok and split.ok, (whole.reason, split.reason)
     assert split.pieces > 1                                  # it did branch
     assert coverage(net, mean, cov, RHO, action, target, split.omega, 4000, rng, centre=split.centre) == 1.0

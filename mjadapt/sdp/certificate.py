@@ -72,6 +72,11 @@ MAX_UNSTABLE = 48
 # Unstable neurons whose phases a certificate branches on (2^BRANCH_NEURONS pieces at most;
 # see ReachCertifier._branched) and the pattern code of a branched neuron (±, its phase).
 BRANCH_NEURONS = 10
+# Branching is OFF by default (ReachCertifier(branch=BRANCH_NEURONS) turns it on): on the
+# linear car (sim-oracle@10, seed 0, steps 74-75, certify_every 1) the branched program
+# returned certificates that miss most samples of their own input set, although the pieces
+# cover every sampled phase vector and the a-posteriori check passed. Not yet explained.
+DEFAULT_BRANCH = 0
 # Largest branched program, in quadratic-constraint matrix entries (see _branched_size):
 # compile memory grows with it; unbounded, 40+ pieces took 24 GB and 13 pieces with 13
 # relaxed neurons each 8 GB. The cruise pieces of 8 fully branched neurons are ~7·10⁴.
@@ -271,7 +276,7 @@ class ReachCertifier:
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
                  max_programs: int = 256, centre: str = "nominal", whiten: bool = True,
-                 branch: int = BRANCH_NEURONS):
+                 branch: int = DEFAULT_BRANCH):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
