@@ -414,8 +414,9 @@ def _extreme_states(mu, mean, cov, rho, omega, n: int, rng) -> np.ndarray:
     J = ((mu(mean[None] + np.diag(h)) - base) / h[:, None]).T          # ∂μ/∂s, (k, n)
     w, V = np.linalg.eigh(0.5 * (omega + omega.T))
     dirs = rng.normal(size=(n // 2, len(w))) @ (V / np.sqrt(np.clip(w, 1e-300, None))).T   # Ω-round
-    g = dirs @ J @ cov                                                  # ΣJᵀu per row
-    norm = np.sqrt(np.clip(np.einsum("bi,bi->b", dirs @ J @ cov, dirs @ J), 1e-300, None))
+    uJ = dirs @ J
+    g = uJ @ cov                                                        # ΣJᵀu per row
+    norm = np.sqrt(np.clip(np.einsum("bi,bi->b", g, uJ), 1e-300, None))
     step = np.sqrt(rho) * g / norm[:, None]
     return np.vstack([mean + step, mean - step])
 

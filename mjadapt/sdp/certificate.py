@@ -556,8 +556,7 @@ def rounding_margin(net: ReluNet, omega, mean, cov, rho, action, target) -> floa
     half = np.sqrt(rho * np.clip(np.diag(cov), 0.0, None))
     ds = np.spacing(np.max(np.abs(mean)) + np.max(half)) * np.sqrt(mean.size)
     J = jacobian(net, mean, action)
-    w, V = np.linalg.eigh(0.5 * (omega + omega.T))
-    root = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T          # Ω^½
+    root = _sqrtm(omega)                                         # Ω^½
     y = np.max(np.abs(target)) + np.max(np.abs(net.forward(mean[None], action[None])))
     dr = np.linalg.norm(root @ J, 2) * ds + np.linalg.norm(root, 2) * np.spacing(y) * np.sqrt(target.size)
     return float(4.0 * (2.0 * dr + dr * dr))
