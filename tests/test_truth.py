@@ -146,11 +146,28 @@ def test_true_state_set_through_the_full_pipeline_stays_in_the_certificate(task_
     assert m["certificate_soundness_outside"] == 0
     assert m["certificate_self_check"] == 1.0
     assert m["certificate_volume_ratio"] <= VOLUME_RATIO_MEDIAN_MAX, m["certificate_volume_ratio"]
-    if task_id == "cruise":
-        # Known and reported, not hidden: at the first steps ReLUs are unstable over the
-        # state set and the relaxation leaves the certificate ~10³ times the residuals'
-        # volume. Branching on their phases (ReachCertifier(branch=10)) brings it under 2x
-        # but is off by default until its linear-car soundness failure is explained.
-        assert m["certificate_volume_ratio_max"] <= 1e4, m["certificate_volume_ratio_max"]
-        return
     assert m["certificate_volume_ratio_max"] <= VOLUME_RATIO_MAX, m["certificate_volume_ratio_max"]
+
+
+def test_branched_certificate_holds_where_a_neuron_is_constant_on_its_bound():
+    """Regression (linear car, sim-oracle@10, step 74): on the piece where both branched
+    neurons are inactive, the second one is constant and equals its lower bound, so its
+    bound function y − l rounded to −10⁻²¹; normalised to O(1) that product became a false
+    constraint and the certificate missed 99.9 % of its own set. It must hold every
+    residual of the set (interior and surface) and still be split into pieces."""
+    import json
+    from pathlib import Path
+
+    from mjadapt.sdp.certificate import sample_ellipsoid
+
+    case = json.loads((Path(__file__).parent / "data" / "linear_car_branch_case.json").read_text())
+    mean, cov, action, target = (np.asarray(case[k], float) for k in ("mean", "cov", "action", "target"))
+    rho = case["rho"]
+    net = _context("linear-car")[1].surrogates.relu_net
+    res = ReachCertifier(net, branch=10).certify(mean, cov, rho, action, target)
+    assert res.ok and res.pieces > 1, (res.reason, res.pieces)
+    rng = np.random.default_rng(0)
+    s = np.vstack([sample_ellipsoid(mean, cov, rho, 5000, rng), sample_surface(mean, cov, rho, 5000, rng)])
+    r = target - net.forward(s, np.broadcast_to(action, (len(s), action.size)))
+    d = r - res.centre
+    assert np.einsum("bi,ij,bj->b", d, res.omega, d).max() <= 1 + 1e-6

@@ -72,16 +72,16 @@ MAX_UNSTABLE = 48
 # Unstable neurons whose phases a certificate branches on (2^BRANCH_NEURONS pieces at most;
 # see ReachCertifier._branched) and the pattern code of a branched neuron (±, its phase).
 BRANCH_NEURONS = 10
-# Branching is OFF by default (ReachCertifier(branch=BRANCH_NEURONS) turns it on): on the
-# linear car (sim-oracle@10, seed 0, steps 74-75, certify_every 1) the branched program
-# returned certificates that miss most samples of their own input set, although the pieces
-# cover every sampled phase vector and the a-posteriori check passed. Not yet explained.
-DEFAULT_BRANCH = 0
+# On by default; ReachCertifier(branch=0) turns it off (the single relaxed program).
+DEFAULT_BRANCH = BRANCH_NEURONS
 # Largest branched program, in quadratic-constraint matrix entries (see _branched_size):
 # compile memory grows with it; unbounded, 40+ pieces took 24 GB and 13 pieces with 13
 # relaxed neurons each 8 GB. The cruise pieces of 8 fully branched neurons are ~7·10⁴.
 BRANCH_BUDGET = 2e5
 BRANCHED = 2
+# Outward padding of a branched neuron's phase and bound functions, relative to its
+# bound range (see _LemmaPiece.update_phases): keeps them ≥ 0 under rounding.
+PHASE_SLACK = 1e-6
 BRANCH_PRODUCTS = "all"
 
 
@@ -151,12 +151,20 @@ class _LemmaPiece:
         y ∈ [l, 0]: y − l ≥ 0 and −y ≥ 0 (y = vᵀz). On the piece every product of two
         such functions is ≥ 0: the own pair is the phase, the cross pairs tie the
         branched neurons' halfspaces together (RLT products), which the S-procedure
-        cannot derive from the single pairs."""
+        cannot derive from the single pairs.
+
+        Each function is padded by PHASE_SLACK (relative to its bound range, plus an
+        absolute floor for the offset's rounding): where a neuron is constant on the
+        piece and sits on its bound, y − l came out −10⁻²¹, and the product normalised
+        to O(1) became a false constraint (linear car, certificates missing 99.9 % of
+        their own set)."""
         e = self.lift.e
         f = []
         for j, sign in zip(self.branched, self.phase):
             v = self.lift.L_all[j] + c_all[j] * e
-            f += [v, hi_all[j] * e - v] if sign > 0 else [-v, v - lo_all[j] * e]   # phase, bound
+            pad = (PHASE_SLACK * (hi_all[j] - lo_all[j]) + 1e-10 * (1.0 + abs(c_all[j]))) * e
+            f += ([v + pad, (hi_all[j] * e - v) + pad] if sign > 0
+                  else [pad - v, (v - lo_all[j] * e) + pad])   # phase, bound
         for P, (p, q) in zip(self.phase_qc, self.pairs):
             M = 0.5 * (np.outer(f[p], f[q]) + np.outer(f[q], f[p]))
             P.value = M / max(float(np.abs(M).max()), 1e-300)
