@@ -158,7 +158,7 @@ def test_branched_certificate_holds_where_a_neuron_is_constant_on_its_bound():
     import json
     from pathlib import Path
 
-    from mjadapt.sdp.certificate import sample_ellipsoid
+    from mjadapt.sdp.certificate import ellipsoid_form, sample_ellipsoid
 
     case = json.loads((Path(__file__).parent / "data" / "linear_car_branch_case.json").read_text())
     mean, cov, action, target = (np.asarray(case[k], float) for k in ("mean", "cov", "action", "target"))
@@ -169,5 +169,4 @@ def test_branched_certificate_holds_where_a_neuron_is_constant_on_its_bound():
     rng = np.random.default_rng(0)
     s = np.vstack([sample_ellipsoid(mean, cov, rho, 5000, rng), sample_surface(mean, cov, rho, 5000, rng)])
     r = target - net.forward(s, np.broadcast_to(action, (len(s), action.size)))
-    d = r - res.centre
-    assert np.einsum("bi,ij,bj->b", d, res.omega, d).max() <= 1 + 1e-6
+    assert ellipsoid_form(r, res.omega, res.centre).max() <= 1 + 1e-6
