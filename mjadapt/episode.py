@@ -307,7 +307,10 @@ class HorizonReach:
 
             self.nets = HorizonNets(context.surrogates, context.low, context.high)
             self.form = "sequence" if spec.optimiser == "lifted-sdp-seq" else "hold"
-            self.certifier = ReachCertifier(self.nets.net(self.h, self.form))
+            # Single relaxed program, interval and symbolic bounds: on the unrolled net
+            # (H × the hidden layers) branching ran a search of LPs and big compiles every H
+            # steps (the cruise roster > 2 h), and LP bounds cost 20-30 s per certificate.
+            self.certifier = ReachCertifier(self.nets.net(self.h, self.form), branch=0, lp_bounds=False)
 
     def start(self, k, sdp_set, action, decision, tau) -> None:
         if not self.on or k % self.h or sdp_set is None or k + self.h >= len(tau):

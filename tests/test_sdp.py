@@ -43,6 +43,57 @@ def test_interval_bounds_contain_sampled_preactivations(hidden):
         assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
 
 
+def _initial_bounds(net, mean, cov, action):
+    from mjadapt.sdp.bounds import symbolic_bounds_ellipsoid
+
+    return [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
+            zip(preactivation_bounds(net, mean, cov, RHO, action, action),
+                symbolic_bounds_ellipsoid(net, mean, cov, RHO, action, action))]
+
+
+@pytest.mark.parametrize("hidden", [(6, 6), (5, 5, 5)])
+def test_lp_bounds_contain_sampled_preactivations_and_tighten(hidden):
+    """The LP relaxation's bounds hold every sampled pre-activation, are never looser than
+    the interval/symbolic ones they start from, and are tighter somewhere."""
+    from mjadapt.sdp.certificate import sample_surface
+    from mjadapt.sdp.relaxation import lp_bounds
+
+    rng, net, mean, cov, action, _ = _case(3, hidden, sigma=0.3)
+    start = _initial_bounds(net, mean, cov, action)
+    tight = lp_bounds(net, start, mean, cov, RHO, action)
+    s = np.vstack([sample_ellipsoid(mean, cov, RHO, 5000, rng), sample_surface(mean, cov, RHO, 5000, rng)])
+    gain = 0.0
+    for (l0, u0), (lo, hi), y in zip(start, tight, net.preactivations(s, np.broadcast_to(action, (len(s), 1)))):
+        assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
+        assert np.all(lo >= l0) and np.all(hi <= u0)
+        gain += float(np.sum((u0 - l0) - (hi - lo)))
+    assert gain > 1e-3
+
+
+def test_lp_dual_bound_is_valid_from_any_dual_point():
+    """The bound is weak duality with the residual paid for, so even a perturbed dual point
+    (an unconverged solve) gives a valid lower bound on the true values. The perturbation
+    along −b raises −bᵀz past the true minimum: without the residual term it would fail."""
+    from mjadapt.sdp.relaxation import _dual_bound, _relaxation, _solver
+
+    rng, net, mean, cov, action, _ = _case(4, (6, 6), sigma=0.3)
+    bounds = _initial_bounds(net, mean, cov, action)
+    lo = np.concatenate([b[0] for b in bounds])
+    hi = np.concatenate([b[1] for b in bounds])
+    code = np.where(lo >= 0, 1, np.where(hi <= 0, -1, 0))
+    rel = _relaxation(net, code, lo, hi, mean, cov, RHO, action)
+    s = sample_ellipsoid(mean, cov, RHO, 5000, rng)
+    ys = net.preactivations(s, np.broadcast_to(action, (len(s), 1)))
+    v = np.hstack([s] + [np.maximum(y, 0.0) for y in ys])   # the true [s; x_1; x_2]
+    for _ in range(10):
+        q = rng.normal(size=v.shape[1])
+        z_opt = np.array(_solver(rel, q).solve().z)
+        gaps = [_dual_bound(rel, q, z_opt - t * rel.b / np.linalg.norm(rel.b)) - (v @ q).min()
+                for t in (0.0, 0.01, 0.1)]
+        assert max(gaps) <= 1e-9
+        assert gaps[0] > -1.0   # not vacuous: the converged point's bound is close
+
+
 @pytest.mark.parametrize("hidden", [(8,), (6, 6), (5, 5, 5)])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_certificate_contains_sampled_residuals(hidden, seed):

@@ -164,7 +164,7 @@ def test_branched_certificate_holds_where_a_neuron_is_constant_on_its_bound():
     mean, cov, action, target = (np.asarray(case[k], float) for k in ("mean", "cov", "action", "target"))
     rho = case["rho"]
     net = _context("linear-car")[1].surrogates.relu_net
-    res = ReachCertifier(net, branch=10).certify(mean, cov, rho, action, target)
+    res = ReachCertifier(net, branch=10, lp_bounds=False).certify(mean, cov, rho, action, target)
     assert res.ok and res.pieces > 1, (res.reason, res.pieces)
     rng = np.random.default_rng(0)
     s = np.vstack([sample_ellipsoid(mean, cov, rho, 5000, rng), sample_surface(mean, cov, rho, 5000, rng)])

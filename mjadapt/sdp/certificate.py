@@ -29,6 +29,11 @@ log det bounded for flat reach sets, is measured in the same whitened units.
 If the whitened program fails, the physical-units program is tried before a
 failure is reported.
 
+Bounds. Interval and symbolic pre-activation bounds, then, for nets of two or more
+hidden layers, the LP relaxation's bounds on each still-unstable neuron (relaxation.py):
+they keep the correlations the others lose, so fewer neurons are relaxed (cruise, a
+step of 20 unstable neurons: 18; the 10-step unrolled cruise net: 240 → 12).
+
 Branching. Where ReLUs are unstable over the state set, their triangle relaxation
 lets the widest direction of the reach set leak into its thinnest ones (cruise's
 first step: 2·10³ times the residuals' volume). The set is then also split by the
@@ -45,14 +50,13 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-import clarabel
 import cvxpy as cp
 import numpy as np
-import scipy.sparse as sp
 
 from .bounds import (COV_EPS_LADDER, preactivation_bounds, regularised_cov, residual_scale,
                      symbolic_bounds_ellipsoid)
 from .network import ReluNet
+from .relaxation import lp_bounds, piece_feasible
 from .quadratic import (UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed,
                         unstable_bounds)
 from .solve import Compiled, ProgramCache, finite, guarded, over_cov_ladder, variable
@@ -82,6 +86,7 @@ BRANCHED = 2
 # Outward padding of a branched neuron's phase and bound functions, relative to its
 # bound range (see _LemmaPiece.update_phases): keeps them ≥ 0 under rounding.
 PHASE_SLACK = 1e-6
+PHASE_FLOOR = 1e-10   # and absolute, relative to 1 + |offset| (the offset's rounding)
 BRANCH_PRODUCTS = "all"
 
 
@@ -162,7 +167,7 @@ class _LemmaPiece:
         f = []
         for j, sign in zip(self.branched, self.phase):
             v = self.lift.L_all[j] + c_all[j] * e
-            pad = (PHASE_SLACK * (hi_all[j] - lo_all[j]) + 1e-10 * (1.0 + abs(c_all[j]))) * e
+            pad = (PHASE_SLACK * (hi_all[j] - lo_all[j]) + PHASE_FLOOR * (1.0 + abs(c_all[j]))) * e
             f += ([v + pad, (hi_all[j] * e - v) + pad] if sign > 0
                   else [pad - v, (v - lo_all[j] * e) + pad])   # phase, bound
         for P, (p, q) in zip(self.phase_qc, self.pairs):
@@ -277,6 +282,8 @@ class ReachCertifier:
     valid certificate, so this is sound. centre: "nominal" or "origin" (module doc).
     whiten: solve in the whitened frame (module doc); False keeps physical units.
     solver_opts: passed to Clarabel (e.g. {"max_iter": 1} to force a failure).
+    branch: neurons to branch on (0: the single relaxed program); lp_bounds: tighten the
+    bounds by the LP relaxation (module doc).
     """
 
     CENTRES = ("nominal", "origin")
@@ -284,11 +291,11 @@ class ReachCertifier:
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
                  max_programs: int = 256, centre: str = "nominal", whiten: bool = True,
-                 branch: int = DEFAULT_BRANCH):
+                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
-        self.branch = branch
+        self.branch, self.lp_bounds = branch, lp_bounds
         self._factory = lambda nn, pat, sc, **kw: _LemmaProgram(nn, pat, sc, families, flat_reg, **kw)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
@@ -356,6 +363,8 @@ class ReachCertifier:
         bounds = [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
                   zip(preactivation_bounds(net, mean, cov, rho, action, action),
                       symbolic_bounds_ellipsoid(net, mean, cov, rho, action, action))]
+        if self.lp_bounds and len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE):
+            bounds = lp_bounds(net, bounds, mean, cov, rho, action)
         pattern = stability(bounds)
         n_unstable = int(np.sum(pattern == UNSTABLE))
         if n_unstable > MAX_UNSTABLE:
@@ -414,7 +423,7 @@ class ReachCertifier:
         while stack:
             code = stack.pop()
             depth = int(np.sum(np.abs(code[chosen]) == BRANCHED))
-            if depth and not _piece_feasible(net, code, lo, hi, mean, cov, rho, action):
+            if depth and not piece_feasible(net, code, lo, hi, mean, cov, rho, action):
                 continue
             if depth == len(chosen):
                 codes.append(code)
@@ -476,59 +485,6 @@ class ReachCertifier:
         return CertResult(0.5 * (omega + omega.T) / (1.0 + eta),
                           out.status if out.ok else "stalled_verified", True, 0.0,
                           out.solver_ms, "", eta, centre=centre, pieces=len(prog.pieces))
-
-
-def _piece_feasible(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> bool:
-    """False only when the piece is provably empty: its relaxation (state ellipsoid, every
-    neuron within its bounds, branched phases fixed, the rest triangle-relaxed, all with a
-    small slack) is infeasible for Clarabel. Anything else, solver trouble included, keeps
-    the piece. Written straight into Clarabel: it runs once per node of the branch search."""
-    n = net.n_state
-    sizes = list(net.hidden_sizes)
-    nv = n + sum(sizes)                       # variables: s, then every layer's x
-    eq_A, eq_b, in_A, in_b = [], [], [], []   # A v = b;  A v ≤ b
-    X = np.zeros((n + action.size, nv))       # the layer input as X v + x0
-    X[:n, :n] = np.eye(n)
-    x0 = np.concatenate([np.zeros(n), action])
-    col, start = n, 0
-    for w, b, m in zip(net.weights[:-1], net.biases[:-1], sizes):
-        Y, y0 = w @ X, w @ x0 + b             # pre-activations y = Y v + y0
-        c, l, u = code[start:start + m], lo[start:start + m], hi[start:start + m]
-        tol = 1e-6 * (np.abs(l) + np.abs(u)) + 1e-12
-        Xk = np.zeros((m, nv))
-        Xk[:, col:col + m] = np.eye(m)
-        in_A += [-Y, Y]
-        in_b += [y0 - l + tol, u + tol - y0]
-        on, off, free = c > 0, c < 0, c == UNSTABLE
-        eq_A += [Xk[on] - Y[on], Xk[off]]
-        eq_b += [y0[on], np.zeros(int(off.sum()))]
-        if free.any():
-            alpha = (u[free] / (u[free] - l[free]))[:, None]
-            in_A += [-Xk[free], Y[free] - Xk[free], Xk[free] - alpha * Y[free]]
-            in_b += [np.zeros(int(free.sum())), -y0[free] + tol[free],
-                     alpha[:, 0] * (y0[free] - l[free]) + tol[free]]
-        for sign in (1, -1):
-            mask = c == sign * BRANCHED
-            in_A.append(-sign * Y[mask])
-            in_b.append(sign * y0[mask] + tol[mask])
-        X, x0, col, start = Xk, np.zeros(m), col + m, start + m
-    # ‖F⁻¹(s − mean)‖ ≤ √ρ as (t, w) = b − A v ∈ SOC with t = √ρ, w = F⁻¹(s − mean)
-    Fi = np.linalg.inv(np.linalg.cholesky(regularised_cov(cov)))
-    soc_A = np.zeros((n + 1, nv))
-    soc_A[1:, :n] = -Fi
-    soc_b = np.concatenate([[np.sqrt(rho) * (1 + 1e-6)], -Fi @ mean])
-    A_eq, A_in = np.vstack(eq_A), np.vstack(in_A)
-    A = sp.csc_matrix(np.vstack([A_eq, A_in, soc_A]))
-    b_vec = np.concatenate([np.concatenate(eq_b), np.concatenate(in_b), soc_b])
-    cones = [clarabel.ZeroConeT(A_eq.shape[0]), clarabel.NonnegativeConeT(A_in.shape[0]),
-             clarabel.SecondOrderConeT(n + 1)]
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    try:
-        sol = clarabel.DefaultSolver(sp.csc_matrix((nv, nv)), np.zeros(nv), A, b_vec, cones, settings).solve()
-    except Exception:   # an unsolved relaxation proves nothing: keep the piece
-        return True
-    return str(sol.status) != "PrimalInfeasible"
 
 
 def _branched_size(codes: np.ndarray, m: int, n_unstable: int, n_state: int) -> float:
