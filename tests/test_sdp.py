@@ -74,14 +74,14 @@ def test_lp_dual_bound_is_valid_from_any_dual_point():
     """The bound is weak duality with the residual paid for, so even a perturbed dual point
     (an unconverged solve) gives a valid lower bound on the true values. The perturbation
     along −b raises −bᵀz past the true minimum: without the residual term it would fail."""
+    from mjadapt.sdp.quadratic import stability
     from mjadapt.sdp.relaxation import _dual_bound, _relaxation, _solver
 
     rng, net, mean, cov, action, _ = _case(4, (6, 6), sigma=0.3)
     bounds = _initial_bounds(net, mean, cov, action)
     lo = np.concatenate([b[0] for b in bounds])
     hi = np.concatenate([b[1] for b in bounds])
-    code = np.where(lo >= 0, 1, np.where(hi <= 0, -1, 0))
-    rel = _relaxation(net, code, lo, hi, mean, cov, RHO, action)
+    rel = _relaxation(net, stability(bounds), lo, hi, mean, cov, RHO, action)
     s = sample_ellipsoid(mean, cov, RHO, 5000, rng)
     ys = net.preactivations(s, np.broadcast_to(action, (len(s), 1)))
     v = np.hstack([s] + [np.maximum(y, 0.0) for y in ys])   # the true [s; x_1; x_2]

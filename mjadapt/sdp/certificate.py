@@ -57,8 +57,8 @@ from .bounds import (COV_EPS_LADDER, preactivation_bounds, regularised_cov, resi
                      symbolic_bounds_ellipsoid)
 from .network import ReluNet
 from .relaxation import lp_bounds, piece_feasible
-from .quadratic import (UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed,
-                        unstable_bounds)
+from .quadratic import (BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale,
+                        sym_embed)
 from .solve import Compiled, ProgramCache, finite, guarded, over_cov_ladder, variable
 
 # Smallest family set that matched the full set's log det on random nets (see ReluQC).
@@ -74,7 +74,7 @@ FRAME_TOLERANCE = 10.0  # semi-axis drift (either way, any direction) before a n
 # the 10-step cruise net reached 144 under interval bounds and a 20 GB compile).
 MAX_UNSTABLE = 48
 # Unstable neurons whose phases a certificate branches on (2^BRANCH_NEURONS pieces at most;
-# see ReachCertifier._branched) and the pattern code of a branched neuron (±, its phase).
+# see ReachCertifier._branches).
 BRANCH_NEURONS = 10
 # On by default; ReachCertifier(branch=0) turns it off (the single relaxed program).
 DEFAULT_BRANCH = BRANCH_NEURONS
@@ -82,7 +82,6 @@ DEFAULT_BRANCH = BRANCH_NEURONS
 # compile memory grows with it; unbounded, 40+ pieces took 24 GB and 13 pieces with 13
 # relaxed neurons each 8 GB. The cruise pieces of 8 fully branched neurons are ~7·10⁴.
 BRANCH_BUDGET = 2e5
-BRANCHED = 2
 # Outward padding of a branched neuron's phase and bound functions, relative to its
 # bound range (see _LemmaPiece.update_phases): keeps them ≥ 0 under rounding.
 PHASE_SLACK = 1e-6

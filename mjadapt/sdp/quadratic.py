@@ -33,6 +33,7 @@ from .bounds import regularised_cov
 from .network import ReluNet
 
 ACTIVE, UNSTABLE, INACTIVE = 1, 0, -1
+BRANCHED = 2   # ±BRANCHED: an unstable neuron whose phase a branch piece fixes (sign: the phase)
 
 
 def chi2_radius(p: float, n: int) -> float:

@@ -24,11 +24,10 @@ import scipy.sparse as sp
 
 from .bounds import ellipsoid_box, regularised_cov
 from .network import ReluNet
+from .quadratic import BRANCHED, UNSTABLE, stability
 
 # Outward slack of every relaxed constraint, relative to its bound range (see module doc).
 RELAX_SLACK = 1e-6
-# Pattern codes (quadratic.py's ACTIVE/UNSTABLE/INACTIVE; ±BRANCHED fixes a phase).
-_UNSTABLE, _BRANCHED = 0, 2
 
 
 @dataclass
@@ -61,7 +60,7 @@ def _relaxation(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> _Relaxati
         Xk[:, col:col + m] = np.eye(m)
         in_A += [-Y, Y]
         in_b += [y0 - l + tol, u + tol - y0]
-        on, off, free = c > 0, c < 0, c == _UNSTABLE
+        on, off, free = c > 0, c < 0, c == UNSTABLE
         eq_A += [Xk[on] - Y[on], Xk[off]]
         eq_b += [y0[on], np.zeros(int(off.sum()))]
         if free.any():
@@ -70,7 +69,7 @@ def _relaxation(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> _Relaxati
             in_b += [np.zeros(int(free.sum())), -y0[free] + tol[free],
                      alpha[:, 0] * (y0[free] - l[free]) + tol[free]]
         for sign in (1, -1):
-            mask = c == sign * _BRANCHED
+            mask = c == sign * BRANCHED
             in_A.append(-sign * Y[mask])
             in_b.append(sign * y0[mask] + tol[mask])
         X, x0, col, start = Xk, np.zeros(m), col + m, start + m
@@ -133,7 +132,7 @@ def lp_bounds(net: ReluNet, bounds, mean, cov, rho, action) -> list[tuple[np.nda
     for k in range(1, len(out)):
         lo = np.concatenate([b[0] for b in out])
         hi = np.concatenate([b[1] for b in out])
-        code = np.where(lo >= 0, 1, np.where(hi <= 0, -1, _UNSTABLE)).astype(np.int8)
+        code = stability(out)
         l, u = out[k]
         unstable = np.flatnonzero((l < 0) & (u > 0))
         if not unstable.size:
