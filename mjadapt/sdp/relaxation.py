@@ -10,7 +10,8 @@ relaxation contains every true (s, x) pair. Two uses:
 * `lp_bounds`: each unstable neuron's pre-activation minimised and maximised over the
   relaxation, layer by layer. Interval and symbolic bounds lose the correlations between
   neurons; the LP keeps them, so fewer neurons stay unstable and the Lemma 2 programs
-  relax less (cruise, 2 × 30 neurons: the tail certificate of 20 unstable neurons).
+  relax less (cruise's worst one-step certificate: 20 → 18 unstable; the 10-step unrolled
+  cruise net: 240 → 12, at 20 s).
   A bound is taken from the dual, by weak duality with every residual accounted for, so
   it is valid whatever the solver's accuracy: an inaccurate solve only gives a looser bound.
 """
