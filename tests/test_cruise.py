@@ -278,3 +278,32 @@ def test_the_lead_is_observed_like_a_radar_tracker(task):
             for s in (s_train, s_mj):
                 assert s[5] + task.training.lead_lag * s[6] == pytest.approx(u, abs=1e-9)
     assert abs(s_train[5]) > 0.1   # the lead really accelerates
+
+
+# -- why the one-step adapters close the gap (README, cruise) ---------------------------------
+def test_one_step_objective_sees_the_gap_far_less_than_the_acceleration(task):
+    """μ_NN's one-step response to the action, along τ_opt: the ego's lagged acceleration
+    moves ≥ 100× more than the gap, so a one-step residual cannot see the gap it closes. And
+    the model is right where an H = 1 adapter drives: along `lifted-sdp+cmp`'s first 700
+    steps its one-step error stays small in every component (run with -s for the figures)."""
+    from mjadapt import policy as policy_mod
+    from mjadapt import surrogates as sur_mod
+    from mjadapt.adapters import Context
+    from mjadapt.episode import run_method
+
+    pi = policy_mod.load_or_train(task, progress=False)
+    sur = sur_mod.load_or_train(task, "deploy", pi, progress=False)
+    net, names = sur.relu_net, cruise.STATE_NAMES
+    states, h = pi.tau_opt[100::100], 0.1
+    up = net.forward(states, np.full((len(states), 1), h))
+    down = net.forward(states, np.full((len(states), 1), -h))
+    sens = np.median(np.abs(up - down) / (2 * h), axis=0)
+    print("\nmedian |d mu_NN / d a| along tau_opt:", {k: round(float(v), 5) for k, v in zip(names, sens)})
+    assert sens[names.index("a_ego")] > 100 * sens[names.index("d_rel")]
+
+    ctx = Context(task=task, policy=pi, surrogates=sur, seed=0)
+    tr = run_method(ctx, "lifted-sdp+cmp", make_env(task, "deployment", seed=0, steps=700), 700)
+    rms = np.sqrt(np.mean((net.forward(tr.states[:-1], tr.actions) - tr.states[1:]) ** 2, axis=0))
+    print("one-step rms error along lifted-sdp+cmp:", {k: round(float(v), 4) for k, v in zip(names, rms)},
+          "smallest gap", round(float(tr.extras["gap"].min()), 2))
+    assert np.all(rms < 0.1)

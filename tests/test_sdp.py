@@ -44,11 +44,9 @@ def test_interval_bounds_contain_sampled_preactivations(hidden):
 
 
 def _initial_bounds(net, mean, cov, action):
-    from mjadapt.sdp.bounds import symbolic_bounds_ellipsoid
+    from mjadapt.sdp.bounds import ellipsoid_bounds
 
-    return [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
-            zip(preactivation_bounds(net, mean, cov, RHO, action, action),
-                symbolic_bounds_ellipsoid(net, mean, cov, RHO, action, action))]
+    return ellipsoid_bounds(net, mean, cov, RHO, action)
 
 
 @pytest.mark.parametrize("hidden", [(6, 6), (5, 5, 5)])

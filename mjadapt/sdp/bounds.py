@@ -149,3 +149,12 @@ def _symbolic(net: ReluNet, c: np.ndarray, R: np.ndarray, n_ball: int, lo: np.nd
         Al, bl = lam[:, None] * yAl, lam * ybl
         plo, phi = np.maximum(yl, 0.0), np.maximum(yu, 0.0)
     return out
+
+
+def ellipsoid_bounds(net: ReluNet, state_mean: np.ndarray, state_cov: np.ndarray, rho: float,
+                     action: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The tighter of `preactivation_bounds` and `symbolic_bounds_ellipsoid`, neuron by
+    neuron, for s ∈ E(mean, rho Σ) and one fixed action (the certificate's input set)."""
+    return [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
+            zip(preactivation_bounds(net, state_mean, state_cov, rho, action, action),
+                symbolic_bounds_ellipsoid(net, state_mean, state_cov, rho, action, action))]

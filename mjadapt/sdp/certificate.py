@@ -53,8 +53,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from .bounds import (COV_EPS_LADDER, preactivation_bounds, regularised_cov, residual_scale,
-                     symbolic_bounds_ellipsoid)
+from .bounds import COV_EPS_LADDER, ellipsoid_bounds, regularised_cov, residual_scale
 from .network import ReluNet
 from .relaxation import lp_bounds, piece_feasible
 from .quadratic import (BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale,
@@ -359,9 +358,7 @@ class ReachCertifier:
         return res, fresh
 
     def _attempt(self, net, programs, mean, cov, rho, action, target) -> CertResult:
-        bounds = [(np.maximum(l1, l2), np.minimum(u1, u2)) for (l1, u1), (l2, u2) in
-                  zip(preactivation_bounds(net, mean, cov, rho, action, action),
-                      symbolic_bounds_ellipsoid(net, mean, cov, rho, action, action))]
+        bounds = ellipsoid_bounds(net, mean, cov, rho, action)
         if self.lp_bounds and len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE):
             bounds = lp_bounds(net, bounds, mean, cov, rho, action)
         pattern = stability(bounds)

@@ -79,9 +79,10 @@ def _relaxation(net: ReluNet, code, lo, hi, mean, cov, rho, action) -> _Relaxati
     Fi = np.linalg.inv(np.linalg.cholesky(reg))
     soc_A = np.zeros((n + 1, nv))
     soc_A[1:, :n] = -Fi
-    soc_b = np.concatenate([[np.sqrt(rho) * (1 + 1e-6)], -Fi @ mean])
+    radius_s = np.sqrt(rho) * (1 + RELAX_SLACK)
+    soc_b = np.concatenate([[radius_s], -Fi @ mean])
     A_eq, A_in = np.vstack(eq_A), np.vstack(in_A)
-    s_lo, s_hi = ellipsoid_box(mean, reg, rho * (1 + 1e-6) ** 2)
+    s_lo, s_hi = ellipsoid_box(mean, reg, radius_s ** 2)
     x_rad = np.maximum(np.abs(lo), np.abs(hi)) * (1 + 10 * RELAX_SLACK) + 1e-11   # x ∈ [0, u] and slack
     radius = np.concatenate([np.maximum(np.abs(s_lo), np.abs(s_hi)), x_rad])
     dims = (A_eq.shape[0], A_in.shape[0], n + 1)
