@@ -4,6 +4,7 @@ import pytest
 
 from mjadapt.sdp import (LiftedSDP, PaperSDP, ReachCertifier, chi2_radius, convex_concave_iterations,
                          coverage, preactivation_bounds, random_relu_net, sample_ellipsoid)
+from mjadapt.sdp.bounds import ellipsoid_bounds
 from mjadapt.sdp.scaling import scaling_table
 
 RHO = chi2_radius(0.95, 4)
@@ -43,12 +44,6 @@ def test_interval_bounds_contain_sampled_preactivations(hidden):
         assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
 
 
-def _initial_bounds(net, mean, cov, action):
-    from mjadapt.sdp.bounds import ellipsoid_bounds
-
-    return ellipsoid_bounds(net, mean, cov, RHO, action)
-
-
 @pytest.mark.parametrize("hidden", [(6, 6), (5, 5, 5)])
 def test_lp_bounds_contain_sampled_preactivations_and_tighten(hidden):
     """The LP relaxation's bounds hold every sampled pre-activation, are never looser than
@@ -57,7 +52,7 @@ def test_lp_bounds_contain_sampled_preactivations_and_tighten(hidden):
     from mjadapt.sdp.relaxation import lp_bounds
 
     rng, net, mean, cov, action, _ = _case(3, hidden, sigma=0.3)
-    start = _initial_bounds(net, mean, cov, action)
+    start = ellipsoid_bounds(net, mean, cov, RHO, action)
     tight = lp_bounds(net, start, mean, cov, RHO, action)
     s = np.vstack([sample_ellipsoid(mean, cov, RHO, 5000, rng), sample_surface(mean, cov, RHO, 5000, rng)])
     gain = 0.0
@@ -76,7 +71,7 @@ def test_lp_dual_bound_is_valid_from_any_dual_point():
     from mjadapt.sdp.relaxation import _dual_bound, _relaxation, _solver
 
     rng, net, mean, cov, action, _ = _case(4, (6, 6), sigma=0.3)
-    bounds = _initial_bounds(net, mean, cov, action)
+    bounds = ellipsoid_bounds(net, mean, cov, RHO, action)
     lo = np.concatenate([b[0] for b in bounds])
     hi = np.concatenate([b[1] for b in bounds])
     rel = _relaxation(net, stability(bounds), lo, hi, mean, cov, RHO, action)
