@@ -89,13 +89,17 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
 
     pi = policy_mod.load_or_train(task, progress=progress)
     sur = None
-    certifier = None
+    new_certifier = None
     if env == "deployment":
         from mjadapt import surrogates as sur_mod
         from mjadapt.sdp.certificate import ReachCertifier
 
         sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
-        certifier = ReachCertifier(sur.relu_net)
+        # one per method: a certifier keeps its whitening frame and compiled programs, so a
+        # shared one would make a method's certificates depend on the methods run before it
+        def new_certifier():
+            return ReachCertifier(sur.relu_net)
+
     def new_env():
         if params is not None:
             return make_deployment_env(task, seed=seed, steps=steps, params=params)
@@ -125,6 +129,7 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
     try:
         for i, m in enumerate(methods, 1):
             label = f"method {i}/{len(methods)} {m}"
+            certifier = new_certifier() if new_certifier is not None else None
             trace = run_method(context, m, new_env(), steps, recorder, certifier, label if progress else False)
             if on_trace is not None:
                 on_trace(trace)

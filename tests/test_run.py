@@ -74,6 +74,18 @@ def test_same_seed_same_metrics(tmp_path):
             assert ra[key] == rb[key], (ra["method"], key)
 
 
+def test_a_methods_certificates_do_not_depend_on_the_methods_run_before_it(tmp_path):
+    """Each method gets its own certifier: a shared one kept the earlier methods' whitening
+    frame and programs, and moved a later method's worst cruise certificate by 100x."""
+    kw = dict(steps=100, record=False, progress=False)
+    _, alone = execute("car", methods=["grid"], out=tmp_path / "a", **kw)
+    _, after = execute("car", methods=["none", "grid"], out=tmp_path / "b", **kw)
+    fields = ("certified_steps", "certificate_volume_ratio", "certificate_volume_ratio_max",
+              "certificate_self_check", "certificate_soundness_outside")
+    assert [alone["runs"][0][k] for k in fields] == [after["runs"][1][k] for k in fields]
+    assert alone["runs"][0]["certified_steps"] == 20
+
+
 def test_solver_failure_falls_back_to_pi_star_and_the_episode_goes_on(tmp_path, monkeypatch):
     from mjadapt.sdp import theorem1
     from mjadapt.sdp.solve import SdpResult
