@@ -123,6 +123,27 @@ def test_branching_on_neuron_phases_is_sound_and_never_looser(seed):
     assert min_volume_ellipsoid(r) is not None
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_loose_certificate_retried_with_interval_bounds_is_sound_and_never_looser(seed, monkeypatch):
+    """Where the LP-bound certificate is loose against the sampled image, the certifier
+    also solves with the interval/symbolic bounds and keeps the smaller: the result still
+    holds every sampled residual and is never larger than the LP-bound one alone."""
+    from mjadapt.sdp import certificate as C
+
+    rng, net, mean, cov, action, target = _case(seed, (6, 6), sigma=0.3)
+    monkeypatch.setattr(C, "RETRY_LOOSER", np.inf)
+    alone = ReachCertifier(net).certify(mean, cov, RHO, action, target)
+    monkeypatch.setattr(C, "RETRY_LOOSER", 1.0)          # every certificate counts as loose
+    calls = []
+    attempt = C.ReachCertifier._attempt_bounds
+    monkeypatch.setattr(C.ReachCertifier, "_attempt_bounds", lambda self, *a: calls.append(1) or attempt(self, *a))
+    both = ReachCertifier(net).certify(mean, cov, RHO, action, target)
+    assert alone.ok and both.ok, (alone.reason, both.reason)
+    assert len(calls) == 2                                 # the LP bounds' program, then the other
+    assert coverage(net, mean, cov, RHO, action, target, both.omega, 4000, rng, centre=both.centre) == 1.0
+    assert np.linalg.slogdet(both.omega)[1] >= np.linalg.slogdet(alone.omega)[1] - 1e-9
+
+
 def test_certificate_reuses_compiled_program_and_handles_singular_cov():
     rng, net, mean, cov, action, target = _case(5, sigma=1e-3)
     cert = ReachCertifier(net)

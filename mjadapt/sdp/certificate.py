@@ -32,7 +32,9 @@ failure is reported.
 Bounds. Interval and symbolic pre-activation bounds, then, for nets of two or more
 hidden layers, the LP relaxation's bounds on each still-unstable neuron (relaxation.py):
 they keep the correlations the others lose, so fewer neurons are relaxed (cruise, a
-step of 20 unstable neurons: 18; the 10-step unrolled cruise net: 240 → 12).
+step of 20 unstable neurons: 18; the 10-step unrolled cruise net: 240 → 12). They can
+also leave a branched program to stall, so a certificate over RETRY_LOOSER times the
+volume of the sampled image is solved again without them and the smaller kept.
 
 Branching. Where ReLUs are unstable over the state set, their triangle relaxation
 lets the widest direction of the reach set leak into its thinnest ones (cruise's
@@ -86,6 +88,10 @@ BRANCH_BUDGET = 2e5
 PHASE_SLACK = 1e-6
 PHASE_FLOOR = 1e-10   # and absolute, relative to 1 + |offset| (the offset's rounding)
 BRANCH_PRODUCTS = "all"
+# A certificate over RETRY_LOOSER times the volume of RETRY_SAMPLES sampled residuals'
+# minimum-volume ellipsoid is also tried with the other bounds (see ReachCertifier._attempt).
+RETRY_LOOSER = 1.5
+RETRY_SAMPLES = 2000
 
 
 @dataclass
@@ -358,9 +364,30 @@ class ReachCertifier:
         return res, fresh
 
     def _attempt(self, net, programs, mean, cov, rho, action, target) -> CertResult:
+        """Lemma 2 with the LP bounds where they apply; if that certificate is missing or
+        over RETRY_LOOSER times the volume of the sampled image, also with the interval and
+        symbolic bounds alone, and the smaller kept.
+
+        Why both: the LP bounds relax fewer neurons, but on some cruise steps they left a
+        branched program to stall (η = 0.29) and the whole one won at 5.6× the residuals'
+        volume, where the interval bounds' program gave 1.9×. Which bounds condition the
+        solve better is not known in advance; the samples only decide whether to try the
+        other (both certificates are sound), at the few loose steps."""
         bounds = ellipsoid_bounds(net, mean, cov, rho, action)
-        if self.lp_bounds and len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE):
-            bounds = lp_bounds(net, bounds, mean, cov, rho, action)
+        if not (self.lp_bounds and len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE)):
+            return self._attempt_bounds(net, programs, bounds, mean, cov, rho, action, target)
+        best = self._attempt_bounds(net, programs, lp_bounds(net, bounds, mean, cov, rho, action),
+                                    mean, cov, rho, action, target)
+        image = _sampled_image(net, mean, cov, rho, action, target)
+        if image is not None and (not best.ok or _looser(best.omega, image, RETRY_LOOSER)):
+            other = self._attempt_bounds(net, programs, bounds, mean, cov, rho, action, target)
+            spent = _ms(best) + _ms(other)
+            best = other if _smaller(other, best) else best
+            best.solver_ms = spent
+        return best
+
+    def _attempt_bounds(self, net, programs, bounds, mean, cov, rho, action, target) -> CertResult:
+        """Lemma 2, whole and branched, with the given pre-activation bounds."""
         pattern = stability(bounds)
         n_unstable = int(np.sum(pattern == UNSTABLE))
         if n_unstable > MAX_UNSTABLE:
@@ -481,6 +508,18 @@ class ReachCertifier:
         return CertResult(0.5 * (omega + omega.T) / (1.0 + eta),
                           out.status if out.ok else "stalled_verified", True, 0.0,
                           out.solver_ms, "", eta, centre=centre, pieces=len(prog.pieces))
+
+
+def _sampled_image(net: ReluNet, mean, cov, rho, action, target):
+    """Minimum-volume ellipsoid (centre, A) of RETRY_SAMPLES residuals from the state set's
+    surface (a fixed seed: deterministic), or None when they are flat."""
+    s = sample_surface(mean, cov, rho, RETRY_SAMPLES, np.random.default_rng(0))
+    return min_volume_ellipsoid(target - net.forward(s, np.broadcast_to(action, (len(s), action.size))))
+
+
+def _looser(omega: np.ndarray, image, factor: float) -> bool:
+    """Is {rᵀΩr ≤ 1} more than ``factor`` times the volume of the ellipsoid ``image``?"""
+    return 0.5 * (np.linalg.slogdet(image[1])[1] - np.linalg.slogdet(omega)[1]) > np.log(factor)
 
 
 def _branched_size(codes: np.ndarray, m: int, n_unstable: int, n_state: int) -> float:
