@@ -144,6 +144,37 @@ def test_loose_certificate_retried_with_interval_bounds_is_sound_and_never_loose
     assert np.linalg.slogdet(both.omega)[1] >= np.linalg.slogdet(alone.omega)[1] - 1e-9
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_linear_pieces_certificate_is_sound_and_tighter_than_the_relaxed_one(seed):
+    """Every unstable neuron branched, each piece affine: the one ellipsoid over all pieces
+    holds every sampled residual (interior and surface) and is no larger than the relaxed
+    program's certificate, within a few times the residuals' minimum-volume ellipsoid."""
+    from mjadapt.sdp import pieces
+    from mjadapt.sdp.certificate import sample_surface, volume_ratio
+    from mjadapt.sdp.quadratic import UNSTABLE, stability
+    from mjadapt.sdp.relaxation import lp_bounds
+
+    rng, net, mean, cov, action, target = _case(seed, (6, 6), sigma=0.3)
+    bounds = lp_bounds(net, ellipsoid_bounds(net, mean, cov, RHO, action), mean, cov, RHO, action)
+    assert np.any(stability(bounds) == UNSTABLE)          # a case with pieces to enumerate
+    omega, centre, eta, n_pieces, _ = pieces.certify_pieces(net, bounds, mean, cov, RHO, action, target)
+    assert n_pieces > 1 and 0.0 <= eta <= 1.0
+    assert coverage(net, mean, cov, RHO, action, target, omega, 4000, rng, centre=centre) == 1.0
+    relaxed = ReachCertifier(net, branch=0).certify(mean, cov, RHO, action, target)
+    assert np.linalg.slogdet(omega)[1] >= np.linalg.slogdet(relaxed.omega)[1] - 1e-6
+    s = sample_surface(mean, cov, RHO, 4000, rng)
+    assert volume_ratio(omega, target - net.forward(s, np.broadcast_to(action, (len(s), 1)))) < 3.0
+
+
+def test_too_many_pieces_leave_the_certificate_to_the_other_programs(monkeypatch):
+    from mjadapt.sdp import pieces
+
+    _, net, mean, cov, action, target = _case(0, (6, 6), sigma=0.3)
+    monkeypatch.setattr(pieces, "MAX_PIECES", 1)
+    bounds = ellipsoid_bounds(net, mean, cov, RHO, action)
+    assert pieces.certify_pieces(net, bounds, mean, cov, RHO, action, target) is None
+
+
 def test_certificate_reuses_compiled_program_and_handles_singular_cov():
     rng, net, mean, cov, action, target = _case(5, sigma=1e-3)
     cert = ReachCertifier(net)

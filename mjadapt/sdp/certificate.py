@@ -57,6 +57,7 @@ import numpy as np
 
 from .bounds import COV_EPS_LADDER, ellipsoid_bounds, regularised_cov, residual_scale
 from .network import ReluNet
+from .pieces import certify_pieces
 from .relaxation import lp_bounds, piece_feasible
 from .quadratic import (BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale,
                         sym_embed)
@@ -376,13 +377,21 @@ class ReachCertifier:
         bounds = ellipsoid_bounds(net, mean, cov, rho, action)
         if not (self.lp_bounds and len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE)):
             return self._attempt_bounds(net, programs, bounds, mean, cov, rho, action, target)
-        best = self._attempt_bounds(net, programs, lp_bounds(net, bounds, mean, cov, rho, action),
-                                    mean, cov, rho, action, target)
+        tight = lp_bounds(net, bounds, mean, cov, rho, action)
+        best = self._attempt_bounds(net, programs, tight, mean, cov, rho, action, target)
         image = _sampled_image(net, mean, cov, rho, action, target)
         if image is not None and (not best.ok or _looser(best.omega, image, RETRY_LOOSER)):
             other = self._attempt_bounds(net, programs, bounds, mean, cov, rho, action, target)
             spent = _ms(best) + _ms(other)
             best = other if _smaller(other, best) else best
+            if not best.ok or _looser(best.omega, image, RETRY_LOOSER):   # still loose: exact pieces
+                found = certify_pieces(net, tight, mean, cov, rho, action, target, self.solver_opts)
+                if found is not None:
+                    omega, centre, eta, n_pieces, ms = found
+                    exact = CertResult(omega, "pieces", True, 0.0, ms, "", eta, centre=centre,
+                                       pieces=n_pieces)
+                    spent += ms
+                    best = exact if _smaller(exact, best) else best
             best.solver_ms = spent
         return best
 
