@@ -104,12 +104,15 @@ def test_certificate_contains_sampled_residuals(hidden, seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_branching_on_neuron_phases_is_sound_and_never_looser(seed):
+def test_branching_on_neuron_phases_is_sound_and_never_looser(seed, monkeypatch):
     """A state set wide enough that neurons straddle 0: the certificate that splits the
     set by their phases still holds every sampled residual, and is no larger than the
-    single relaxed program's (branch=0), usually much smaller."""
+    single relaxed program's (branch=0), usually much smaller. (The retries of a loose
+    certificate are off: they would compare other programs.)"""
+    from mjadapt.sdp import certificate as C
     from mjadapt.sdp.certificate import min_volume_ellipsoid, sample_surface
 
+    monkeypatch.setattr(C, "RETRY_LOOSER", np.inf)
     rng, net, mean, cov, action, target = _case(seed, (6, 6), sigma=0.3)
     whole = ReachCertifier(net, branch=0).certify(mean, cov, RHO, action, target)
     split = ReachCertifier(net, branch=10).certify(mean, cov, RHO, action, target)
@@ -145,7 +148,7 @@ def test_loose_certificate_retried_with_interval_bounds_is_sound_and_never_loose
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_linear_pieces_certificate_is_sound_and_tighter_than_the_relaxed_one(seed):
+def test_linear_pieces_certificate_is_sound_and_tighter_than_the_relaxed_one(seed, monkeypatch):
     """Every unstable neuron branched, each piece affine: the one ellipsoid over all pieces
     holds every sampled residual (interior and surface) and is no larger than the relaxed
     program's certificate, within a few times the residuals' minimum-volume ellipsoid."""
@@ -160,6 +163,9 @@ def test_linear_pieces_certificate_is_sound_and_tighter_than_the_relaxed_one(see
     omega, centre, eta, n_pieces, _ = pieces.certify_pieces(net, bounds, mean, cov, RHO, action, target)
     assert n_pieces > 1 and 0.0 <= eta <= 1.0
     assert coverage(net, mean, cov, RHO, action, target, omega, 4000, rng, centre=centre) == 1.0
+    from mjadapt.sdp import certificate as C
+
+    monkeypatch.setattr(C, "RETRY_LOOSER", np.inf)         # the relaxed program alone
     relaxed = ReachCertifier(net, branch=0).certify(mean, cov, RHO, action, target)
     assert np.linalg.slogdet(omega)[1] >= np.linalg.slogdet(relaxed.omega)[1] - 1e-6
     s = sample_surface(mean, cov, RHO, 4000, rng)
