@@ -57,8 +57,8 @@ import numpy as np
 
 from .bounds import COV_EPS_LADDER, ellipsoid_bounds, regularised_cov, residual_scale
 from .network import ReluNet
-from .pieces import certify_pieces
-from .relaxation import lp_bounds, piece_feasible
+from .pieces import certify_pieces, phase_pieces
+from .relaxation import lp_bounds
 from .quadratic import (BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale,
                         sym_embed)
 from .solve import Compiled, ProgramCache, finite, guarded, over_cov_ladder, variable
@@ -449,21 +449,7 @@ class ReachCertifier:
         effect = np.linalg.norm(lift.C0[:, lift.idx_x], axis=0)
         height = -lo[unstable] * hi[unstable] / (hi[unstable] - lo[unstable])
         chosen = np.sort(unstable[np.argsort(-height * effect)[:m]])   # earlier layers first
-        # depth-first over the phases, pruning a partial assignment once it is provably empty
-        # (its extensions are too): ~pieces × depth checks instead of 2^m
-        codes, stack = [], [pattern.copy()]
-        while stack:
-            code = stack.pop()
-            depth = int(np.sum(np.abs(code[chosen]) == BRANCHED))
-            if depth and not piece_feasible(net, code, lo, hi, mean, cov, rho, action):
-                continue
-            if depth == len(chosen):
-                codes.append(code)
-                continue
-            for sign in (-1, 1):
-                child = code.copy()
-                child[chosen[depth]] = sign * BRANCHED
-                stack.append(child)
+        codes = phase_pieces(net, pattern, chosen, lo, hi, mean, cov, rho, action)
         return np.stack(codes) if codes else pattern[None]
 
     def _lemma(self, net, programs, codes, bounds, mean, cov, rho, action, target,

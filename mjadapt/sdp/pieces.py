@@ -37,33 +37,42 @@ HALFSPACE_PAD = 1e-9     # outward, after normalising each ℓ to ‖h‖ + |e| 
 SOLVER_OPTS = {"max_step_fraction": 0.9, "accept_unknown": True}
 
 
-def linear_pieces(net: ReluNet, bounds, mean, cov, rho, action) -> list[np.ndarray] | None:
-    """Pattern codes of every piece not provably empty, every unstable neuron branched
-    (depth first, layer order), or None when they exceed MAX_PIECES or MAX_CHECKS."""
-    lo = np.concatenate([b[0] for b in bounds])
-    hi = np.concatenate([b[1] for b in bounds])
-    pattern = stability(bounds)
-    unstable = np.flatnonzero(pattern == UNSTABLE)
+def phase_pieces(net: ReluNet, pattern, chosen, lo, hi, mean, cov, rho, action,
+                 max_pieces: float = np.inf, max_checks: float = np.inf) -> list[np.ndarray] | None:
+    """Pattern codes of the pieces not provably empty when the neurons ``chosen`` are
+    branched: depth first over their phases (in ``chosen``'s order), a partial assignment
+    pruned once it is provably empty (its extensions are too), so ~pieces × depth checks
+    instead of 2^m. None when the pieces exceed ``max_pieces`` or the checks ``max_checks``."""
     codes, stack, checks = [], [pattern.copy()], 0
     while stack:
         code = stack.pop()
-        depth = int(np.sum(np.abs(code[unstable]) == BRANCHED))
+        depth = int(np.sum(np.abs(code[chosen]) == BRANCHED))
         if depth:
             checks += 1
-            if checks > MAX_CHECKS:
+            if checks > max_checks:
                 return None
             if not piece_feasible(net, code, lo, hi, mean, cov, rho, action):
                 continue
-        if depth == len(unstable):
+        if depth == len(chosen):
             codes.append(code)
-            if len(codes) > MAX_PIECES:
+            if len(codes) > max_pieces:
                 return None
             continue
         for sign in (-1, 1):
             child = code.copy()
-            child[unstable[depth]] = sign * BRANCHED
+            child[chosen[depth]] = sign * BRANCHED
             stack.append(child)
     return codes
+
+
+def linear_pieces(net: ReluNet, bounds, mean, cov, rho, action) -> list[np.ndarray] | None:
+    """Every piece with all unstable neurons branched (layer order), or None past
+    MAX_PIECES or MAX_CHECKS."""
+    lo = np.concatenate([b[0] for b in bounds])
+    hi = np.concatenate([b[1] for b in bounds])
+    pattern = stability(bounds)
+    return phase_pieces(net, pattern, np.flatnonzero(pattern == UNSTABLE), lo, hi, mean, cov,
+                        rho, action, MAX_PIECES, MAX_CHECKS)
 
 
 def _affine(net: ReluNet, code, L, mean, action):
