@@ -365,34 +365,42 @@ class ReachCertifier:
         return res, fresh
 
     def _attempt(self, net, programs, mean, cov, rho, action, target) -> CertResult:
-        """Lemma 2 with the LP bounds where they apply; if that certificate is missing or
-        over RETRY_LOOSER times the volume of the sampled image, also with the interval and
-        symbolic bounds alone, and the smaller kept.
+        """Lemma 2 with the LP bounds where they apply; where the net is nonlinear over the
+        set and that certificate is missing or over RETRY_LOOSER times the volume of the
+        sampled image, also with the interval and symbolic bounds alone (if the LP bounds
+        applied), then on the net's linear pieces; the smallest kept.
 
-        Why both: the LP bounds relax fewer neurons, but on some cruise steps they left a
-        branched program to stall (η = 0.29) and the whole one won at 5.6× the residuals'
-        volume, where the interval bounds' program gave 1.9×. Which bounds condition the
-        solve better is not known in advance; the samples only decide whether to try the
-        other (both certificates are sound), at the few loose steps."""
+        Why both bounds: the LP bounds relax fewer neurons, but on some cruise steps they
+        left a branched program to stall (η = 0.29) and the whole one won at 5.6× the
+        residuals' volume, where the interval bounds' program gave 1.9×. Which bounds
+        condition the solve better is not known in advance; the samples only decide whether
+        to try the other (all certificates are sound), at the few loose steps. The pieces
+        also serve nets whose unstable neurons all lie in the first layer, where the LP
+        bounds change nothing: a stalled branched program there left 2.8× (cruise map,
+        v_set 30 / lag 0.55)."""
         bounds = ellipsoid_bounds(net, mean, cov, rho, action)
-        if not (self.lp_bounds and len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE)):
+        if not (self.lp_bounds and np.any(stability(bounds) == UNSTABLE)):
             return self._attempt_bounds(net, programs, bounds, mean, cov, rho, action, target)
-        tight = lp_bounds(net, bounds, mean, cov, rho, action)
+        lp_apply = len(bounds) > 1 and np.any(stability(bounds[1:]) == UNSTABLE)
+        tight = lp_bounds(net, bounds, mean, cov, rho, action) if lp_apply else bounds
         best = self._attempt_bounds(net, programs, tight, mean, cov, rho, action, target)
         image = _sampled_image(net, mean, cov, rho, action, target)
-        if image is not None and (not best.ok or _looser(best.omega, image, RETRY_LOOSER)):
+        if image is None or (best.ok and not _looser(best.omega, image, RETRY_LOOSER)):
+            return best
+        spent = _ms(best)
+        if lp_apply:
             other = self._attempt_bounds(net, programs, bounds, mean, cov, rho, action, target)
-            spent = _ms(best) + _ms(other)
+            spent += _ms(other)
             best = other if _smaller(other, best) else best
-            if not best.ok or _looser(best.omega, image, RETRY_LOOSER):   # still loose: exact pieces
-                found = certify_pieces(net, tight, mean, cov, rho, action, target, self.solver_opts)
-                if found is not None:
-                    omega, centre, eta, n_pieces, ms = found
-                    exact = CertResult(omega, "pieces", True, 0.0, ms, "", eta, centre=centre,
-                                       pieces=n_pieces)
-                    spent += ms
-                    best = exact if _smaller(exact, best) else best
-            best.solver_ms = spent
+        if not best.ok or _looser(best.omega, image, RETRY_LOOSER):   # still loose: exact pieces
+            found = certify_pieces(net, tight, mean, cov, rho, action, target, self.solver_opts)
+            if found is not None:
+                omega, centre, eta, n_pieces, ms = found
+                exact = CertResult(omega, "pieces", True, 0.0, ms, "", eta, centre=centre,
+                                   pieces=n_pieces)
+                spent += ms
+                best = exact if _smaller(exact, best) else best
+        best.solver_ms = spent
         return best
 
     def _attempt_bounds(self, net, programs, bounds, mean, cov, rho, action, target) -> CertResult:
