@@ -172,6 +172,47 @@ def test_linear_pieces_certificate_is_sound_and_tighter_than_the_relaxed_one(see
     assert volume_ratio(omega, target - net.forward(s, np.broadcast_to(action, (len(s), 1)))) < 3.0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_a_pieces_own_ellipsoid_holds_the_piece_and_shrinks_slivers(seed):
+    """The deep-cut ellipsoid that a piece is written in must hold every point of the ball
+    on the piece's side of its halfspaces (else the certificate would miss that part), and
+    be much smaller than the ball for a sliver."""
+    from mjadapt.sdp.pieces import _piece_frame
+
+    rng = np.random.default_rng(seed)
+    n = 5
+    H = rng.normal(size=(3, n))
+    H /= np.linalg.norm(H, axis=1, keepdims=True)
+    e = np.array([-0.6, 0.3, 0.9])                  # one deep cut (a sliver), two shallow ones
+    c, R = _piece_frame(H, e)
+    u = rng.normal(size=(400_000, n))
+    u *= (rng.uniform(size=(len(u), 1)) ** (1 / n)) / np.linalg.norm(u, axis=1, keepdims=True)
+    inside = u[np.all(u @ H.T + e >= 0, axis=1)]
+    assert len(inside) > 100
+    z = np.linalg.solve(R, (inside - c).T).T
+    assert np.linalg.norm(z, axis=1).max() <= 1.0
+    assert abs(np.linalg.det(R)) < 0.2                 # the sliver's ellipsoid, not the ball
+
+
+def test_a_one_layer_nets_loose_certificate_goes_to_the_pieces(monkeypatch):
+    """The LP bounds change nothing for one hidden layer, but a loose certificate there
+    must still reach the linear pieces (a stalled branched program left 2.8× on cruise)."""
+    from mjadapt.sdp import certificate as C
+    from mjadapt.sdp.quadratic import UNSTABLE, stability
+
+    rng, net, mean, cov, action, target = _case(2, (8,), sigma=0.3)
+    assert np.any(stability(ellipsoid_bounds(net, mean, cov, RHO, action)) == UNSTABLE)
+    before = ReachCertifier(net).certify(mean, cov, RHO, action, target)
+    calls = []
+    found = C.certify_pieces
+    monkeypatch.setattr(C, "certify_pieces", lambda *a: calls.append(1) or found(*a))
+    monkeypatch.setattr(C, "RETRY_LOOSER", 1e-9)       # every certificate counts as loose
+    after = ReachCertifier(net).certify(mean, cov, RHO, action, target)
+    assert calls and before.ok and after.ok
+    assert coverage(net, mean, cov, RHO, action, target, after.omega, 4000, rng, centre=after.centre) == 1.0
+    assert np.linalg.slogdet(after.omega)[1] >= np.linalg.slogdet(before.omega)[1] - 1e-9
+
+
 def test_too_many_pieces_leave_the_certificate_to_the_other_programs(monkeypatch):
     from mjadapt.sdp import pieces
 

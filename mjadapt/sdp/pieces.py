@@ -1,20 +1,26 @@
 """Lemma 2 on the net's linear pieces: the certifier's last resort on a loose step.
 
 Where the relaxed (and branched) programs leave a certificate far larger than the
-sampled image, every unstable neuron is branched: on each piece the net is affine,
-r = F u + g for u in the unit ball (s = μ + L u, LLᵀ = ρΣ), cut by the piece's phase
-halfspaces ℓ_i(u) ≥ 0. One outer ellipsoid {‖A r + b‖ ≤ 1} of all pieces' images is then
-an S-procedure per piece, with no ReLU lifted:
+sampled image, every unstable neuron is branched: on each piece the net is affine in the
+state, s = μ + L u (LLᵀ = ρΣ, ‖u‖ ≤ 1), and the piece is the ball cut by its phase
+halfspaces ℓ_i(u) ≥ 0. Each piece is written in the coordinates z of its own ellipsoid
+u = c + R z, ‖z‖ ≤ 1 (deep cuts, _piece_frame), where r = F z + g. One outer ellipsoid
+{‖A r + b‖ ≤ 1} of all pieces' images is then an S-procedure per piece, no ReLU lifted:
 
-    [[E − λ(1 − uᵀu) − Σ ν Q, Yᵀ], [Y, I]] ⪰ 0,   Y = [A F, A g + b],   λ, ν ≥ 0,
+    [[E − λ(1 − zᵀz) − λ_u(1 − uᵀu) − Σ ν Q − S, Yᵀ], [Y, I]] ⪰ 0,   Y = [A F, A g + b],
 
-Q the products ℓ_i ℓ_j and ℓ_i ℓ̄_j of the halfspaces and their ball-side complements
-ℓ̄_i = ‖h_i‖ − h_iᵀu (each ≥ 0 on the piece, so each product is). Cruise's worst step
-(`sim-oracle@10`, t = 1400: 18 unstable neurons, 36 pieces) went from 2460 to 1.45 times the
-residuals' volume in 5 s; the branched program there relaxes neurons it cannot split.
+λ, λ_u, ν ≥ 0; Q the products ℓ_i ℓ_j and ℓ_i ℓ̄_j of the halfspaces and their ball-side
+complements ℓ̄_i = ‖h_i‖ − h_iᵀu (each ≥ 0 on the piece, so each product is); S the
+second-order-cone RLT products ℓ_i·(t_i − q_iᵀz), ‖q_i‖ ≤ t_i free (Burer & Anstreicher).
+
+Why the piece's own frame: a sliver piece written on the whole ball needs huge multipliers
+to keep its extrapolated affine map inside Ω, and Clarabel stalled far from the optimum
+(cruise map v_set 34.5 / lag 0.65, t = 1400: 3.0× the residuals' volume, 1.04× in the
+pieces' frames; `sim-oracle@10` t = 1400, 36 pieces: 1.40 → 1.35×, 2460× before this
+module).
 
 Sound whatever the solver returns: the LMIs are re-evaluated in numpy with the multipliers
-clipped at 0, and Ω is divided by 1 + η, η = 2·max(0, −λ_min) (‖[u; 1]‖² ≤ 2 on the ball).
+clipped into their cones, and Ω is divided by 1 + η, η = 2·max(0, −λ_min) (‖[z; 1]‖² ≤ 2).
 """
 from __future__ import annotations
 
@@ -32,6 +38,9 @@ from .relaxation import piece_feasible
 MAX_PIECES = 64          # pieces of one program (36 at cruise's worst step)
 MAX_CHECKS = 4000        # feasibility LPs of the enumeration (674 there, 1.4 s)
 HALFSPACE_PAD = 1e-9     # outward, after normalising each ℓ to ‖h‖ + |e| = 1: rounding
+FRAME_PASSES = 20        # deep-cut passes over a piece's halfspaces (_piece_frame)
+DEEP_CUT_MIN = 0.01      # a cut shallower than −1/n + this shrinks the ellipsoid too little
+FRAME_INFLATE = 1e-9     # the piece's ellipsoid, outward: rounding of the cuts
 # Clarabel's default step (0.99) stalls on these programs at a 6 % gap; 0.9 converges
 # (cruise's worst step: 57x → 1.45x the residuals' volume).
 SOLVER_OPTS = {"max_step_fraction": 0.9, "accept_unknown": True}
@@ -97,17 +106,59 @@ def _affine(net: ReluNet, code, L, mean, action):
             H[keep] / scale[:, None], e[keep] / scale)
 
 
-def _products(H, e) -> np.ndarray:
-    """(#products, (n+1)²): vᵀQv = ℓ_a(u)·ℓ_b(u) for v = [u; 1], ℓ ∈ {ℓ_i, ℓ̄_i}, padded."""
-    lin = np.hstack([H, (e + HALFSPACE_PAD)[:, None]])
-    upp = np.hstack([-H, (np.linalg.norm(H, axis=1) + HALFSPACE_PAD)[:, None]])
+def _piece_frame(H, e) -> tuple[np.ndarray, np.ndarray]:
+    """(c, R): an ellipsoid {c + R z : ‖z‖ ≤ 1} holding the piece, the unit ball cut by
+    {Hu + e ≥ 0}: deep cuts of the ellipsoid method, each sound (the new ellipsoid holds
+    the old one's part on the kept side), inflated against rounding.
+
+    Why: a sliver piece, written on the whole ball, needs huge multipliers to keep its
+    extrapolated affine map inside Ω, and Clarabel stalls far from the optimum (cruise map
+    v_set 34.5 / lag 0.65, t = 1400: five slivers doubled the certificate). In its own
+    ellipsoid's coordinates every piece is round and the program converges."""
+    n = H.shape[1]
+    c, P = np.zeros(n), np.eye(n)
+    for _ in range(FRAME_PASSES):
+        cut = False
+        for h, off in zip(H, e + HALFSPACE_PAD):      # keep the side −hᵀu ≤ off
+            Pg = -P @ h
+            s = float(np.sqrt(max(-h @ Pg, 0.0)))
+            if s <= 0:
+                continue
+            alpha = (-h @ c - off) / s                 # depth of the cut, in (−1/n, 1) to act
+            if not -1.0 / n + DEEP_CUT_MIN < alpha < 1.0:
+                continue
+            bt = Pg / s
+            c = c - (1 + n * alpha) / (n + 1) * bt
+            P = (n * n * (1 - alpha * alpha) / (n * n - 1)
+                 * (P - 2 * (1 + n * alpha) / ((n + 1) * (1 + alpha)) * np.outer(bt, bt)))
+            P, cut = 0.5 * (P + P.T), True
+        if not cut:
+            break
+    w, V = np.linalg.eigh(P)
+    return c, (V * np.sqrt(np.clip(w, 0.0, None) * (1.0 + FRAME_INFLATE))) @ V.T
+
+
+def _unit_rows(rows: np.ndarray) -> np.ndarray:
+    return rows / np.linalg.norm(rows, axis=1, keepdims=True)
+
+
+def _products(lin, upp) -> np.ndarray:
+    """(#products, (n+1)²): vᵀQv = ℓ_a(v)·ℓ_b(v) for the rows ℓ ∈ {lin_i, upp_i} (each ≥ 0
+    on the piece): ℓ_i ℓ̄_i, ℓ_i ℓ_j and ℓ_i ℓ̄_j."""
     m = len(lin)
     pairs = [(lin[i], upp[i]) for i in range(m)]
     pairs += [(lin[i], lin[j]) for i in range(m) for j in range(i + 1, m)]
     pairs += [(lin[i], upp[j]) for i in range(m) for j in range(m) if i != j]
     if not pairs:
-        return np.zeros((0, (H.shape[1] + 1) ** 2))
+        return np.zeros((0, lin.shape[1] ** 2))
     return np.stack([(0.5 * (np.outer(a, b) + np.outer(b, a))).reshape(-1) for a, b in pairs])
+
+
+def _soc_term(lin, W):
+    """Σ_i sym(lin_i w_iᵀ): vᵀ(·)v = Σ_i ℓ_i(u)·(t_i − q_iᵀu) for w_i = [−q_i; t_i], each
+    product ≥ 0 on the piece when ‖q_i‖ ≤ t_i (the ball gives t_i − q_iᵀu ≥ 0)."""
+    P = lin.T @ W
+    return 0.5 * (P + P.T)
 
 
 def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_opts=None):
@@ -123,20 +174,32 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
     E = np.zeros((n + 1, n + 1))
     E[n, n] = 1.0
     D = np.eye(n + 1)
-    D[n, n] = -1.0                      # vᵀDv = uᵀu − 1
+    D[n, n] = -1.0                      # vᵀDv = zᵀz − 1: the piece's own ellipsoid
     A, b = cp.Variable((k, k), PSD=True), cp.Variable(k)
     pieces, constraints = [], []
     for code in codes:
         Fo, o, H, e = _affine(net, code, L, mean, action)
-        F, g = -Fo, nominal - o
-        Q = _products(H, e)
-        lam, nu = cp.Variable(nonneg=True), (cp.Variable(len(Q), nonneg=True) if len(Q) else None)
-        M = E + lam * D
+        c, R = _piece_frame(H, e)
+        T = np.block([[R, c[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])   # [u; 1] = T [z; 1]
+        F, g = -Fo @ R, nominal - o - Fo @ c
+        lin = _unit_rows(np.hstack([H, (e + HALFSPACE_PAD)[:, None]]) @ T)
+        upp = _unit_rows(np.hstack([-H, (np.linalg.norm(H, axis=1) + HALFSPACE_PAD)[:, None]]) @ T)
+        ball = T.T @ -D @ T                  # vᵀ(·)v = 1 − uᵀu, in z
+        ball = ball / np.abs(ball).max()
+        Q = _products(lin, upp)
+        lam, lam_u = cp.Variable(nonneg=True), cp.Variable(nonneg=True)
+        nu = cp.Variable(len(Q), nonneg=True) if len(Q) else None
+        M = E + lam * D - lam_u * ball
         if nu is not None:
             M = M - cp.reshape(Q.T @ nu, (n + 1, n + 1), order="C")
+        q = t = None
+        if len(lin):
+            q, t = cp.Variable((len(lin), n)), cp.Variable(len(lin), nonneg=True)
+            constraints.append(cp.norm(q, 2, axis=1) <= t)
+            M = M - _soc_term(lin, cp.hstack([-q, cp.reshape(t, (len(lin), 1), order="C")]))
         Y = cp.hstack([A @ F, cp.reshape(A @ g + b, (k, 1), order="C")])
         constraints.append(cp.bmat([[M, Y.T], [Y, np.eye(k)]]) >> 0)
-        pieces.append((F, g, Q, lam, nu))
+        pieces.append((F, g, ball, Q, lam, lam_u, nu, lin, q, t))
     problem = cp.Problem(cp.Maximize(cp.log_det(A)), constraints)
     t0 = time.perf_counter()
     try:
@@ -152,10 +215,16 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
     if np.linalg.eigvalsh(Av)[0] <= 0:
         return None
     lam_min = np.inf
-    for F, g, Q, lam, nu in pieces:   # the LMI again, in numpy, multipliers clipped at 0
-        M = E + max(float(lam.value), 0.0) * D
+    for F, g, ball, Q, lam, lam_u, nu, lin, q, t in pieces:   # the LMI again, in numpy,
+        M = E + max(float(lam.value), 0.0) * D - max(float(lam_u.value), 0.0) * ball  # multipliers
+        # clipped into their cones
         if nu is not None:
             M = M - (Q.T @ np.clip(nu.value, 0.0, None)).reshape(n + 1, n + 1)
+        if q is not None:
+            tv = np.clip(t.value, 0.0, None)
+            qn = np.linalg.norm(q.value, axis=1)
+            qv = q.value * np.minimum(1.0, tv / np.maximum(qn, 1e-300))[:, None]
+            M = M - _soc_term(lin, np.hstack([-qv, tv[:, None]]))
         Y = np.hstack([Av @ F, (Av @ g + bv)[:, None]])
         lam_min = min(lam_min, float(np.linalg.eigvalsh(M - Y.T @ Y)[0]))
     eta = 2.0 * max(0.0, -lam_min)
