@@ -41,8 +41,8 @@ HALFSPACE_PAD = 1e-9     # outward, after normalising each ℓ to ‖h‖ + |e| 
 FRAME_PASSES = 20        # deep-cut passes over a piece's halfspaces (_piece_frame)
 DEEP_CUT_MIN = 0.01      # a cut shallower than −1/n + this shrinks the ellipsoid too little
 FRAME_INFLATE = 1e-9     # the piece's ellipsoid, outward: rounding of the cuts
-# Clarabel's default step (0.99) stalls on these programs at a 6 % gap; 0.9 converges
-# (cruise's worst step: 57x → 1.45x the residuals' volume).
+# Clarabel's default step (0.99) stalls on these programs; 0.9 converges further (cruise
+# sim-oracle@10, t = 1400, before the pieces' own frames: 57x → 1.45x the residuals' volume).
 SOLVER_OPTS = {"max_step_fraction": 0.9, "accept_unknown": True}
 
 
@@ -155,8 +155,8 @@ def _products(lin, upp) -> np.ndarray:
 
 
 def _soc_term(lin, W):
-    """Σ_i sym(lin_i w_iᵀ): vᵀ(·)v = Σ_i ℓ_i(u)·(t_i − q_iᵀu) for w_i = [−q_i; t_i], each
-    product ≥ 0 on the piece when ‖q_i‖ ≤ t_i (the ball gives t_i − q_iᵀu ≥ 0)."""
+    """Σ_i sym(lin_i w_iᵀ): vᵀ(·)v = Σ_i ℓ_i·(t_i − q_iᵀz) for v = [z; 1], w_i = [−q_i; t_i],
+    each product ≥ 0 on the piece when ‖q_i‖ ≤ t_i (its ellipsoid ‖z‖ ≤ 1 gives t_i ≥ q_iᵀz)."""
     P = lin.T @ W
     return 0.5 * (P + P.T)
 
@@ -182,6 +182,7 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
         c, R = _piece_frame(H, e)
         T = np.block([[R, c[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])   # [u; 1] = T [z; 1]
         F, g = -Fo @ R, nominal - o - Fo @ c
+        # ℓ_i and ℓ̄_i as rows on [z; 1] (positive scaling keeps each sign)
         lin = _unit_rows(np.hstack([H, (e + HALFSPACE_PAD)[:, None]]) @ T)
         upp = _unit_rows(np.hstack([-H, (np.linalg.norm(H, axis=1) + HALFSPACE_PAD)[:, None]]) @ T)
         ball = T.T @ -D @ T                  # vᵀ(·)v = 1 − uᵀu, in z
@@ -215,9 +216,9 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
     if np.linalg.eigvalsh(Av)[0] <= 0:
         return None
     lam_min = np.inf
-    for F, g, ball, Q, lam, lam_u, nu, lin, q, t in pieces:   # the LMI again, in numpy,
-        M = E + max(float(lam.value), 0.0) * D - max(float(lam_u.value), 0.0) * ball  # multipliers
-        # clipped into their cones
+    # the LMIs again, in numpy, with the multipliers clipped into their cones
+    for F, g, ball, Q, lam, lam_u, nu, lin, q, t in pieces:
+        M = E + max(float(lam.value), 0.0) * D - max(float(lam_u.value), 0.0) * ball
         if nu is not None:
             M = M - (Q.T @ np.clip(nu.value, 0.0, None)).reshape(n + 1, n + 1)
         if q is not None:
