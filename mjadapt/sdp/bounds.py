@@ -106,6 +106,12 @@ def symbolic_bounds(net: ReluNet, x_low: np.ndarray, x_high: np.ndarray
     return _symbolic(net, c, np.diag(r), 0, lo, hi)
 
 
+def psd_sqrt(S: np.ndarray) -> np.ndarray:
+    """The symmetric square root of a positive semidefinite S."""
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    return (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
+
+
 def symbolic_bounds_ellipsoid(net: ReluNet, state_mean: np.ndarray, state_cov: np.ndarray,
                               rho: float, a_low: np.ndarray, a_high: np.ndarray
                               ) -> list[tuple[np.ndarray, np.ndarray]]:

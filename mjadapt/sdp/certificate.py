@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from .bounds import COV_EPS_LADDER, ellipsoid_bounds, regularised_cov, residual_scale
+from .bounds import COV_EPS_LADDER, ellipsoid_bounds, psd_sqrt, regularised_cov, residual_scale
 from .network import ReluNet
 from .pieces import certify_pieces, phase_pieces
 from .relaxation import lp_bounds
@@ -477,7 +477,7 @@ class ReachCertifier:
         shape = linearised_image(net, mean, cov, rho, action)
         scale = (float(np.sqrt(np.linalg.eigvalsh(shape)[-1])) if self.centre == "nominal"
                  else residual_scale(net, bounds, aim))
-        prog.shape_t.value = _sqrtm(shape / scale ** 2) if free else shape / scale ** 2
+        prog.shape_t.value = psd_sqrt(shape / scale ** 2) if free else shape / scale ** 2
         checks = []
         for piece in prog.pieces:
             c_all, d0 = piece.lift.all_offsets(mean, action, net=net)
@@ -541,12 +541,6 @@ def _smaller(res: CertResult, than: CertResult) -> bool:
     return res.ok and (not than.ok or np.linalg.slogdet(res.omega)[1] > np.linalg.slogdet(than.omega)[1])
 
 
-def _sqrtm(S: np.ndarray) -> np.ndarray:
-    """The symmetric square root of a positive semidefinite S."""
-    w, V = np.linalg.eigh(0.5 * (S + S.T))
-    return (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T
-
-
 def rounding_margin(net: ReluNet, omega, mean, cov, rho, action, target) -> float:
     """How much (r − c)ᵀΩ(r − c) can move from float64 rounding alone: of the state (one
     ulp of its largest entry per component, through the net's Jacobian) and of the
@@ -558,7 +552,7 @@ def rounding_margin(net: ReluNet, omega, mean, cov, rho, action, target) -> floa
     half = np.sqrt(rho * np.clip(np.diag(cov), 0.0, None))
     ds = np.spacing(np.max(np.abs(mean)) + np.max(half)) * np.sqrt(mean.size)
     J = jacobian(net, mean, action)
-    root = _sqrtm(omega)                                         # Ω^½
+    root = psd_sqrt(omega)                                         # Ω^½
     y = np.max(np.abs(target)) + np.max(np.abs(net.forward(mean[None], action[None])))
     dr = np.linalg.norm(root @ J, 2) * ds + np.linalg.norm(root, 2) * np.spacing(y) * np.sqrt(target.size)
     return float(4.0 * (2.0 * dr + dr * dr))

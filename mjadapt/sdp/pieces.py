@@ -15,9 +15,8 @@ second-order-cone RLT products ℓ_i·(t_i − q_iᵀz), ‖q_i‖ ≤ t_i free 
 
 Why the piece's own frame: a sliver piece written on the whole ball needs huge multipliers
 to keep its extrapolated affine map inside Ω, and Clarabel stalled far from the optimum
-(cruise map v_set 34.5 / lag 0.65, t = 1400: 3.0× the residuals' volume, 1.04× in the
-pieces' frames; `sim-oracle@10` t = 1400, 36 pieces: 1.40 → 1.35×, 2460× before this
-module).
+(the bench's cruise map `cem@10` at v_set 34.5 / lag 0.65: a worst step of 2.53 on the
+ball, 1.53 in the pieces' frames; `sim-oracle@10`: 2460 before this module).
 
 Sound whatever the solver returns: the LMIs are re-evaluated in numpy with the multipliers
 clipped into their cones, and Ω is divided by 1 + η, η = 2·max(0, −λ_min) (‖[z; 1]‖² ≤ 2).
@@ -30,7 +29,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 
-from .bounds import regularised_cov
+from .bounds import psd_sqrt, regularised_cov
 from .network import ReluNet
 from .quadratic import BRANCHED, UNSTABLE, stability
 from .relaxation import piece_feasible
@@ -41,8 +40,7 @@ HALFSPACE_PAD = 1e-9     # outward, after normalising each ℓ to ‖h‖ + |e| 
 FRAME_PASSES = 20        # deep-cut passes over a piece's halfspaces (_piece_frame)
 DEEP_CUT_MIN = 0.01      # a cut shallower than −1/n + this shrinks the ellipsoid too little
 FRAME_INFLATE = 1e-9     # the piece's ellipsoid, outward: rounding of the cuts
-# Clarabel's default step (0.99) stalls on these programs; 0.9 converges further (cruise
-# sim-oracle@10, t = 1400, before the pieces' own frames: 57x → 1.45x the residuals' volume).
+# Clarabel's default step (0.99) stalls on these programs; 0.9 converges further.
 SOLVER_OPTS = {"max_step_fraction": 0.9, "accept_unknown": True}
 
 
@@ -111,10 +109,8 @@ def _piece_frame(H, e) -> tuple[np.ndarray, np.ndarray]:
     {Hu + e ≥ 0}: deep cuts of the ellipsoid method, each sound (the new ellipsoid holds
     the old one's part on the kept side), inflated against rounding.
 
-    Why: a sliver piece, written on the whole ball, needs huge multipliers to keep its
-    extrapolated affine map inside Ω, and Clarabel stalls far from the optimum (cruise map
-    v_set 34.5 / lag 0.65, t = 1400: five slivers doubled the certificate). In its own
-    ellipsoid's coordinates every piece is round and the program converges."""
+    Why: see the module doc. In its own ellipsoid's coordinates every piece is round and
+    the program converges."""
     n = H.shape[1]
     c, P = np.zeros(n), np.eye(n)
     for _ in range(FRAME_PASSES):
@@ -134,8 +130,7 @@ def _piece_frame(H, e) -> tuple[np.ndarray, np.ndarray]:
             P, cut = 0.5 * (P + P.T), True
         if not cut:
             break
-    w, V = np.linalg.eigh(P)
-    return c, (V * np.sqrt(np.clip(w, 0.0, None) * (1.0 + FRAME_INFLATE))) @ V.T
+    return c, psd_sqrt(P * (1.0 + FRAME_INFLATE))
 
 
 def _unit_rows(rows: np.ndarray) -> np.ndarray:
