@@ -219,7 +219,7 @@ def legacy():
             single = s.ndim == 1
             s2 = np.atleast_2d(s)
             with torch.no_grad():
-                out = getattr(self, model_attr)(sm._t(s2), sm._t(a.reshape(s2.shape[0], -1))).numpy()
+                out = getattr(self, model_attr)(sm.to_tensor(s2), sm.to_tensor(a.reshape(s2.shape[0], -1))).numpy()
             return out[0] if single else out
         return f
 
@@ -228,7 +228,7 @@ def legacy():
         if self.mu_model.embedder is None:
             return s.copy()
         with torch.no_grad():
-            out = self.mu_model.embed(sm._t(np.atleast_2d(s))).numpy()
+            out = self.mu_model.embed(sm.to_tensor(np.atleast_2d(s))).numpy()
         return out[0] if s.ndim == 1 else out
 
     def no_direct(self, prog):

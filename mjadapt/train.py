@@ -12,6 +12,8 @@ import time
 from pathlib import Path
 
 from mjadapt import cache
+from mjadapt import policy as policy_mod
+from mjadapt import surrogates as sur_mod
 from mjadapt.tasks import load_task
 from mjadapt.threads import pinned
 
@@ -25,9 +27,6 @@ def train(task_id: str, variant: str | None = None, out: Path | None = None, for
 
 
 def _train(task_id, variant, out, force, progress, ship) -> tuple[Path, dict]:
-    from mjadapt import policy as policy_mod
-    from mjadapt import surrogates as sur_mod
-
     task = load_task(task_id)
     v = task.variant(variant)
     t0 = time.perf_counter()
@@ -45,9 +44,6 @@ def _train(task_id, variant, out, force, progress, ship) -> tuple[Path, dict]:
 
 def ship_artifacts(task, variant: str) -> list[Path]:
     """Copy the valid cached artifacts of a variant into mjadapt/artifacts/."""
-    from mjadapt import policy as policy_mod
-    from mjadapt import surrogates as sur_mod
-
     pairs = [("policy", "training", policy_mod.policy_key(task)),
              ("surrogates", variant, sur_mod.surrogate_key(task, variant))]
     shipped = []

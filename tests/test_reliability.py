@@ -417,7 +417,7 @@ def test_nan_surrogate_weights_are_rebuilt(tmp_path, monkeypatch):
     monkeypatch.setattr(cache, "shipped_path", lambda *a: tmp_path / "none.npz")
     cache.save(cache.artifact_path(surrogates.KIND, task.id, "deploy", key), key,
                {**arrays, weight: np.full_like(arrays[weight], np.nan)}, meta)
-    monkeypatch.setattr(surrogates, "collect", lambda *a, **kw: (_ for _ in ()).throw(_Rebuild()))
+    monkeypatch.setattr(surrogates.store, "collect", lambda *a, **kw: (_ for _ in ()).throw(_Rebuild()))
     with pytest.warns(UserWarning, match="non-finite values in mu/"), pytest.raises(_Rebuild):
         surrogates.load_or_train(task, "deploy", policy=object(), progress=False)
 

@@ -19,6 +19,7 @@ import torch
 from mjadapt import cache
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
+from mjadapt.surrogates import fit as fit_mod
 from mjadapt.sdp.network import ReluNet
 from mjadapt.tasks import load_task
 
@@ -39,7 +40,7 @@ def tmp_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(cache, "CACHE_DIR", root / "cache")
         mp.setattr(cache, "SHIPPED_DIR", root / "shipped")
-        mp.setattr(sur_mod, "MU_LBFGS_ITERS", 100)   # the full budget polishes for longer
+        mp.setattr(fit_mod, "MU_LBFGS_ITERS", 100)   # the full budget polishes for longer
         yield root
 
 
