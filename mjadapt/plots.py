@@ -19,8 +19,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import matplotlib.ticker  # noqa: E402,F401
 import numpy as np  # noqa: E402
+from matplotlib.gridspec import GridSpec  # noqa: E402
 
 from mjadapt import style as _style  # noqa: E402
+from mjadapt.recording import (inspect_recording, method_entity, read_boxes, read_events,  # noqa: E402
+                               read_scalar_series, read_strips)
+from mjadapt.scenarios.scene import scene_named, scene_of  # noqa: E402
 
 REFERENCE_STYLE = dict(color="black", linestyle=_style.REFERENCE.linestyle,
                        linewidth=_style.REFERENCE.linewidth, label="τ_opt")
@@ -115,12 +119,13 @@ def _legend(fig, axes) -> None:
 
 def trajectories(path: Path, task, traj: dict) -> Path:
     """The paper-style figure: τ_opt and each method's state, one panel per component
-    (plus the x–y plane for the car)."""
+    (plus the scene's physical plane, e.g. the car's x–y plane)."""
     names = traj["state_names"]
     dt = traj["dt"]
     tau = traj["tau_opt"]
-    planar = task.scenario == "car"
-    n = len(names) + (1 if planar else 0)
+    plane = scene_of(task).trajectory_plane
+    plane = [names.index(n) for n in plane] if plane is not None and set(plane) <= set(names) else None
+    n = len(names) + (1 if plane else 0)
     cols = 2 if n > 1 else 1
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(6 * cols, 2.6 * rows), squeeze=False)
@@ -136,13 +141,13 @@ def trajectories(path: Path, task, traj: dict) -> Path:
         ax.set_ylabel(label(name))
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
-    if planar:
-        ax = axes[len(names)]
+    if plane:
+        ax, (i, j) = axes[len(names)], plane
         for m, d in traj["methods"].items():
-            ax.plot(d["states"][:, 0], d["states"][:, 1], **line(m))
-        ax.plot(tau[:, 0], tau[:, 1], **REFERENCE_STYLE)
-        ax.set_xlabel(f"{names[0]} (m)")
-        ax.set_ylabel(f"{names[1]} (m)")
+            ax.plot(d["states"][:, i], d["states"][:, j], **line(m))
+        ax.plot(tau[:, i], tau[:, j], **REFERENCE_STYLE)
+        ax.set_xlabel(label(names[i]))
+        ax.set_ylabel(label(names[j]))
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
     for ax in axes[n:]:
@@ -297,30 +302,40 @@ def scaling(path: Path, rows: list[dict]) -> Path:
 __all__ = ["color", "line", "label", "trajectories", "cruise_gap", "tracking_error", "solve_times", "sweep", "scaling"]
 
 
+class _RecordingView:
+    """What a scene's ``draw_world`` reads of a recording (see :meth:`mjadapt.scenarios.scene.Scene.draw_world`)."""
+
+    def __init__(self, rrd: Path, entities: dict, methods: list[str], snapshots: list[int]):
+        self.rrd, self.entities, self.methods, self.snapshots = rrd, entities, methods, snapshots
+        self.entity = {m: method_entity(m) for m in methods}
+        # thicker lines first, so methods that overlap (an adapter equal to none) stay visible
+        self.width = {m: 2.8 - 1.8 * i / max(1, len(methods) - 1) for i, m in enumerate(methods)}
+        self.reference_style = REFERENCE_STYLE
+        self.color = color
+
+    def strips(self, entity: str) -> dict:
+        return read_strips(self.rrd, entity) if entity in self.entities else {}
+
+    def boxes(self, entity: str) -> dict:
+        return read_boxes(self.rrd, entity) if entity in self.entities else {}
+
+
 def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
     """The default blueprint's views, drawn from a recording's own data with matplotlib.
 
-    Left: the world view (the physical scene, metres) and the state-space view (τ_opt,
-    the paths, the predicted state sets and certified reach sets at ``snapshots``
-    steps). Right: the time series (every state component, the applied action beside
-    π*'s, tracking and path error with the decision events, decision time). Everything
-    is read back from the ``.rrd`` (not from metrics), so the picture shows what a user
-    sees in the Rerun viewer, for READMEs and CI where the viewer cannot run.
+    Left: the world view (the physical scene, metres, drawn by the recording's scene: its
+    meta ``scene`` names the scenario) and the state-space view (τ_opt, the paths, the
+    predicted state sets and certified reach sets at ``snapshots`` steps). Right: the time
+    series (every state component, the applied action beside π*'s, tracking and path error
+    with the decision events, decision time, the scene's own views). Everything is read
+    back from the ``.rrd`` (not from metrics), so the picture shows what a user sees in the
+    Rerun viewer, for READMEs and CI where the viewer cannot run.
     """
-    from matplotlib.gridspec import GridSpec
-    from matplotlib.patches import Polygon
-
-    from mjadapt.recording import (_ROAD_HALF_WIDTH, inspect_recording, method_entity, read_boxes, read_events,
-                                   read_scalar_series, read_strips)
-
     rrd = Path(rrd)
     info = inspect_recording(rrd)
     meta, ents = info.get("meta", {}), info["entities"]
-    methods, scene = info["methods"], meta.get("scene", "car")
+    methods, scene = info["methods"], scene_named(meta.get("scene"))
     names = meta.get("state_names") or []
-    E = {m: method_entity(m) for m in methods}
-    # thicker lines first, so methods that overlap (an adapter equal to none) stay visible
-    widths = {m: 2.8 - 1.8 * i / max(1, len(methods) - 1) for i, m in enumerate(methods)}
 
     def series(entity):
         if "Scalars:scalars" not in ents.get(entity, ()):
@@ -331,8 +346,8 @@ def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
     panels = [(f"series/state/{i}", nm) for i, nm in enumerate(names)]
     panels += [("series/action", "action: applied (solid), π* (dotted)"), ("series/error", "tracking error"),
                ("series/path_error", "path error"), ("series/solve_ms", "decision time (ms)")]
-    if scene == "cruise":
-        panels.append(("series/gap", "gap (solid), D_safe (dotted) (m)"))
+    panels += [(v.origin, v.preview_name) for v in scene.series_views]
+    dotted = {"series/action": "series/action/{e}/pi_star", **{v.origin: v.dotted for v in scene.series_views}}
     panels = [p for p in panels if any(e.startswith(p[0] + "/") and "Scalars:scalars" in v for e, v in ents.items())]
     rows = math.ceil(len(panels) / 2)
     fig = plt.figure(figsize=(15, max(7.5, 2.1 * rows)))
@@ -343,60 +358,13 @@ def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
     steps_all = {m: int(n) for m, n in (meta.get("steps") or {}).items()} or {m: info["steps"] for m in methods}
     T = max(steps_all.values(), default=info["steps"])
     snap = sorted({int(round(x)) for x in np.linspace(1, max(T - 1, 1), snapshots)})
+    view = _RecordingView(rrd, ents, methods, snap)
+    E, widths = view.entity, view.width
 
-    # ---- world view (metres)
-    if scene == "car":
-        road = read_strips(rrd, "world/road").get(None) if "world/road" in ents else None
-        if road and len(road[0]) >= 2:   # the strip's radius is the road's half width
-            c = road[0][:, :2]
-            tang = np.gradient(c, axis=0)
-            nrm = np.stack([-tang[:, 1], tang[:, 0]], axis=1) / np.maximum(np.linalg.norm(tang, axis=1), 1e-12)[:, None]
-            w = _ROAD_HALF_WIDTH
-            ax_world.add_patch(Polygon(np.concatenate([c + w * nrm, (c - w * nrm)[::-1]]), closed=True,
-                                       fc="0.85", ec="0.6", lw=0.8, zorder=0, label="road"))
-        ref = read_strips(rrd, "world/reference").get(None) if "world/reference" in ents else None
-        if ref:
-            ax_world.plot(ref[0][:, 0], ref[0][:, 1], **{**REFERENCE_STYLE, "zorder": 2})
-        for m in methods:
-            p = read_strips(rrd, f"world/{E[m]}/path").get(None) if f"world/{E[m]}/path" in ents else None
-            if p:
-                ax_world.plot(p[0][:, 0], p[0][:, 1], color=color(m), lw=widths[m], label=m, zorder=3)
-            boxes = read_boxes(rrd, f"world/{E[m]}/chassis") if f"world/{E[m]}/chassis" in ents else {}
-            for t in snap:
-                b = boxes.get(t)
-                if b is None or "quaternions" not in b:
-                    continue
-                (cx, cy, _), (hx, hy, _), (qx, qy, qz, qw) = b["centers"][0], b["half_sizes"][0], b["quaternions"][0]
-                yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-                R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-                corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]) @ R.T + [cx, cy]
-                ax_world.add_patch(Polygon(corners, closed=True, fc=(*color(m), 0.08), ec=color(m), lw=0.8, zorder=4))
-        ax_world.set_xlabel("x (m)")
-        ax_world.set_ylabel("y (m)")
-        ax_world.set_aspect("equal", adjustable="datalim")
-        ax_world.set_title("world (m): road, τ_opt, rear-axle paths, chassis at " +
-                           ", ".join(map(str, snap)), fontsize=9)
-    else:
-        who = "ego" if scene == "cruise" else "cart"
-        for lane, m in enumerate(methods):
-            boxes = read_boxes(rrd, f"world/{E[m]}/{who}") if f"world/{E[m]}/{who}" in ents else {}
-            for j, t in enumerate(snap):
-                b = boxes.get(t)
-                if b is None:
-                    continue
-                (cx, cy), (hx, hy) = b["centers"][0], b["half_sizes"][0]
-                a = 0.2 + 0.8 * (j + 1) / len(snap)
-                ax_world.add_patch(plt.Rectangle((cx - hx, -cy - hy), 2 * hx, 2 * hy, fc=(*color(m), a * 0.5),
-                                                 ec=color(m), lw=1.0, label=m if j == len(snap) - 1 else None))
-                if scene == "cruise":
-                    ax_world.add_patch(plt.Rectangle((0, -cy - hy), 2 * hx, 2 * hy, fc="0.8", ec="0.4", lw=0.8))
-        ax_world.autoscale_view()
-        ax_world.set_aspect("equal", adjustable="datalim")
-        ax_world.set_xlabel("x in the lead car's frame (m)" if scene == "cruise" else "position (m)")
-        ax_world.set_yticks([])
-        ax_world.set_title(f"world (m): {'ego (colour) and lead (grey)' if scene == 'cruise' else 'cart'} "
-                           f"at steps {', '.join(map(str, snap))}; a lane per method", fontsize=9)
-    ax_world.legend(fontsize=7, loc="best")
+    # ---- world view (metres): the scene's own drawing
+    scene.draw_world(ax_world, view)
+    if ax_world.get_legend_handles_labels()[0]:
+        ax_world.legend(fontsize=7, loc="best")
     ax_world.grid(alpha=0.3)
 
     # ---- state-space view (the planar projection; stored with the second coordinate negated)
@@ -406,19 +374,16 @@ def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
     def up(P):
         return P[:, 0], -P[:, 1]
 
-    if "state_space/reference" in ents:
-        ref = read_strips(rrd, "state_space/reference").get(None)
-        if ref:
-            ax_state.plot(*up(ref[0]), **REFERENCE_STYLE)
+    ref = view.strips("state_space/reference").get(None)
+    if ref:
+        ax_state.plot(*up(ref[0]), **REFERENCE_STYLE)
     for m in methods:
         e = E[m]
-        p = read_strips(rrd, f"state_space/{e}/path").get(None) if f"state_space/{e}/path" in ents else None
+        p = view.strips(f"state_space/{e}/path").get(None)
         if p:
             ax_state.plot(*up(p[0]), color=color(m), lw=widths[m], label=m)
         for kind, ls, lw in (("state_set", "-", 0.9), ("reach_set", ":", 1.4)):
-            if f"state_space/{e}/{kind}" not in ents:
-                continue
-            strips = read_strips(rrd, f"state_space/{e}/{kind}")
+            strips = view.strips(f"state_space/{e}/{kind}")
             for t in snap:
                 for st in strips.get(t) or []:
                     ax_state.plot(*up(st), color=color(m), ls=ls, lw=lw)
@@ -445,8 +410,8 @@ def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
             sr = series(f"{prefix}/{E[m]}")
             if sr is not None:
                 ax.plot(*sr, color=color(m), lw=widths[m] * 0.7, label=m)
-            extra = {"series/action": f"{prefix}/{E[m]}/pi_star", "series/gap": f"series/gap/safe/{E[m]}"}.get(prefix)
-            sr2 = series(extra) if extra else None
+            extra = dotted.get(prefix)
+            sr2 = series(extra.format(e=E[m], m=m)) if extra else None
             if sr2 is not None:
                 ax.plot(*sr2, color=color(m), lw=1.0, ls=":")
             if prefix == "series/error" and sr is not None:

@@ -18,6 +18,7 @@ from mjadapt.adapters import Context
 from mjadapt.episode import metrics, run_method
 from mjadapt.methods import parse_spec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
+from mjadapt.scenarios.scene import scene_of
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.tasks import MAX_SEED, load_task
 from mjadapt.threads import pinned
@@ -168,19 +169,15 @@ def _estimate(elapsed: float, done: int, total: int) -> str:
 
 def recorder_layout(task, variant: str, env: str, seed: int, methods: list[str],
                     components: dict[str, dict] | None = None) -> dict:
-    """Recorder arguments of a run: names, the state-space projection, the car's size."""
-    names = list(task.episode.state_names)
-    planar = {"cruise": ("d_rel", "v_rel"), "linear-car": ("position", "velocity")}.get(task.scenario)
-    planar = tuple(names.index(n) for n in planar) if planar and set(planar) <= set(names) else (0, 1)
+    """Recorder arguments of a run: names, and the scenario's scene for the variant's deployment
+    (its world drawing, e.g. the car's size, and its state-space projection)."""
     try:
         dep = task.variant(variant).deployment  # derived variants (deploy+wheelbase=1.9) resolve too
     except TaskError:
         dep = None
-    geometry = {k: getattr(dep, k) for k in ("wheelbase", "track", "wheel_radius") if hasattr(dep, k)}
     return dict(task=task.id, variant=variant, env=env, seed=seed, methods=methods,
-                state_names=names, action_names=list(task.episode.action_names),
-                dt=task.episode.dt, scene=task.scenario, planar_indices=planar,
-                components=components, geometry=geometry)
+                state_names=list(task.episode.state_names), action_names=list(task.episode.action_names),
+                dt=task.episode.dt, scene=scene_of(task, dep), components=components)
 
 
 def load_metrics(path: Path) -> dict:

@@ -21,6 +21,8 @@ from mjadapt.recording import (
     read_scalar_series,
     summary_text,
 )
+from mjadapt.geometry import distance_to_polyline
+from mjadapt.scenarios.scene import Scene, scene_named
 
 DT = 0.01
 STATE_NAMES = ["x", "y", "sin_theta", "cos_theta"]
@@ -73,7 +75,7 @@ def _synthetic(T=30, methods=("none", "paper-sdp"), seed=0):
 def _record(path, ref, runs, *, raise_after=None, exc=None, metrics=None, components=None, events=()):
     methods = list(runs)
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=methods,
-                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
+                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene=scene_named("car"),
                   planar_indices=(0, 1), components=components) as rec:
         rec.log_reference(ref)
         T = len(next(iter(runs.values())))
@@ -204,15 +206,13 @@ def test_planar_ellipses_are_exact_projections(recorded):
 
 def test_pi_star_action_and_path_error_read_back(recorded):
     path, ref, runs, _, _ = recorded
-    from mjadapt.recording import path_distance
-
     for m, rows in runs.items():
         _, pi = read_scalar_series(path, f"series/action/{m}/pi_star")
         np.testing.assert_array_equal(pi, [r["policy_action"][0] for r in rows])
         _, pe = read_scalar_series(path, f"series/path_error/{m}")
         S = np.array([r["state"] for r in rows])
-        np.testing.assert_allclose(pe, path_distance(S[:, :2], ref[:, :2]))
-    np.testing.assert_allclose(path_distance(np.array([[0.5, 1.0]]), np.array([[0.0, 0.0], [1.0, 0.0]])), [1.0])
+        np.testing.assert_allclose(pe, distance_to_polyline(S[:, :2], ref[:, :2]))
+    np.testing.assert_allclose(distance_to_polyline(np.array([[0.5, 1.0]]), np.array([[0.0, 0.0], [1.0, 0.0]])), [1.0])
 
 
 def test_decision_events_are_marked(recorded):
@@ -236,7 +236,8 @@ def test_decision_events_are_marked(recorded):
 
 def test_log_event_rejects_unknown_kind_and_dedups(tmp_path):
     rec = Recorder(tmp_path / "e.rrd", task="linear-car", variant="deploy", env="deployment", seed=0,
-                   methods=["none"], state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car")
+                   methods=["none"], state_names=["p", "v", "a"], action_names=["u"], dt=0.1,
+                   scene=scene_named("linear-car"))
     with pytest.raises(ValueError, match="unknown event kind"):
         rec.log_event("none", 1, "oops", "")
     rec.log_event("none", 1, "diverged", "state not finite")
@@ -335,7 +336,7 @@ def test_exception_inside_with_leaves_complete_file_and_no_temp(tmp_path, exc):
 def test_close_is_idempotent_and_log_after_close_fails(tmp_path):
     path = tmp_path / "r.rrd"
     rec = Recorder(path, task="linear-car", variant="deploy", env="deployment", seed=3, methods=["none"],
-                   state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car")
+                   state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene=scene_named("linear-car"))
     rec.log_step("none", 0, np.zeros(3), np.zeros(1), 0.0)
     rec.close()
     rec.close()
@@ -349,7 +350,7 @@ def test_cruise_extras_and_multi_action(tmp_path):
     T = 25
     with Recorder(path, task="cruise", variant="deploy", env="deployment", seed=1, methods=["none", "grid"],
                   state_names=["int_verr", "verr", "v_ego"], action_names=["a_cmd", "dummy"], dt=0.1,
-                  scene="cruise") as rec:
+                  scene=scene_named("cruise")) as rec:
         rec.log_reference(np.zeros((T + 1, 3)))
         for t in range(T):
             for k, m in enumerate(["none", "grid"]):
@@ -370,6 +371,41 @@ def test_cruise_extras_and_multi_action(tmp_path):
     np.testing.assert_array_equal(act[0], [0.5, -1.0])
 
 
+def test_a_scenario_without_a_scene_still_records_states_sets_and_events(tmp_path):
+    """A toy scenario defines no scene: the default draws no world, everything else is recorded."""
+    scene = scene_named("toy")
+    assert type(scene) is Scene and scene.name == "toy" and scene.world_view is None
+    rng = np.random.default_rng(4)
+    T, names = 12, ["p", "q", "r"]
+    ref = np.cumsum(rng.normal(size=(T + 1, 3)), axis=0)
+    path = tmp_path / "toy.rrd"
+    with Recorder(path, task="toy", variant="deploy", env="deployment", seed=0, methods=["none", "grid"],
+                  state_names=names, action_names=["u"], dt=0.5, scene=scene) as rec:
+        rec.log_reference(ref)
+        for t in range(T):
+            for m in ("none", "grid"):
+                s = ref[t] + (0.1 if m == "grid" else 0.0)
+                rec.log_step(m, t, s, None if t == 0 else np.array([0.1 * t]), float(t),
+                             state_set=(s, _spd(rng, 3)), reach_set=(ref[t + 1], _spd(rng, 3, 0.01)),
+                             extras={"speed": 2.0 * t})
+        rec.log_event("grid", 3, "kept_policy", "chose pi*")
+        rec.log_metrics({"task": "toy", "runs": [{"method": "grid", "tracking_error_mean": 0.5}]})
+    info = inspect_recording(path)
+    assert info["application_id"] == "mjadapt-toy" and info["complete"] is True and info["steps"] == T
+    assert info["meta"]["scene"] == "toy" and info["meta"]["planar_indices"] == [0, 1]
+    ents = info["entities"]
+    assert not any(e.startswith("world/") for e in ents)                   # no world drawn
+    for m in ("none", "grid"):
+        for kind in ("state_set", "reach_set", "path", "state"):
+            assert f"state_space/{m}/{kind}" in ents
+        assert f"series/extra/speed/{m}" in ents and f"series/path_error/{m}" in ents
+        steps, vals = read_scalar_series(path, f"series/state/1/{m}")
+        np.testing.assert_array_equal(steps, np.arange(T))
+        np.testing.assert_array_equal(vals, ref[:T, 1] + (0.1 if m == "grid" else 0.0))
+    assert [(e["method"], e["step"], e["kind"]) for e in read_events(path)] == [("grid", 3, "kept_policy")]
+    assert info["metrics"]["runs"][0]["tracking_error_mean"] == 0.5
+
+
 def test_method_colours_fixed_and_stable():
     assert method_color("paper-sdp") == METHOD_COLORS["paper-sdp"]
     assert len({METHOD_COLORS[m] for m in METHOD_COLORS}) == len(METHOD_COLORS)
@@ -388,7 +424,7 @@ def test_logging_500_steps_7_methods_is_fast(tmp_path):
     path = tmp_path / "big.rrd"
     t0 = time.perf_counter()
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=methods,
-                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
+                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene=scene_named("car"),
                   planar_indices=(0, 1)) as rec:
         rec.log_reference(ref)
         for t in range(T):
@@ -410,7 +446,7 @@ def test_long_episode_spans_several_send_blocks(tmp_path):
     S = _spd(rng, n)
     path = tmp_path / "long.rrd"
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=["lifted-sdp"],
-                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
+                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene=scene_named("car"),
                   planar_indices=(0, 1)) as rec:
         for t in range(T):
             s = np.full(n, 0.001 * t)
@@ -428,8 +464,7 @@ def test_long_episode_spans_several_send_blocks(tmp_path):
 
 def test_chassis_box_follows_body_pose(recorded):
     """Boxes3D at world/<m>/car: MuJoCo wxyz quaternion stored as xyzw, box centre = pos + R offset."""
-    from mjadapt.recording import CAR_BOX_OFFSET
-
+    box_offset = [1.05, 0.0, 0.3]             # the default car's body box centre (mjcf/car.xml)
     path, _, runs, _, _ = recorded
     cent = _column_rows(path, "/world/none/chassis", "Boxes3D:centers")
     quat = _column_rows(path, "/world/none/chassis", "Boxes3D:quaternions")
@@ -438,7 +473,7 @@ def test_chassis_box_follows_body_pose(recorded):
         pos, (w, x, y, z) = runs["none"][t]["body_pose"]
         np.testing.assert_allclose(quat[t][0], [x, y, z, w], atol=1e-6)
         R = _quat_to_mat([x, y, z, w])
-        np.testing.assert_allclose(cent[t][0], pos + R @ np.asarray(CAR_BOX_OFFSET), atol=1e-5)
+        np.testing.assert_allclose(cent[t][0], pos + R @ np.asarray(box_offset), atol=1e-5)
         # rear-left wheel at the rear axle, track/2 to the left; front-left a wheelbase ahead of it
         np.testing.assert_allclose(wheels[t][0], pos + R @ [0, 0.75, 0], atol=1e-5)
         np.testing.assert_allclose(wheels[t][2], pos + R @ [2.1, 0.75, 0], atol=1e-5)
@@ -452,7 +487,7 @@ def test_method_specs_are_escaped_and_carry_properties(tmp_path):
     comp = {"optimiser": "grid", "model": "mu", "horizon": 10, "compare": True}
     path = tmp_path / "spec.rrd"
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=[spec],
-                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene="car",
+                  state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene=scene_named("car"),
                   components={spec: comp}) as rec:
         rec.log_step(spec, 0, np.zeros(4), None, 0.0)
         rec.log_step(spec, 1, np.ones(4), np.array([0.1]), 1.0)
@@ -482,7 +517,8 @@ def test_compare_side_by_side_and_refuses_other_tasks(recorded, tmp_path):
     assert "-0.025" in compare_text(cmp)
     cruise = tmp_path / "cruise.rrd"
     with Recorder(cruise, task="cruise", variant="deploy", env="deployment", seed=0, methods=["none"],
-                  state_names=["a", "b", "c"], action_names=["u"], dt=0.1, scene="cruise") as rec:
+                  state_names=["a", "b", "c"], action_names=["u"], dt=0.1,
+                  scene=scene_named("cruise")) as rec:
         rec.log_step("none", 0, np.zeros(3), None, 0.0)
     with pytest.raises(RecordingError, match="cannot compare") as ei:
         compare_recordings(path, cruise)
@@ -501,7 +537,8 @@ def test_cli_inspect_summary_json_and_compare_refusal(recorded, tmp_path, capsys
     assert json.loads(capsys.readouterr().out)["application_id"] == "mjadapt-car"
     lin = tmp_path / "lin.rrd"
     with Recorder(lin, task="linear-car", variant="deploy", env="deployment", seed=0, methods=["none"],
-                  state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car") as rec:
+                  state_names=["p", "v", "a"], action_names=["u"], dt=0.1,
+                  scene=scene_named("linear-car")) as rec:
         rec.log_step("none", 0, np.zeros(3), None, 0.0)
     assert main(["inspect", str(path), "--compare", str(lin)]) == 2
     err = capsys.readouterr().err
@@ -512,7 +549,8 @@ def test_mark_incomplete_and_missing_metrics_say_incomplete(tmp_path):
     for how in ("mark", "no-metrics"):
         path = tmp_path / f"{how}.rrd"
         rec = Recorder(path, task="linear-car", variant="deploy", env="deployment", seed=0, methods=["none"],
-                       state_names=["p", "v", "a"], action_names=["u"], dt=0.1, scene="linear-car")
+                       state_names=["p", "v", "a"], action_names=["u"], dt=0.1,
+                       scene=scene_named("linear-car"))
         rec.log_step("none", 0, np.zeros(3), None, 0.0)
         if how == "mark":
             rec.log_metrics({"runs": []})

@@ -31,6 +31,7 @@ objective adds speed_weight · (u − reference_speed)².
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -39,7 +40,9 @@ import numpy as np
 import torch
 from dm_control import mjcf
 
+from mjadapt.geometry import quat_yaw_wxyz, rotate_z
 from mjadapt.scenarios import base
+from mjadapt.scenarios.car_scene import CarScene
 from mjadapt.schema import require
 
 STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
@@ -229,29 +232,58 @@ def _unit_heading(full: torch.Tensor) -> torch.Tensor:
 
 # ---- MuJoCo model -------------------------------------------------------------------
 
+@dataclass(frozen=True, eq=False)
+class ChassisGeometry:
+    """Where the car's parts sit in the chassis body's frame (origin: the rear-axle midpoint at
+    axle height, x forward, y left), metres: the MJCF builder and the drawing both use it."""
+
+    wheelbase: float
+    track: float
+    wheel_radius: float
+    half_sizes: np.ndarray      # body box half sizes (x, y, z)
+    offset: np.ndarray          # body box centre
+    wheels: np.ndarray          # (4, 3) wheel centres: rear left, rear right, front left, front right
+    wheel_half: np.ndarray      # a wheel drawn as a box: radius, rim half width, radius
+
+
+#: Body length beyond each axle (m), and the rims' half width (m).
+CHASSIS_OVERHANG = 0.8
+RIM_HALF_WIDTH = 0.1
+
+
+def chassis_geometry(wheelbase: float, track: float, wheel_radius: float) -> ChassisGeometry:
+    """The body box and wheel positions of a car of this wheelbase, track and wheel radius."""
+    L, half, r = float(wheelbase), float(track) / 2, float(wheel_radius)
+    return ChassisGeometry(
+        wheelbase=L, track=float(track), wheel_radius=r,
+        half_sizes=np.array([L / 2 + CHASSIS_OVERHANG, max(half - 0.05, 0.2), 0.25]),
+        offset=np.array([L / 2, 0.0, r]),
+        wheels=np.array([[0.0, half, 0.0], [0.0, -half, 0.0], [L, half, 0.0], [L, -half, 0.0]]),
+        wheel_half=np.array([r, RIM_HALF_WIDTH, r]))
+
+
 def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
     """The base MJCF with the variant's geometry, masses, friction and gains written in."""
     root = mjcf.from_path(str(task.mjcf_path(params.mjcf)))
     root.option.timestep = params.physics_timestep
-    L, r, half = params.wheelbase, params.wheel_radius, params.track / 2
-    overhang = 0.8
+    geo = chassis_geometry(params.wheelbase, params.track, params.wheel_radius)
+    r = geo.wheel_radius
 
     chassis = root.find("body", "chassis")
     chassis.pos = [0.0, 0.0, r]
     body = root.find("geom", "body")
-    body.pos = [L / 2, 0.0, r]
-    body.size = [L / 2 + overhang, max(half - 0.05, 0.2), 0.25]
+    body.pos = geo.offset.tolist()
+    body.size = geo.half_sizes.tolist()
     body.mass = params.chassis_mass
 
-    for side, y in (("left", half), ("right", -half)):
-        root.find("body", f"rear_{side}").pos = [0.0, y, 0.0]
-        root.find("body", f"front_{side}_knuckle").pos = [L, y, 0.0]
+    for name, pos in zip(("rear_left", "rear_right", "front_left_knuckle", "front_right_knuckle"), geo.wheels):
+        root.find("body", name).pos = pos.tolist()
     for name in ("rear_left", "rear_right", "front_left", "front_right"):
         tyre = root.find("geom", f"{name}_tyre")
         tyre.size = [r]
         tyre.mass = params.wheel_mass
         tyre.friction = [params.friction, 0.005, 0.0001]
-        root.find("geom", f"{name}_rim").size = [r, 0.1]
+        root.find("geom", f"{name}_rim").size = geo.wheel_half[:2].tolist()
     root.find("geom", "ground").friction = [params.friction, 0.005, 0.0001]
 
     for name in STEER_JOINTS:
@@ -298,31 +330,44 @@ def make_physics(task, params: DeploymentParams) -> Physics:
     return Physics.from_xml_string(root.to_xml_string(), assets=root.get_assets())
 
 
-def ackermann(phi: float, wheelbase: float, track: float) -> tuple[float, float]:
-    """Left and right front-wheel angles for the bicycle steering angle ``phi``.
+def ackermann(phi, wheelbase: float, track: float):
+    """Left and right front-wheel angles for the bicycle steering angle ``phi`` (a float, or an
+    array: then two arrays).
 
     Both wheel axes meet the rear-axle line at the turning centre, at distance
     R = ℓ / tan φ from the rear-axle midpoint: tan δ = ℓ tan φ / (ℓ ∓ (t/2) tan φ).
+    Element by element with :mod:`math`: numpy's SIMD tan/arctan differ from libm in the
+    last bit, and the steering servos' targets must stay what they were.
     """
+    if np.ndim(phi) == 0:
+        return _ackermann(float(phi), wheelbase, track)
+    left, right = np.vectorize(_ackermann, otypes=(float, float))(np.asarray(phi, dtype=float), wheelbase, track)
+    return left, right
+
+
+def _ackermann(phi: float, wheelbase: float, track: float) -> tuple[float, float]:
     t = math.tan(phi)
     half = track / 2
     return (math.atan(wheelbase * t / (wheelbase - half * t)),
             math.atan(wheelbase * t / (wheelbase + half * t)))
 
 
-def _quat_yaw(theta: float) -> np.ndarray:
-    return np.array([math.cos(theta / 2), 0.0, 0.0, math.sin(theta / 2)])
-
-
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a ⊗ b, wxyz, by MuJoCo itself: the physics state is built with it (bit for bit)."""
     out = np.zeros(4)
     mujoco.mju_mulQuat(out, a, b)
     return out
 
 
-def _rot_z(v: np.ndarray, theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+#: The dataclass defaults: the car drawn when no variant is given (only its geometry is read).
+_DEFAULT_DEPLOYMENT = DeploymentParams(mjcf="car.xml")
+
+
+def scene(task, params: DeploymentParams | None = None) -> CarScene:
+    """The recording's car: this variant's chassis (``params``; None: the default car)."""
+    p = params if params is not None else _DEFAULT_DEPLOYMENT
+    geo = chassis_geometry(p.wheelbase, p.track, p.wheel_radius)
+    return CarScene(geo, functools.partial(ackermann, wheelbase=geo.wheelbase, track=geo.track))
 
 
 class DeploymentTask(base.DeploymentTask):
@@ -365,8 +410,8 @@ class DeploymentTask(base.DeploymentTask):
         yaw = physics.heading()
         return {
             "z": float(root_q[2]),
-            "tilt": _quat_mul(_quat_yaw(-yaw), root_q[3:]),            # pitch/roll, yaw removed
-            "lin_vel": _rot_z(physics.named.data.qvel["root"][:3].copy(), -yaw),
+            "tilt": _quat_mul(quat_yaw_wxyz(-yaw), root_q[3:]),            # pitch/roll, yaw removed
+            "lin_vel": rotate_z(physics.named.data.qvel["root"][:3].copy(), -yaw),
             "ang_vel": physics.named.data.qvel["root"][3:].copy(),      # body frame: yaw-free
             "qpos": {j: float(physics.named.data.qpos[j][0]) for j in SPIN_JOINTS + STEER_JOINTS},
             "qvel": {j: float(physics.named.data.qvel[j][0]) for j in SPIN_JOINTS + STEER_JOINTS},
@@ -386,8 +431,8 @@ class DeploymentTask(base.DeploymentTask):
         x, y, s, c = self.task.episode.initial_state
         theta = math.atan2(s, c)
         physics.named.data.qpos["root"][:3] = [x, y, st["z"]]
-        physics.named.data.qpos["root"][3:] = _quat_mul(_quat_yaw(theta), st["tilt"])
-        physics.named.data.qvel["root"][:3] = _rot_z(st["lin_vel"], theta)
+        physics.named.data.qpos["root"][3:] = _quat_mul(quat_yaw_wxyz(theta), st["tilt"])
+        physics.named.data.qvel["root"][:3] = rotate_z(st["lin_vel"], theta)
         physics.named.data.qvel["root"][3:] = st["ang_vel"]
         for j in SPIN_JOINTS + STEER_JOINTS:
             physics.named.data.qpos[j] = st["qpos"][j]
@@ -417,8 +462,8 @@ class DeploymentTask(base.DeploymentTask):
         root_v = physics.named.data.qvel["root"]
         root_q[0] += dx          # the chassis origin is the rear-axle site: turning about it
         root_q[1] += dy          # leaves it in place
-        root_q[3:] = _quat_mul(_quat_yaw(dth), root_q[3:].copy())
-        root_v[:3] = _rot_z(root_v[:3].copy(), dth)   # angular velocity is in the body frame
+        root_q[3:] = _quat_mul(quat_yaw_wxyz(dth), root_q[3:].copy())
+        root_v[:3] = rotate_z(root_v[:3].copy(), dth)   # angular velocity is in the body frame
 
     def extras(self, physics: Physics) -> dict[str, np.ndarray]:
         return {"body_pose": physics.chassis_pose()}

@@ -51,6 +51,7 @@ from dm_control import mjcf
 
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices
+from mjadapt.scenarios.cruise_scene import CruiseScene
 from mjadapt.schema import require
 
 STATE_NAMES = ("int_v_err", "v_ego", "a_ego", "d_rel", "v_rel", "a_lead", "j_lead")
@@ -58,6 +59,8 @@ POLICY_OBSERVATION = ("int_v_err", "v_err", "v_ego")   # what pi* reads (MathWor
 ACTION_NAMES = ("ego_acceleration_command",)
 EGO_X0 = 10.0  # m; the lead starts at EGO_X0 + d_rel (50 m for the paper's d_rel = 40 m)
 FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_err", "u_lead")
+#: Half length and half width (m) of both cars' boxes (mjcf/cruise.xml lead_body, ego_body).
+CAR_HALF = (2.2, 0.9)
 
 
 def _check_common(p) -> None:
@@ -390,3 +393,8 @@ class DeploymentTask(base.DeploymentTask):
 
     def set_task_state(self, value) -> None:
         self.int_v_err = float(value)
+
+
+def scene(task, params=None) -> CruiseScene:
+    """The recording's road: both cars in the lead's frame (their size does not vary)."""
+    return CruiseScene(CAR_HALF)

@@ -19,12 +19,15 @@ from dm_control import mjcf
 
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices  # noqa: F401 - re-exported for tests and users
+from mjadapt.scenarios.linear_car_scene import LinearCarScene
 from mjadapt.schema import require
 
 STATE_NAMES = ("position", "velocity", "acceleration")
 ACTION_NAMES = ("acceleration_command",)
 PAPER_A_TRAIN = (1.0, 0.1, 0.0047, 0.0, 1.0, 0.0906, 0.0, 0.0, 0.8187)
 PAPER_B_TRAIN = (0.003, 0.0094, 0.1813)
+#: Half length and half width (m) of the cart's box (mjcf/linear-car.xml chassis).
+CART_HALF = (1.0, 0.5)
 
 
 @dataclass(frozen=True)
@@ -160,3 +163,8 @@ class DeploymentTask(base.DeploymentTask):
         physics.named.data.qpos["slide"] += noise[0]
         physics.named.data.qvel["slide"] += noise[1]
         physics.data.act[0] += noise[2]
+
+
+def scene(task, params=None) -> LinearCarScene:
+    """The recording's rail: each method's cart in its own lane (its size does not vary)."""
+    return LinearCarScene(CART_HALF)
