@@ -1,4 +1,4 @@
-"""The viewer's layout (one default blueprint per recording) and the series' look.
+"""The viewer's layout: one default blueprint per recording.
 
 Left: the scene's world view (if it has one) above the state-space view. Right: a
 grid of time series (each state component, the action, tracking and path error,
@@ -8,7 +8,6 @@ events and the metrics below.
 
 from __future__ import annotations
 
-from mjadapt.recording.conventions import EVENT_MARKERS
 from mjadapt.scenarios.scene import Scene
 
 
@@ -41,29 +40,3 @@ def blueprint(scene: Scene, state_names: list[str], action_names: list[str], pla
         row_shares=[3.0, 1.0])
     top = rrb.Horizontal(rrb.Vertical(*spatial), right, column_shares=[1.0, 1.3]) if spatial else right
     return rrb.Blueprint(top, rrb.TimePanel(timeline="step"), collapse_panels=False)
-
-
-def log_series_styles(rec) -> None:
-    """Static colours, names and widths of every series line and event marker of the run."""
-    rr = rec.rr
-    lines = [("reference", f"series/state/{i}/reference", "τ_opt", 2.5, 255) for i in range(rec.n)]
-    for mth in rec.methods:
-        e = rec.entity(mth)
-        lines += [(mth, f"series/state/{i}/{e}", mth, 1.5, 255) for i in range(rec.n)]
-        lines += [(mth, f"series/error/{e}", mth, 1.5, 255), (mth, f"series/path_error/{e}", mth, 1.5, 255),
-                  (mth, f"series/solve_ms/{e}", mth, 1.5, 255)]
-        lines += [(mth, ent, name, w, 255) for ent, name, w in rec.scene.series_lines(mth, e)]
-    for mth in rec.methods:
-        for kind, marker in EVENT_MARKERS.items():
-            rec.log_static(f"series/error/{rec.entity(mth)}/events/{kind}",
-                           rr.SeriesPoints(colors=[rec.rgba(mth)], markers=[marker], names=[f"{mth}: {kind}"],
-                                           marker_sizes=[2.5]))
-    for mth, ent, name, w, alpha in lines:
-        rec.log_static(ent, rr.SeriesLines(colors=[rec.rgba(mth, alpha)], names=[name], widths=[w]))
-    for mth in rec.methods:
-        e = rec.entity(mth)
-        for ent, label, w, alpha in ((f"series/action/{e}", f"{mth} applied", 1.8, 255),
-                                     (f"series/action/{e}/pi_star", f"{mth} π*", 1.0, 130)):
-            names = [label] if rec.m == 1 else [f"{label} {a}" for a in rec.action_names]
-            rec.log_static(ent, rr.SeriesLines(colors=[rec.rgba(mth, alpha)] * rec.m, names=names,
-                                               widths=[w] * rec.m))

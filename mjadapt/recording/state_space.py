@@ -39,16 +39,16 @@ def log_reference(rec, X: np.ndarray) -> None:
     rr, steps = rec.rr, np.arange(X.shape[0])
     rec.log_static("state_space/reference", rr.LineStrips2D([to_view(X, rec.planar)], colors=[rec.rgba("reference")],
                                                             radii=[UI_LINE * 1.6], draw_order=10.0))
+    white = np.tile([255, 255, 255, 255], (len(steps), 1))
     rec.send("state_space/reference/now", steps,
-             rr.Points2D.columns(positions=to_view(X, rec.planar), colors=np.tile([255, 255, 255, 255], (len(steps), 1)),
-                                 radii=np.full(len(steps), UI_POINT * 1.3)))
+             rr.Points2D.columns(positions=to_view(X, rec.planar), colors=white, radii=np.full(len(steps), UI_POINT * 1.3)))
 
 
 def send_states(rec, method: str, steps: np.ndarray, S: np.ndarray) -> None:
     """A block of one method's states as points."""
+    colors = np.tile(rec.rgba(method), (len(steps), 1))
     rec.send(f"state_space/{rec.entity(method)}/state", steps,
-             rec.rr.Points2D.columns(positions=to_view(S, rec.planar), colors=np.tile(rec.rgba(method), (len(steps), 1)),
-                                     radii=np.full(len(steps), UI_POINT)))
+             rec.rr.Points2D.columns(positions=to_view(S, rec.planar), colors=colors, radii=np.full(len(steps), UI_POINT)))
 
 
 def send_sets(rec, method: str, kind: str, buf: SetRows, alpha: int) -> None:

@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from mjadapt.geometry import distance_to_polyline, quat_wxyz_to_xyzw
-from mjadapt.recording import state_space
-from mjadapt.recording.blueprint import blueprint, log_series_styles
+import mjadapt.recording.series as series
+import mjadapt.recording.state_space as state_space
+from mjadapt.geometry import quat_wxyz_to_xyzw
+from mjadapt.recording.blueprint import blueprint
 from mjadapt.recording.buffers import StepRows, outside, valid_set
 from mjadapt.recording.conventions import (EVENT_KINDS, FORMAT_VERSION, RecordingError, application_id, json_default,
                                            method_entity, property_values, rgba)
@@ -76,7 +77,7 @@ class Recorder:
         self._bufs: dict[str, StepRows] = {}
         self._event_keys: set[tuple[str, int, str]] = set()
         self._event_counts: dict[str, dict[str, int]] = {}
-        self._reference: np.ndarray | None = None
+        self.reference: np.ndarray | None = None   # τ_opt once logged (the path error's path)
 
         self.application_id = application_id(task)
         self.recording_id = f"{task}-{variant}-{env}-s{self.seed}-{uuid.uuid4().hex[:8]}"
@@ -94,7 +95,7 @@ class Recorder:
             for mth in self.methods:
                 self.log_static(f"methods/{self._ent[mth]}",
                                 rr.AnyValues(spec=mth, **property_values(self.components[mth])))
-            log_series_styles(self)
+            series.log_styles(self)
             self._log_meta(steps=None)
         except BaseException:
             self._closed = True
@@ -112,7 +113,7 @@ class Recorder:
         X = np.asarray(states, dtype=float)
         if X.ndim != 2 or X.shape[1] != self.n:
             raise ValueError(f"reference must have shape (T+1, {self.n}), got {X.shape}")
-        self._reference = X
+        self.reference = X
         steps = np.arange(X.shape[0])
         for i in range(self.n):
             self.send(f"series/state/{i}/reference", steps, rr.Scalars.columns(scalars=X[:, i]))
@@ -311,48 +312,18 @@ class Recorder:
         return [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=nanos)]
 
     def _send_method(self, method: str) -> None:
-        rr = self.rr
         b = self._bufs[method]
-        e = self._ent[method]
         if b.steps:
             steps = np.asarray(b.steps, dtype=np.int64)
             S = np.asarray(b.states)
-            for i in range(self.n):
-                self.send(f"series/state/{i}/{e}", steps, rr.Scalars.columns(scalars=S[:, i]))
-            self.send(f"series/error/{e}", steps, rr.Scalars.columns(scalars=np.asarray(b.errors)))
-            if self._reference is not None and self.planar is not None:
-                P = list(self.planar)
-                ok = np.all(np.isfinite(S[:, P]), axis=1)
-                if ok.any():
-                    d = distance_to_polyline(S[ok][:, P], self._reference[:, P])
-                    self.send(f"series/path_error/{e}", steps[ok], rr.Scalars.columns(scalars=d))
-            for ent, st, vals in ((f"series/action/{e}", b.action_steps, b.actions),
-                                  (f"series/action/{e}/pi_star", b.policy_steps, b.policy_actions)):
-                if st:
-                    cols = rr.Scalars.columns(scalars=np.asarray(vals).reshape(-1))
-                    if self.m > 1:
-                        cols = cols.partition([self.m] * len(st))
-                    self.send(ent, st, cols)
-            if b.solve_steps:
-                self.send(f"series/solve_ms/{e}", b.solve_steps, rr.Scalars.columns(scalars=np.asarray(b.solve_ms)))
-            for key, (ks, vs) in b.extras.items():
-                self.send(self.scene.extra_entity(key, e), ks, rr.Scalars.columns(scalars=np.asarray(vs)))
+            series.send_block(self, method, b, steps, S)
             if self.planar is not None:
                 state_space.send_states(self, method, steps, S)
             state_space.send_sets(self, method, "state_set", b.state_set, alpha=255)
             state_space.send_sets(self, method, "reach_set", b.reach_set, alpha=150)
             self.scene.send_world(self, method, b)
         if b.events:
-            ev_steps = [s for s, _, _ in b.events]
-            texts = [f"[{kind}] {text}".rstrip() for _, kind, text in b.events]
-            levels = [EVENT_KINDS[kind] for _, kind, _ in b.events]
-            self.send(f"events/{e}", ev_steps, rr.TextLog.columns(text=texts, level=levels))
-            # the same events as markers on the tracking-error curve (steps whose error is known)
-            for kind in EVENT_KINDS:
-                at = [s for s, k, _ in b.events if k == kind and s in b.error_at]
-                if at:
-                    self.send(f"series/error/{e}/events/{kind}", at,
-                              rr.Scalars.columns(scalars=[b.error_at[s] for s in at]))
+            series.send_events(self, method, b)
         self._bufs[method] = b.next_block()
 
     def _log_paths(self) -> None:

@@ -19,7 +19,9 @@ the physical scene; docs/design.md §5).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -55,7 +57,7 @@ class Scene:
     projection: tuple[str, str] | None = None     # state names of the state-space view (right, up)
     trajectory_plane: tuple[str, str] | None = None   # plots.trajectories: an extra panel of this plane
     series_views: tuple[SeriesView, ...] = ()
-    extra_series: dict[str, str] = {}             # extras key -> series entity ("{e}": the method)
+    extra_series: Mapping[str, str] = MappingProxyType({})   # extras key -> series entity ("{e}": the method)
 
     def __init__(self, name: str = "generic"):
         self.name = name                            # stored as the recording's meta "scene"
@@ -120,8 +122,9 @@ class LaneScene(Scene):
 
     world_view = "2D"
     mover = "cart"                     # the entity name of a method's box: world/<m>/<mover>
-    xlabel = "position (m)"
     box_half: tuple[float, float] = (1.0, 0.5)
+    xlabel = "position (m)"            # preview: the world axis' label
+    world_what = "cart"                # preview: what the boxes are, in the title
 
     def reference_x(self, rec: Any, reference: np.ndarray) -> np.ndarray | None:
         """x of τ_opt's ghost box centre per step (None: draw no world reference)."""
@@ -179,8 +182,6 @@ class LaneScene(Scene):
         ax.set_yticks([])
         ax.set_title(f"world (m): {self.world_what} at steps {', '.join(map(str, snap))}; a lane per method",
                      fontsize=9)
-
-    world_what = "cart"
 
 
 def scene_of(task: Any, params: Any = None) -> Scene:
