@@ -65,6 +65,8 @@ class Recorder:
         self.action_names = list(action_names)
         self.n, self.m = len(self.state_names), len(self.action_names)
         self.dt = float(dt)
+        if scene is not None and not isinstance(scene, Scene):
+            raise TypeError(f"scene must be a mjadapt.scenarios.scene.Scene (scene_of(task)), got {scene!r}")
         self.scene = scene if scene is not None else Scene()
         if planar_indices is None:
             planar_indices = self.scene.planar_indices(self.state_names)
