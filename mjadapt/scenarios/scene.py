@@ -200,7 +200,7 @@ def scene_named(name: str | None) -> Scene:
 def _scene(name: str | None, task: Any, params: Any) -> Scene:
     try:
         module = scenario_module(name)
-    except KeyError:                       # not a registered scenario: nothing to ask
+    except (KeyError, ImportError):        # not a scenario this installation knows: nothing to ask
         return Scene(name or "generic")
     make = getattr(module, "scene", None)
     return make(task, params) if make is not None else Scene(name)
