@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from mjadapt.tasks import default_cache_dir
+from mjadapt.paths import default_cache_dir
 
 CODE_VERSION = "1"  # bump when a model's code changes what an artifact means
 CACHE_DIR = Path(os.environ.get("MJADAPT_CACHE", default_cache_dir()))

@@ -18,7 +18,11 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 
-from mjadapt.schema import TaskError  # noqa: E402 - light (no torch)
+# Light modules only (no torch, MuJoCo, cvxpy or rerun): `--help` and bad arguments answer
+# before those load. The commands import the heavy modules they need when they run.
+from mjadapt import __version__  # noqa: E402
+from mjadapt.schema import TaskError, check_name  # noqa: E402
+from mjadapt.tasks import MAX_SEED, MAX_STEPS, is_task_path, load_task, task_ids  # noqa: E402
 
 SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
 
@@ -36,21 +40,19 @@ class _Lazy(str):
 
 
 def _task_list() -> str:
-    from mjadapt.tasks import task_ids
-
     return ", ".join(task_ids()) or "none found"
 
 
 def method_names() -> list[str]:
     """The optimisers a spec may name, in the tables' order (the adapter registry)."""
-    from mjadapt.adapters import OPTIMISERS
+    from mjadapt.adapters import OPTIMISERS  # lazy: the adapters load torch and cvxpy
 
     return list(OPTIMISERS)
 
 
 def _method_help(default: str) -> _Lazy:
     def text() -> str:
-        from mjadapt.methods import ALIASES
+        from mjadapt.methods import ALIASES  # lazy: as the adapters
 
         aliases = ", ".join(f"{a} = {s}" for a, s in ALIASES.items())
         return (f"method spec {SPEC_GRAMMAR}, repeatable (all methods of a run share tau_opt and the "
@@ -70,16 +72,12 @@ def _resolve_variant(args) -> str | None:
     sets = getattr(args, "set", None)
     if not sets:
         return args.variant
-    from mjadapt.tasks import load_task
-
     return load_task(args.task).derive(args.variant, sets).name
 
 
 # --------------------------------------------------------------------------- commands
 
 def _cmd_list(args) -> None:
-    from mjadapt.tasks import load_task, task_ids
-
     for tid in task_ids():
         task = load_task(tid)
         print(tid)
@@ -88,8 +86,6 @@ def _cmd_list(args) -> None:
 
 
 def _cmd_describe(args) -> None:
-    from mjadapt.tasks import load_task
-
     print(json.dumps(load_task(args.task).describe(_resolve_variant(args)), indent=2))
 
 
@@ -120,7 +116,7 @@ def metrics_table(runs: list[dict]) -> str:
 
 
 def _cmd_run(args) -> None:
-    from mjadapt.run import execute
+    from mjadapt.run import execute  # lazy (heavy): each command imports what it runs
 
     out, result = execute(args.task, _resolve_variant(args), args.env, args.method, args.seed,
                           args.steps, Path(args.out) if args.out else None, record=not args.no_record,
@@ -133,7 +129,7 @@ def _cmd_run(args) -> None:
 
 
 def _cmd_train(args) -> None:
-    from mjadapt.train import train
+    from mjadapt.train import train  # lazy (heavy)
 
     out, report = train(args.task, _resolve_variant(args), Path(args.out) if args.out else None,
                         force=args.force, progress=not args.quiet, ship=args.ship)
@@ -141,7 +137,7 @@ def _cmd_train(args) -> None:
 
 
 def _cmd_bench(args) -> None:
-    from mjadapt.bench import bench
+    from mjadapt.bench import bench  # lazy (heavy)
 
     methods = (args.method or []) + (args.methods or [])
     if args.methods:
@@ -163,7 +159,7 @@ def fresh_bench_dir() -> Path:
 
 
 def _cmd_inspect(args) -> None:
-    from mjadapt import recording  # owns the summary and --compare; the CLI only wires them
+    from mjadapt import recording  # lazy (rerun); owns the summary and --compare, the CLI only wires them
 
     if args.compare:
         cmp = recording.compare_recordings(Path(args.file), Path(args.compare))
@@ -200,9 +196,6 @@ def _check_out(flag: str, value: str | None) -> None:
 
 def validate_cli_args(args) -> None:
     """Reject bad names, steps, seeds and output folders before anything loads (one-line TaskError)."""
-    from mjadapt.schema import check_name
-    from mjadapt.tasks import MAX_SEED, MAX_STEPS, is_task_path
-
     for attr, kind in (("task", "task"), ("variant", "variant")):
         value = getattr(args, attr, None)
         if value is not None and not (attr == "task" and is_task_path(value)):
@@ -238,8 +231,6 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 # --------------------------------------------------------------------------- parser
 
 def parser() -> argparse.ArgumentParser:
-    from mjadapt import __version__
-
     fmt = argparse.HelpFormatter
     p = argparse.ArgumentParser(
         prog="mjadapt", formatter_class=fmt,
@@ -309,7 +300,8 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--tasks", nargs="+", metavar="TASK", help=_Lazy(lambda: f"task ids (default: all: {_task_list()})"))
     b.add_argument("--method", action="append", metavar="SPEC", help=_method_help("the default roster"))
     b.add_argument("--methods", nargs="+", help=argparse.SUPPRESS)  # deprecated alias of --method
-    b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 for every task (default: 3, cruise 1, shift maps 1; --quick: 1)")
+    b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 for every task (default: each task file's [bench] seeds, "
+                        "3 unless it says; shift maps 1; --quick: 1)")
     b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")
     b.add_argument("--out", metavar="DIR",
                    help="results folder; an existing one is resumed, so the committed results are "
@@ -339,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         warnings.formatwarning = _one_line_warning
         user_errors: tuple[type[BaseException], ...] = (TaskError,)
         try:
-            from mjadapt.recording import RecordingError
+            from mjadapt.recording import RecordingError  # lazy (rerun), after parsing: --help is quick
             user_errors += (RecordingError,)
         except ImportError:
             pass

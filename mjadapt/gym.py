@@ -21,6 +21,9 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from mjadapt.scenarios import make_env
+from mjadapt.tasks import load_task, task_files
+
 NAMESPACE = "mjadapt"
 TRAINING = "training"
 
@@ -32,8 +35,6 @@ def env_id(task_id: str, variant: str | None) -> str:
 
 def registered_ids() -> dict[str, dict]:
     """Every id with the keyword arguments of :class:`MjadaptEnv` (from the task files only)."""
-    from mjadapt.tasks import task_files
-
     ids: dict[str, dict] = {}
     for path in task_files():
         try:
@@ -69,9 +70,6 @@ class MjadaptEnv(gymnasium.Env):
 
     def __init__(self, task: str, env: str = "deployment", variant: str | None = None,
                  steps: int | None = None, render_mode: str | None = None):
-        from mjadapt.scenarios import make_env
-        from mjadapt.tasks import load_task
-
         self.task = load_task(task)
         self._env = make_env(self.task, env, variant, seed=0, steps=steps)
         obs_spec = self._env.observation_spec()

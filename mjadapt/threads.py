@@ -34,7 +34,7 @@ def set_env_defaults() -> None:
 @contextlib.contextmanager
 def pinned():
     """Run the body with torch on :func:`count` threads; restores the caller's setting."""
-    import torch
+    import torch  # lazy: ``import mjadapt`` runs this module before numpy, and must not load torch
 
     old = torch.get_num_threads()
     torch.set_num_threads(count())

@@ -17,7 +17,8 @@ import pytest
 from mjadapt.bench import maps as maps_mod
 from mjadapt.bench import jobs as plan_mod
 from mjadapt.schema import TaskError
-from mjadapt.tasks import TASKS_DIR, load_task, load_task_file
+from mjadapt.paths import TASKS_DIR
+from mjadapt.tasks import load_task, load_task_file
 
 
 def _car_with(tmp_path: Path, block: str) -> Path:

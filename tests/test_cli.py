@@ -123,7 +123,8 @@ def test_run_defaults_to_runs_under_the_working_directory(tmp_path):
 
 
 def test_task_search_path_and_task_files_by_path(tmp_path, monkeypatch):
-    from mjadapt.tasks import TASKS_DIR, load_task as load, task_ids
+    from mjadapt.paths import TASKS_DIR
+    from mjadapt.tasks import load_task as load, task_ids
 
     text = (TASKS_DIR / "linear-car.toml").read_text().replace('id = "linear-car"', 'id = "my-car"')
     (tmp_path / "my-car.toml").write_text(text)

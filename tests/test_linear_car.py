@@ -31,7 +31,7 @@ def test_mujoco_one_step_matches_paper_deployment_matrices():
 
     Tolerance 2% relative (+1e-4): MuJoCo integrates the filter with 1 ms Euler
     steps. B[0] is checked against the exact ZOH value 0.00039, since the
-    paper's 0.004 is ten times it (DESIGN §4)."""
+    paper's 0.004 is ten times it (docs/design.md §4)."""
     task = load_task("linear-car")
     env = make_deployment_env(task, "deploy", seed=0)
     A = np.stack([one_step_response(env, e, 0.0) for e in np.eye(3)], axis=1)

@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mjadapt import cli, tasks
+from mjadapt import cli, paths, tasks
 from mjadapt.scenarios import scenario_module
 
 SETTINGS = dict(deadline=None, derandomize=True, database=None,  # deterministic, writes nothing
@@ -63,7 +63,7 @@ def _assert_clean_failure(code: int, stderr: str, names: list[str]) -> None:
 
 
 # ------------------------------------------------------------------------- task files
-TASK_TEXT = {tid: (tasks.TASKS_DIR / f"{tid}.toml").read_text() for tid in ("linear-car", "car")}
+TASK_TEXT = {tid: (paths.TASKS_DIR / f"{tid}.toml").read_text() for tid in ("linear-car", "car")}
 
 
 def _set(text: str, table: str, key: str, value: str) -> str:
@@ -81,7 +81,8 @@ def _schema(tid: str) -> dict[str, type]:
     mod = scenario_module(tid)
     return {"episode": tasks.EpisodeSpec, "training": mod.TrainingParams,
             "deployment": mod.DeploymentParams, "objective": mod.ObjectiveParams,
-            "policy": tasks.PolicySpec, "surrogate": tasks.SurrogateSpec, "adapter": tasks.AdapterSpec}
+            "policy": tasks.PolicySpec, "surrogate": tasks.SurrogateSpec, "adapter": tasks.AdapterSpec,
+            "bench": tasks.BenchSpec}
 
 
 # fields whose valid range excludes every value <= 0 (time constants, sizes, rates, ...)
@@ -89,7 +90,7 @@ POSITIVE = {"dt", "steps", "lag", "mass", "physics_timestep", "wheelbase", "spee
             "track", "chassis_mass", "wheel_mass", "friction", "steer_kp", "steer_dampratio", "drive_kv",
             "learning_rate", "iterations", "batch", "probability", "delta", "pso_budget_s",
             "covariance_samples", "epochs", "deep_epochs", "road_wavelength", "certify_every",
-            "lookahead_steps", "grid_points", "coverage_samples"}
+            "lookahead_steps", "grid_points", "coverage_samples", "quick_steps", "seeds", "paper_collision_s"}
 NON_FINITE = ["nan", "inf", "-inf", "+nan", "1e300", "-1e12"]
 WRONG_TYPE = ['"text"', "true", "{ a = 1 }"]
 BAD_NAMES = st.one_of(
@@ -113,7 +114,7 @@ def bad_task_file(draw) -> tuple[str, str, list[str]]:
         return tid, text, [repr(name)[1:-1][:8], "variant"]
     if kind == "mjcf":
         value = draw(st.sampled_from(["/etc/hostname", "../tasks/car.toml", "../mjcf/car.xml", "", ".",
-                                      str(tasks.MJCF_DIR / "car.xml"), "sub/../../x.xml", "missing.xml"]))
+                                      str(paths.MJCF_DIR / "car.xml"), "sub/../../x.xml", "missing.xml"]))
         return tid, _set(text, "deployment", "mjcf", json.dumps(value)), ["mjcf"]
     if kind == "unknown":
         table = draw(st.sampled_from(sorted(tables)))
@@ -164,13 +165,13 @@ def test_a_bad_task_file_is_one_line_exit_2_and_writes_nothing(sandbox, case):
     folder.mkdir(exist_ok=True)
     (folder / f"{tid}.toml").write_text(text)
     out = sandbox / "out"
-    before, runs_before = _files(sandbox), _files(tasks.ROOT / "runs")
-    with mock.patch.object(tasks, "TASKS_DIR", folder):
+    before, runs_before = _files(sandbox), _files(paths.ROOT / "runs")
+    with mock.patch.object(paths, "TASKS_DIR", folder):
         code, stderr = _call(["run", tid, "--method", "none", "--steps", "2", "--no-record", "--quiet",
                               "--out", str(out)])
     _assert_clean_failure(code, stderr, names)
     assert _files(sandbox) == before and not out.exists()
-    assert _files(tasks.ROOT / "runs") == runs_before
+    assert _files(paths.ROOT / "runs") == runs_before
 
 
 # ------------------------------------------------------------------------- CLI arguments
@@ -240,11 +241,11 @@ def test_a_bad_command_line_is_one_line_exit_2_and_writes_nothing(sandbox, case)
     box.mkdir(exist_ok=True)
     (box / "a-file").write_text("not a folder")
     argv = [a.replace("@SANDBOX@", str(box)) for a in argv]
-    before, runs_before = _files(box), _files(tasks.ROOT / "runs")
+    before, runs_before = _files(box), _files(paths.ROOT / "runs")
     code, stderr = _call(argv)
     _assert_clean_failure(code, stderr, names)
     assert _files(box) == before
-    assert _files(tasks.ROOT / "runs") == runs_before
+    assert _files(paths.ROOT / "runs") == runs_before
 
 
 # ------------------------------------------------------------------------- divergence

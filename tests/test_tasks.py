@@ -12,7 +12,8 @@ import pytest
 
 from mjadapt.scenarios import make_env
 from mjadapt.schema import TaskError
-from mjadapt.tasks import TASKS_DIR, load_task, load_task_file, task_ids
+from mjadapt.paths import TASKS_DIR
+from mjadapt.tasks import load_task, load_task_file, task_ids
 
 TASK_IDS = task_ids()
 

@@ -47,7 +47,7 @@ def test_wheel_installs_and_runs_from_anywhere(tmp_path):
     _run([py, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q", str(wheel)], tmp_path, env)
     bin_dir = tmp_path / "venv" / "bin"
     # the editable install of the checkout must not shadow the wheel
-    where = _run([py, "-c", "import mjadapt.tasks as t; print(t.__file__); print(t.ROOT)"], tmp_path, env)
+    where = _run([py, "-c", "import mjadapt.paths as p; print(p.__file__); print(p.ROOT)"], tmp_path, env)
     assert str(tmp_path / "venv") in where.splitlines()[0], where
     assert where.splitlines()[1].endswith(os.path.join("mjadapt", "_data")), where
 

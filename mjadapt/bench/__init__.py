@@ -42,13 +42,12 @@ import time
 from pathlib import Path
 from typing import Iterable
 
+from tqdm.auto import tqdm
+
 from mjadapt import cache
-from mjadapt.bench import work
-from mjadapt.bench import backends as _backends
+from mjadapt.bench import backends, work
 from mjadapt.bench.backends import BACKENDS, make_backend
-from mjadapt.bench.jobs import (MAP_METHODS, ORACLES, QUICK_STEPS, QUICK_STEPS_DEFAULT, SWEEP_METHODS, Job,
-                                Plan, config_key, is_finished, order, plan)
-from mjadapt.bench.jobs import resolve as _methods  # noqa: F401 - the old private name
+from mjadapt.bench.jobs import MAP_METHODS, ORACLES, SWEEP_METHODS, Job, Plan, config_key, is_finished, order, plan
 from mjadapt.bench.report import write_report
 from mjadapt.bench.tables import aggregate, first_collisions, fmt, load_rows, markdown_table, reading
 from mjadapt.bench.work import code_hash, read_trajectories, run_job, write_trajectories
@@ -68,9 +67,9 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     """Run (or resume) the benchmark into ``out`` and write its tables and plots; returns ``out``.
 
     tasks/methods: ids (default: all tasks; every available method). seeds: a count K
-    (seeds 0..K-1) or a list (default 3, quick 1), or a dict {task id: count or list,
-    "*": the others} when tasks differ in cost (the committed results: cruise one seed). quick: one seed, short horizons
-    (QUICK_STEPS), a 2-value sweep, the 4 corners of one map and a small scaling table.
+    (seeds 0..K-1) or a list (default: each task's ``[bench] seeds``, quick 1), or a dict
+    {task id: count or list, "*": the others}. quick: one seed, short horizons (each task's
+    ``[bench] quick_steps``), a 2-value sweep, the 4 corners of one map and a small scaling table.
     jobs: parallel workers of the local backend (default os.cpu_count(); 1 = in this
     process). variants: default ["deploy"]. steps: override the horizon (int, or
     {task: int}). maps: run the tasks' ``[sweep.maps]`` with ``none`` + map_methods
@@ -81,7 +80,7 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     cluster; default a local Ray instance of ``jobs`` CPUs).
     """
     t_start = time.perf_counter()
-    _backends.check(backend, address)
+    backends.check(backend, address)
     out = Path(out)
     runs_dir = out / "runs"
     if fresh:
@@ -152,8 +151,6 @@ def _scaling_cached(path: Path, key: str) -> bool:
 
 def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[str, dict]:
     """Train what the pending runs share (pi*, then surrogates), then run them. name -> result."""
-    from tqdm.auto import tqdm
-
     results: dict[str, dict] = {}
     ship = not be.shares_files
     by_task: dict[str, list[Job]] = {}
@@ -226,5 +223,4 @@ def _shared(pairs: list[tuple[str, list]]) -> dict[str, bytes]:
 
 __all__ = ["bench", "plan", "Plan", "Job", "run_job", "is_finished", "config_key", "write_trajectories",
            "read_trajectories", "load_rows", "aggregate", "first_collisions", "markdown_table", "reading", "fmt",
-           "write_report", "code_hash", "QUICK_STEPS", "QUICK_STEPS_DEFAULT", "SWEEP_METHODS", "MAP_METHODS",
-           "ORACLES", "BACKENDS"]
+           "write_report", "code_hash", "SWEEP_METHODS", "MAP_METHODS", "ORACLES", "BACKENDS"]

@@ -12,13 +12,18 @@ machine's cache and output folder; when they do not, ``shared`` holds the cache 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import importlib.util
 import multiprocessing
 import os
 import warnings
 from typing import Any, Callable, Iterable, Iterator
 
+import torch
+
 from mjadapt.bench import work
+from mjadapt.paths import ROOT
 from mjadapt.schema import TaskError
+from mjadapt.threads import count, pinned
 
 BACKENDS = ("local", "ray")
 
@@ -61,8 +66,6 @@ class LocalBackend:
             raise
 
     def _inline(self, fn, items) -> Iterator[tuple[Any, dict]]:
-        from mjadapt.threads import pinned
-
         with pinned():
             for item in items:
                 with warnings.catch_warnings():
@@ -88,10 +91,6 @@ class LocalBackend:
 
 def _ray_call(fn: Callable, item: Any, names: list[str], *files: bytes) -> dict:
     """A unit of work inside a Ray worker: one thread, the driver's cache files installed."""
-    import torch
-
-    from mjadapt.threads import count
-
     torch.set_num_threads(count())
     warnings.simplefilter("ignore")
     return fn(item, dict(zip(names, files)))
@@ -107,15 +106,13 @@ class RayBackend:
 
     def __init__(self, address: str | None = None, workers: int | None = None, quiet: bool = True):
         try:
-            import ray
+            import ray  # optional (pip install -e '.[ray]'): only this backend needs it
         except ImportError:
             raise TaskError("--backend ray needs Ray: pip install -e '.[ray]'") from None
         self._ray = ray
         self.address = address
         env = {"env_vars": {var: "1" for var in work.THREAD_VARS} | {"MUJOCO_GL": "disable"}}
         if address:   # a remote cluster runs this checkout's code and task files
-            from mjadapt.tasks import ROOT
-
             env.update(working_dir=str(ROOT), excludes=[".git", ".cache", "results", "runs", "*.rrd"])
         self._started = not ray.is_initialized()
         if self._started:
@@ -166,8 +163,6 @@ class RayBackend:
 
 def check(name: str, address: str | None = None) -> None:
     """One-line errors for a backend that cannot work, before anything runs."""
-    import importlib.util
-
     if name not in BACKENDS:
         raise TaskError(f"--backend {name!r}: unknown (known: {', '.join(BACKENDS)})")
     if name == "local" and address:

@@ -15,27 +15,20 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable
 
+from mjadapt.methods import sort_key
+from mjadapt.policy import policy_key
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import DEFAULT_VARIANT, load_task, task_ids
+from mjadapt.surrogates import surrogate_key
+from mjadapt.tasks import DEFAULT_VARIANT, BenchSpec, load_task, task_ids
 
 BENCH_VERSION = 1
-DEFAULT_SEEDS = 3
-#: Full mode without --seeds: fewer seeds where one run of the whole roster costs most
-#: (cruise: 2000 steps x 31 methods, ~50 min of CPU per seed on this 2-core machine).
-DEFAULT_TASK_SEEDS = {"cruise": 1}
+#: Seeds of a full bench where neither --seeds nor the task's ``[bench] seeds`` says (the
+#: tasks' own default). Quick horizons, seeds and which sweeps run are per task: ``task.bench``.
+DEFAULT_SEEDS = BenchSpec().seeds
 #: Full mode: the shift maps' seeds (one 2000-step cruise episode per point, method, seed).
 DEFAULT_MAP_SEEDS = (0,)
-#: Quick-mode horizons (steps): short, but long enough for every method to act.
-QUICK_STEPS = {"car": 150, "linear-car": 60, "cruise": 400}
-QUICK_STEPS_DEFAULT = 60
 #: Methods of the shift sweep (those available and requested).
 SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10")
-#: Tasks whose one-parameter sweep the full bench leaves out, and why (the committed
-#: results must fit a 2-core session): they repeat what another sweep or map shows.
-SWEEP_SKIPPED = {
-    "car2": "its sweep repeats the car's parameters (wheelbase, speed)",
-    "cruise": "the v_set x ego_lag shift map holds both sweeps (its ego_lag = 0.55 row is the v_set sweep)",
-}
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
 #: ratios): the fair method grid's best convex method and its best planner. The one
 #: place to change them; ``bench(map_methods=...)`` overrides per call.
@@ -104,7 +97,7 @@ class Job:
         params = self.params(task)
         deployment = params if params is not None else task.variant(self.variant).deployment
         conf = {"bench_version": BENCH_VERSION, "task": self.task,
-                "task_fingerprint": task.fingerprint(task.raw), "variant": self.variant,
+                "task_fingerprint": run_fingerprint(task), "variant": self.variant,
                 "deployment": as_dict(deployment),
                 "sweep": list(self.sweep) if self.sweep else None,
                 "methods": sorted(self.methods), "seed": self.seed, "steps": self.steps,
@@ -133,15 +126,19 @@ def method_cost_ms(spec: str) -> float:
     return OPTIMISER_COST_MS.get(s.optimiser, DEFAULT_COST_MS) * s.horizon
 
 
+def run_fingerprint(task) -> str:
+    """The task file's fingerprint as run keys hash it: without its ``[bench]`` table, which
+    chooses which runs exist (their steps and seeds are in the key), not what a run computes."""
+    return task.fingerprint({k: v for k, v in task.raw.items() if k != "bench"})
+
+
 def artifact_keys(task, variant) -> dict:
     """Keys of the cached pi* and surrogates (they embed the training code versions)."""
     out = {}
     try:
-        from mjadapt.policy import policy_key
         out["policy"] = policy_key(task)
-        from mjadapt.surrogates import surrogate_key
         out["surrogates"] = surrogate_key(task, variant)
-    except Exception as err:  # a broken module: the run will fail and say why
+    except Exception as err:  # a variant the surrogates cannot key: the run will fail and say why
         out["error"] = f"{err.__class__.__name__}: {err}"
     return out
 
@@ -216,7 +213,7 @@ def steps_for(task, quick: bool, steps: int | dict | None) -> int:
     if isinstance(steps, dict):
         steps = steps.get(task.id)
     if steps is None:
-        steps = QUICK_STEPS.get(task.id, QUICK_STEPS_DEFAULT) if quick else horizon
+        steps = task.bench.quick_steps if quick else horizon
     if steps < 1:
         raise TaskError(f"{task.id}: steps {steps}: must be >= 1")
     return int(min(steps, horizon))  # never past the task horizon (tau_opt ends there)
@@ -232,8 +229,8 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         rosters[task.id], why = resolve(methods, task)
         skipped.update(why)
     mlist = list(dict.fromkeys(m for r in rosters.values() for m in r))
-    if seeds is None and not quick:   # the full default (explicit seeds apply to maps too)
-        seeds = {**DEFAULT_TASK_SEEDS, "*": DEFAULT_SEEDS}
+    if seeds is None and not quick:   # the full default: the tasks' own (explicit seeds apply to maps too)
+        seeds = {**{t.id: t.bench.seeds for t in task_list}, "*": DEFAULT_SEEDS}
         if map_seeds is None:
             map_seeds = list(DEFAULT_MAP_SEEDS)
     per_task = seeds if isinstance(seeds, dict) else {}
@@ -252,10 +249,10 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         return [min(ts, key=lambda t: steps_for(t, quick, steps))] if quick and ts else ts
 
     if sweep:
-        skip = {} if tasks else SWEEP_SKIPPED   # named tasks are swept as asked
+        # named tasks are swept as asked; else those whose [bench] says sweep = false are left out
+        skip = {} if tasks else {t.id: t.bench.sweep_skip_reason for t in task_list if not t.bench.sweep}
         swept = cheapest([t for t in task_list if t.sweep and t.id not in skip])
-        notes += [f"The `{t}` shift sweep is left out: {why}." for t, why in skip.items()
-                  if not quick and t in {x.id for x in task_list}]
+        notes += [f"The `{t}` shift sweep is left out: {why}." for t, why in skip.items() if not quick]
         for task in swept:
             roster = rosters[task.id]
             pick = set(resolve(sweep_methods, task)[0] if sweep_methods else SWEEP_METHODS)
@@ -316,6 +313,12 @@ def map_method_list(methods: Iterable[str] | None) -> tuple[list[str], list[str]
         if text not in ok:
             ok.append(text)
     return ok, missing
+
+
+def method_order(methods: Iterable[str]) -> list[str]:
+    """Distinct method specs in registry order (``none`` first, then H, then +cmp),
+    unknown ids after them: the order of every table, plot and trajectories file."""
+    return sorted(dict.fromkeys(methods), key=sort_key)
 
 
 def order(jobs: list[Job], runs_dir: Path | None = None) -> list[Job]:

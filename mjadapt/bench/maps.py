@@ -11,7 +11,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mjadapt.bench.tables import fmt, method_order
+import matplotlib.colors as mcolors
+import numpy as np
+
+from mjadapt import plots
+from mjadapt.bench.jobs import method_order
+from mjadapt.bench.tables import fmt
 
 #: Units of the deployment parameters a map may sweep (axis labels, tables).
 UNITS = {"wheelbase": "m", "speed": "m/s", "v_set": "m/s", "ego_lag": "s", "lead_lag": "s", "lag": "s",
@@ -26,8 +31,6 @@ def label(param: str) -> str:
 def ratio_grids(rows: list[dict]) -> dict[tuple[str, str, bool], dict]:
     """(task, map, retrained) -> {"x", "y", "xs", "ys", "seeds", "methods",
     "error": {m: {(vx, vy): mean}}, "ratio": {m: {(vx, vy): mean / mean of none}}}."""
-    import numpy as np
-
     out: dict[tuple[str, str, bool], dict] = {}
     for r in rows:
         k = (r["task"], r["map"], r["surrogate_variant"] != "deploy")
@@ -50,11 +53,6 @@ def ratio_grids(rows: list[dict]) -> dict[tuple[str, str, bool], dict]:
 def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
     """One heatmap per method of its error ratio to ``none``; shared log colour scale,
     ratio-1 contour, the deploy (★) and training (○) parameters marked."""
-    import matplotlib.colors as mcolors
-    import numpy as np
-
-    from mjadapt import plots
-
     methods = [m for m in grid["methods"] if m != "none" and grid["ratio"].get(m)]
     if not methods:
         return None
@@ -102,8 +100,6 @@ def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
 
 def _edges(values: list[float]):
     """Cell edges around (possibly unevenly spaced) grid values."""
-    import numpy as np
-
     v = np.asarray(values, float)
     mid = (v[1:] + v[:-1]) / 2
     first, last = v[0] - (mid[0] - v[0]), v[-1] + (v[-1] - mid[-1])

@@ -8,11 +8,12 @@ import time
 from pathlib import Path
 from typing import Iterable
 
-from mjadapt import cache
+from mjadapt import cache, plots
 from mjadapt.bench import maps as maps_mod
-from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished
-from mjadapt.bench.tables import (FACTORIAL_METRICS, component_effects, factorial_table, LOWER, _best, aggregate, first_collisions, fmt, load_rows,
-                                  markdown_table, method_order, reading, write_csv)
+from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished, method_order
+from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, component_effects,
+                                  factorial_table, first_collisions, fmt, load_rows, markdown_table, reading,
+                                  write_csv)
 from mjadapt.bench.work import read_trajectories
 from mjadapt.tasks import DEFAULT_VARIANT, load_task
 
@@ -40,10 +41,6 @@ def write_report(out: Path, p: Plan, status: dict, scaling_result: dict | None,
 def _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result):
     figures: dict[str, list[tuple[str, str]]] = {}
     errors: list[str] = []
-    try:
-        from mjadapt import plots
-    except Exception as err:  # noqa: BLE001
-        return figures, [f"plots unavailable: {err.__class__.__name__}: {err}"]
     pdir = out / "plots"
     pdir.mkdir(parents=True, exist_ok=True)
 
@@ -68,7 +65,7 @@ def _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result):
         first = trajs[min(trajs)]
         attempt(group, f"τ_opt and trajectories (seed {min(trajs)})", plots.trajectories,
                 pdir / f"{stem}-trajectories.png", task, first)
-        if task.scenario == "cruise":
+        if any("gap" in d["extras"] for d in first["methods"].values()):   # a scenario with a lead car
             attempt(group, f"gap and relative speed with D_safe (seed {min(trajs)})", plots.cruise_gap,
                     pdir / f"{stem}-gap.png", task, first)
         attempt(group, "tracking error over time", plots.tracking_error, pdir / f"{stem}-error.png", task, trajs)
@@ -214,7 +211,7 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
             for v in values:
                 errs = [next((r["tracking_error_mean"] for r in rows if r["value"] == v and r["method"] == m),
                              None) for m in methods]
-                b = _best(errs, LOWER)
+                b = best_indices(errs, LOWER)
                 cells = [f"**{fmt(e)}**" if i in b else fmt(e) for i, e in enumerate(errs)]
                 L.append(f"| {v:g}{' (deploy)' if v == dv else ''} | " + " | ".join(cells) + " |")
                 scored = [(e, m) for e, m in zip(errs, methods) if e is not None]

@@ -9,11 +9,13 @@ import json
 from pathlib import Path
 from typing import Any, Iterable
 
-from mjadapt import cache
-from mjadapt.bench.jobs import ORACLES, Job, is_finished
+import numpy as np
 
-#: The paper's collision time without adaptation (s), for the reading of the tables.
-PAPER_COLLISION_S = {"cruise": 183.0}
+from mjadapt import cache
+from mjadapt.bench.jobs import ORACLES, Job, is_finished, method_order
+from mjadapt.bench.work import read_trajectories
+from mjadapt.methods import parse_spec
+from mjadapt.style import number
 
 LOWER, HIGHER, NEAR_ONE = "lower", "higher", "near-one"
 
@@ -72,8 +74,6 @@ def aggregate(rows: list[dict]) -> list[dict]:
     fallbacks, coverage: means; solve ms: median of the per-seed medians and the
     largest per-seed p95.
     """
-    import numpy as np
-
     out = []
     for m in method_order(r["method"] for r in rows):
         rs = [r for r in rows if r["method"] == m]
@@ -103,22 +103,12 @@ def aggregate(rows: list[dict]) -> list[dict]:
     return out
 
 
-def method_order(methods: Iterable[str]) -> list[str]:
-    """Distinct method specs in registry order (``none`` first, then H, then +cmp),
-    unknown ids after them."""
-    from mjadapt.methods import sort_key
-
-    return sorted(dict.fromkeys(methods), key=sort_key)
-
-
 def fmt(x: Any) -> str:
     """How numbers appear in the tables (4 significant digits; '—' for null)."""
-    from mjadapt.style import number
-
     return number(x)
 
 
-def _best(values: list, better: str) -> set[int]:
+def best_indices(values: list, better: str) -> set[int]:
     """Indices of the best values (ties included); empty when all values are equal."""
     idx = [i for i, v in enumerate(values) if v is not None]
     if len(idx) < 2 or len({values[i] for i in idx}) == 1:
@@ -170,7 +160,7 @@ def markdown_table(agg: list[dict]) -> str:
     cols = task_columns(agg)
     lines = ["| " + " | ".join(h for h, _, _ in cols) + " |",
              "|" + "|".join(":---" if k == "method" else "---:" for _, k, _ in cols) + "|"]
-    best = {k: _best([a.get(k) for a in agg], b) for _, k, b in cols if b}
+    best = {k: best_indices([a.get(k) for a in agg], b) for _, k, b in cols if b}
     for i, a in enumerate(agg):
         cells = []
         for _, k, b in cols:
@@ -182,10 +172,6 @@ def markdown_table(agg: list[dict]) -> str:
 
 def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
     """Earliest time (s, over seeds) at which each method's gap reached 0, from trajectories."""
-    import numpy as np
-
-    from mjadapt.bench.work import read_trajectories
-
     out: dict[str, float] = {}
     for j in jobs:
         path = Path(runs_dir) / j.name / "trajectories.npz"
@@ -267,7 +253,7 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
         else:
             out.append(f"No method collided in this horizon ({steps} steps = {steps * task.episode.dt:g} s); "
                        f"smallest gap {fmt(min(a['min_gap_m'] for a in agg if a['min_gap_m'] is not None))} m.")
-        paper_t = PAPER_COLLISION_S.get(task.id)
+        paper_t = task.bench.paper_collision_s
         if paper_t is not None and steps * task.episode.dt < paper_t:
             out.append(f"The horizon ({steps * task.episode.dt:g} s) ends before the paper's collision "
                        f"without adaptation (t = {paper_t:g} s), so collisions cannot be compared with it here.")
@@ -312,8 +298,6 @@ FACTORIAL_METRICS = (("mean tracking error ‖τ_opt(t) − s_t‖", "tracking_e
 
 def _factorial_cells(agg: list[dict]) -> tuple[dict, list[str], list[int]]:
     """{(optimiser, H, cmp): aggregate}, optimisers in registry order, horizons present."""
-    from mjadapt.methods import parse_spec
-
     cells, opts, hs = {}, [], set()
     for a in agg:
         try:
@@ -358,8 +342,6 @@ def factorial_table(agg: list[dict], key: str) -> str | None:
 def component_effects(agg: list[dict], key: str = "tracking_error_mean") -> list[str]:
     """Sentences re-derived from the factorial table: what +cmp and the horizon change,
     optimiser by optimiser (ratios of the same optimiser with and without the component)."""
-    import numpy as np
-
     cells, opts, hs = _factorial_cells(agg)
     out = []
 

@@ -15,12 +15,15 @@ Run folder (``runs/<job.name>/``)::
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import io
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 import time
 import traceback
 import warnings
@@ -28,9 +31,18 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Iterable
 
+import numpy as np
+import torch
+
 from mjadapt import cache
-from mjadapt.bench.jobs import CONFIG_FILE, RUN_FILES, Job, sha256
-from mjadapt.tasks import ROOT, load_task
+from mjadapt import policy as policy_mod
+from mjadapt import run as run_mod
+from mjadapt import surrogates as sur_mod
+from mjadapt.bench.jobs import CONFIG_FILE, RUN_FILES, Job, method_order, sha256
+from mjadapt.paths import ROOT
+from mjadapt.sdp.scaling import scaling_table
+from mjadapt.tasks import load_task
+from mjadapt.threads import count
 
 #: Thread counts fixed per worker (mjadapt.threads, default one): two workers on two cores,
 #: not two times N threads.
@@ -44,10 +56,6 @@ def init_worker(quiet: bool = True) -> None:
     for var in THREAD_VARS:
         os.environ.setdefault(var, "1")
     os.environ.setdefault("MUJOCO_GL", "disable")
-    import torch
-
-    from mjadapt.threads import count
-
     torch.set_num_threads(count())  # mjadapt.threads: the one thread setting
     try:
         torch.set_num_interop_threads(1)
@@ -61,13 +69,8 @@ def init_worker(quiet: bool = True) -> None:
 def die_with_parent(poll_s: float = 1.0) -> None:
     """Linux: PR_SET_PDEATHSIG (SIGKILL); everywhere: a daemon thread that exits the
     process once its parent process is gone (re-parented to another pid)."""
-    import signal
-    import threading
-
     parent = os.getppid()
     try:
-        import ctypes
-
         libc = ctypes.CDLL(None, use_errno=True)
         PR_SET_PDEATHSIG = 1
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
@@ -90,11 +93,8 @@ def die_with_parent(poll_s: float = 1.0) -> None:
 def artifact_files(task_id: str, surrogate_variants: Iterable) -> list[str]:
     """Cache files (relative to the cache folder) that hold pi* and these surrogates, where
     they exist (artifacts shipped inside the package are found by every worker anyway)."""
-    from mjadapt import surrogates as sur_mod
-    from mjadapt.policy import policy_key
-
     task = load_task(task_id)
-    paths = [cache.artifact_path("policy", task.id, "training", policy_key(task))]
+    paths = [cache.artifact_path("policy", task.id, "training", policy_mod.policy_key(task))]
     for v in surrogate_variants:
         v = sur_mod.resolve_variant(task, _variant(task, v))
         paths.append(cache.artifact_path(sur_mod.KIND, task.id, v.name, sur_mod.surrogate_key(task, v)))
@@ -116,9 +116,6 @@ def install_files(files: dict[str, bytes] | None) -> None:
 def train(unit: dict, shared=None) -> dict:
     """Train (or load) pi* of ``unit["task"]``, or with ``unit["variants"]`` those surrogates
     (pi* must be cached); ``unit["ship"]``: return the cache files for the driver."""
-    from mjadapt import policy as policy_mod
-    from mjadapt import surrogates as sur_mod
-
     t0 = time.perf_counter()
     install_files(shared)
     task = load_task(unit["task"])
@@ -141,11 +138,8 @@ def _variant(task, v):
 
 def trained(task_id: str, variants: Iterable) -> tuple[bool, list[bool]]:
     """Whether pi* and each of these surrogates are already in a cache."""
-    from mjadapt import surrogates as sur_mod
-    from mjadapt.policy import policy_key
-
     task = load_task(task_id)
-    pol = cache.load_any("policy", task.id, "training", policy_key(task)) is not None
+    pol = cache.load_any("policy", task.id, "training", policy_mod.policy_key(task)) is not None
     out = []
     for v in variants:
         v = sur_mod.resolve_variant(task, _variant(task, v))
@@ -186,8 +180,6 @@ def run_job(job: Job, runs_dir: Path, concurrency: int = 1) -> dict:
     """Run one job into ``runs_dir/<job.name>`` from scratch; bench_config.json goes last.
 
     concurrency: how many runs shared the machine (recorded: it inflates solve times)."""
-    from mjadapt import policy as policy_mod
-
     folder = Path(runs_dir) / job.name
     t0 = time.perf_counter()
     code_start = code_hash()
@@ -220,10 +212,8 @@ def run_job(job: Job, runs_dir: Path, concurrency: int = 1) -> dict:
 
 def _execute(job: Job, task, folder: Path, on_trace) -> dict:
     """run.execute with the job's deployment params, surrogates and a trace callback."""
-    from mjadapt import run
-
     extra = {"surrogate_variant": job.surrogate_variant(task)} if job.retrain else {}
-    _, result = run.execute(job.task, job.variant, "deployment", list(job.methods), job.seed,
+    _, result = run_mod.execute(job.task, job.variant, "deployment", list(job.methods), job.seed,
                             job.steps, folder, record=job.record, progress=False,
                             on_trace=on_trace, params=job.params(task), **extra)
     return result
@@ -233,10 +223,8 @@ def scaling(conf: dict, shared=None) -> dict:
     """The SDP scaling table (mjadapt.sdp.scaling), or the error that stopped it."""
     t0 = time.perf_counter()
     try:
-        from mjadapt.sdp.scaling import scaling_table
-
         rows = scaling_table(conf["repeats"], tuple(conf["widths"]), tuple(conf["depths"]), conf["seed"])
-    except Exception as err:  # noqa: BLE001 - the colleague's module may be missing
+    except Exception as err:  # noqa: BLE001 - a failed table must not lose the bench's other results
         return {"error": f"{err.__class__.__name__}: {err}"}
     return {"rows": rows, "wall_s": time.perf_counter() - t0}
 
@@ -245,8 +233,6 @@ def scaling(conf: dict, shared=None) -> dict:
 
 def write_trajectories(path: Path, tau_opt, traces: Iterable, dt: float, state_names) -> None:
     """tau_opt and each method's arrays, as ``<method>:states`` etc., atomically."""
-    import numpy as np
-
     traces = list(traces)
     arrays = {"tau_opt": np.asarray(tau_opt, float), "dt": np.float64(dt),
               "state_names": np.array(list(state_names)),
@@ -266,10 +252,6 @@ def write_trajectories(path: Path, tau_opt, traces: Iterable, dt: float, state_n
 def read_trajectories(path: Path) -> dict:
     """{"tau_opt", "dt", "state_names", "methods": {m: {"states", "actions", "errors",
     "solve_ms", "extras": {...}}}} from a ``trajectories.npz``."""
-    import numpy as np
-
-    from mjadapt.bench.tables import method_order
-
     with np.load(path, allow_pickle=False) as data:
         out = {"tau_opt": data["tau_opt"], "dt": float(data["dt"]),
                "state_names": [str(s) for s in data["state_names"]], "methods": {}}

@@ -1,7 +1,10 @@
 """Scenario registry and the two environment factories.
 
-Each scenario lives in one module (like dm_control's suite domains); a task
-file names its scenario, and these factories build either environment of it.
+Each scenario lives in one module (like dm_control's suite domains); a task file names
+its scenario, and these factories build either environment of it. A task file's
+``scenario`` is a built-in id (:data:`SCENARIOS`) or the dotted path of any importable
+module that defines :data:`REQUIRED` (``scenario = "mypkg.toy_scenario"``), so a new
+scenario needs no edit of mjadapt.
 """
 
 from __future__ import annotations
@@ -10,14 +13,44 @@ import importlib
 from types import ModuleType
 from typing import Any
 
-SCENARIOS = {"car": "car", "linear-car": "linear_car", "cruise": "cruise"}
+from mjadapt.schema import TaskError
+
+#: Built-in scenario ids and their modules.
+SCENARIOS = {"car": "mjadapt.scenarios.car", "linear-car": "mjadapt.scenarios.linear_car",
+             "cruise": "mjadapt.scenarios.cruise"}
+#: What every scenario module defines: the state layout, the three parameter tables of a
+#: task file, the analytic training model and its cost, the MuJoCo model and its dm_control task.
+REQUIRED = ("STATE_NAMES", "TrainingParams", "DeploymentParams", "ObjectiveParams", "TrainingModel",
+            "policy_cost", "make_physics", "DeploymentTask")
 ENVIRONMENTS = ("deployment", "training")
 
 
 def scenario_module(name: str) -> ModuleType:
-    if name not in SCENARIOS:
-        raise KeyError(f"unknown scenario (known: {', '.join(SCENARIOS)})")
-    return importlib.import_module(f"mjadapt.scenarios.{SCENARIOS[name]}")
+    """The module of scenario ``name`` (a built-in id or a module path); one-line TaskError
+    if it does not import or lacks a :data:`REQUIRED` name."""
+    known = f"known: {', '.join(SCENARIOS)}; or the dotted path of a scenario module"
+    path = SCENARIOS.get(name) if isinstance(name, str) else None
+    if path is None:
+        if not isinstance(name, str) or not all(part.isidentifier() for part in name.split(".")):
+            raise TaskError(f"unknown scenario ({known})")
+        path = name
+    try:
+        module = importlib.import_module(path)
+    except ModuleNotFoundError as err:
+        if err.name == path or path.startswith(f"{err.name}."):   # the module itself is missing
+            raise TaskError(f"unknown scenario ({known}; no module {err.name!r} is importable)") from None
+        raise TaskError(f"scenario module {path!r} does not import: {_one_line(err)}") from None
+    except (ImportError, SyntaxError) as err:
+        raise TaskError(f"scenario module {path!r} does not import: {_one_line(err)}") from None
+    missing = [n for n in REQUIRED if not hasattr(module, n)]
+    if missing:
+        raise TaskError(f"scenario module {path!r} lacks {', '.join(missing)} "
+                        f"(a scenario module defines {', '.join(REQUIRED)})")
+    return module
+
+
+def _one_line(err: BaseException) -> str:
+    return f"{err.__class__.__name__}: {' '.join(str(err).split())}"
 
 
 def training_model(task: Any):
@@ -46,6 +79,7 @@ def policy_input_size(task: Any) -> int:
 
 
 def make_training_env(task: Any, seed: int = 0, steps: int | None = None):
+    # lazy: base loads torch and MuJoCo, and the task loader (gym registration) imports this package
     from mjadapt.scenarios.base import AnalyticEnvironment
 
     return AnalyticEnvironment(task, training_model(task), seed=seed, steps=steps)
@@ -54,7 +88,7 @@ def make_training_env(task: Any, seed: int = 0, steps: int | None = None):
 def make_deployment_env(task: Any, variant: str | None = None, seed: int = 0,
                         steps: int | None = None, params: Any = None):
     """The MuJoCo deployment environment of a variant (or of explicit ``params``)."""
-    from mjadapt.scenarios.base import DeploymentEnvironment
+    from mjadapt.scenarios.base import DeploymentEnvironment  # lazy: as in make_training_env
 
     module = scenario_module(task.scenario)
     params = params if params is not None else task.variant(variant).deployment
