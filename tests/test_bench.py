@@ -17,6 +17,8 @@ import pytest
 
 from mjadapt import bench as bench_mod
 from mjadapt.bench import aggregate, bench, fmt, is_finished, load_rows, read_trajectories
+from mjadapt.bench.jobs import resolve
+from mjadapt.tasks import load_task
 
 STEPS = 6
 SCALING = dict(repeats=1, widths=(8,), depths=(1,), seed=0)
@@ -41,7 +43,7 @@ def _metrics(folder: Path) -> dict:
 
 
 def _expected_methods() -> set[str]:
-    methods, skipped = bench_mod._methods(None)
+    methods, skipped = resolve(None)
     assert not skipped, f"methods that do not import: {skipped}"
     return set(methods)
 
@@ -190,13 +192,30 @@ def test_quick_plan_runs_all_methods_with_short_horizons():
     assert {j.seed for j in p.main} == {0}
     for j in p.main:
         assert set(j.methods) == methods
-        assert j.steps == bench_mod.QUICK_STEPS.get(j.task, bench_mod.QUICK_STEPS_DEFAULT)
+        assert j.steps == load_task(j.task).bench.quick_steps   # the task file's [bench]
     assert len({(j.task, j.sweep[0]) for j in p.sweep}) == 1 and len(p.sweep) == 2
     full = bench_mod.plan(tasks=["linear-car"])
     assert sorted(j.seed for j in full.main) == [0, 1, 2]
     assert [j.sweep[1] for j in full.sweep] == [0.3, 0.4, 0.5, 0.6, 0.7]
     assert len({j.key for j in full.main + full.sweep}) == len(full.main) + len(full.sweep)
     assert re.fullmatch(r"[0-9a-f]{20}", full.main[0].key)
+
+
+def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path, monkeypatch):
+    """Quick horizon, default seeds and whether the full bench sweeps it: the task file says."""
+    from mjadapt.paths import TASKS_DIR
+
+    text = (TASKS_DIR / "linear-car.toml").read_text().replace('id = "linear-car"', 'id = "toy-bench"')
+    (tmp_path / "toy-bench.toml").write_text(text + '\n[bench]\nquick_steps = 7\nseeds = 2\nsweep = false\n'
+                                                    'sweep_skip_reason = "a toy"\n')
+    monkeypatch.setenv("MJADAPT_TASK_PATH", str(tmp_path))
+    quick = bench_mod.plan(methods=["none"], quick=True, sweep=False, maps=False)
+    assert {j.steps for j in quick.main if j.task == "toy-bench"} == {7}
+    full = bench_mod.plan(methods=["none"], maps=False)
+    seeds = {t: sorted(j.seed for j in full.main if j.task == t) for t in {j.task for j in full.main}}
+    assert seeds["toy-bench"] == [0, 1] and seeds["cruise"] == [0] and seeds["linear-car"] == [0, 1, 2]
+    assert {j.task for j in full.sweep} == {"car", "linear-car"}   # car2, cruise and the toy say no
+    assert "The `toy-bench` shift sweep is left out: a toy." in full.notes
 
 
 def _agg(method, err, collisions=None, gap=None, fallbacks=0, solve=None):
@@ -208,8 +227,6 @@ def _agg(method, err, collisions=None, gap=None, fallbacks=0, solve=None):
 
 
 def test_reading_states_facts_from_the_numbers():
-    from mjadapt.tasks import load_task
-
     task = load_task("cruise")
     agg = [_agg("none", 2.0, collisions=2, gap=-1.0), _agg("paper-sdp", 2.0, 0, 3.0, 80, 30.0),
            _agg("lifted-sdp", 1.0, 0, 4.0, 5, 9.0), _agg("sim-oracle", 0.5, 0, 5.0, 0, 40.0)]
@@ -221,6 +238,7 @@ def test_reading_states_facts_from_the_numbers():
     assert "its solver failed in 80" in text
     assert "`none` collided with the lead car in 2 of 2 seeds (first at t = 183.5 s)" in text
     assert "collision-free in every seed: `paper-sdp`, `lifted-sdp`, `sim-oracle`" in text
+    assert "(The paper reports a collision without adaptation at t = 183 s.)" in text   # cruise's [bench]
     table = bench_mod.markdown_table(agg)
     lifted = next(line for line in table.splitlines() if line.startswith("| `lifted-sdp`"))
     assert "**1 ± 0.01**" not in lifted and "| 1 ± 0.01 |" in lifted   # best is sim-oracle

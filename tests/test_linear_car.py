@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjadapt.scenarios import make_deployment_env, training_model
-from mjadapt.scenarios.linear_car import zoh_matrices
+from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.tasks import load_task
 
 PAPER_A_DEPLOY = np.array([[1, 0.1, 0.0046], [0, 1, 0.0885], [0, 0, 0.7788]])

@@ -3,6 +3,7 @@ and the loader rejects each kind of bad field with one line naming it."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mjadapt.paths import TASKS_DIR
 from mjadapt.scenarios import make_env
 from mjadapt.schema import TaskError
-from mjadapt.paths import TASKS_DIR
-from mjadapt.tasks import load_task, load_task_file, task_ids
+from mjadapt.tasks import BenchSpec, load_task, load_task_file, task_ids
 
 TASK_IDS = task_ids()
 
@@ -93,6 +94,12 @@ BASE = (TASKS_DIR / "linear-car.toml").read_text()
     ("[variants.nominal]     # MuJoCo with the training lag: the physics-only gap\nlag = 0.5",
      "[variants.other]\nlag = 0.5", "missing variant 'nominal'"),
     ("lag = [0.3, 0.4, 0.5, 0.6, 0.7]", "mass = [1.0]", "at least two numbers"),
+    ("[policy]", "[bench]\nseeds = 0\n[policy]", "[bench] seeds = 0: must be in [1, 1000]"),
+    ("[policy]", "[bench]\nquick_steps = 1.5\n[policy]", "[bench] quick_steps = 1.5: expected an integer"),
+    ("[policy]", "[bench]\nsweep = false\n[policy]", "[bench] sweep = False: needs sweep_skip_reason"),
+    ("[policy]", "[bench]\nsweep_skip_reason = \"x\"\n[policy]", "sweep_skip_reason = 'x': only with sweep = false"),
+    ("[policy]", "[bench]\npaper_collision_s = -1.0\n[policy]", "paper_collision_s = -1.0: must be positive"),
+    ("[policy]", "[bench]\nseed = 2\n[policy]", "[bench]: unknown key 'seed'"),
 ])
 def test_loader_rejects_bad_fields_in_one_line(tmp_path, old, new, expect):
     assert old in BASE
@@ -135,3 +142,73 @@ def test_scenario_state_names_are_enforced(tmp_path):
                                          'state_names = ["p", "v", "a"]'))
     with pytest.raises(TaskError, match="observes"):
         load_task_file(path)
+
+
+def test_bench_tables_say_how_the_bench_treats_each_task():
+    """The bench's per-task settings live in the task files ([bench]), defaults elsewhere."""
+    assert load_task("linear-car").bench == BenchSpec()
+    assert load_task("car").bench.quick_steps == 150
+    cruise = load_task("cruise").bench
+    assert (cruise.quick_steps, cruise.seeds, cruise.paper_collision_s) == (400, 1, 183.0)
+    for tid in ("car2", "cruise"):
+        bench = load_task(tid).bench
+        assert not bench.sweep and bench.sweep_skip_reason
+
+
+# ------------------------------------------------------------------------- scenario modules
+TOY_SCENARIO = ("from mjadapt.scenarios.linear_car import (STATE_NAMES, DeploymentParams, DeploymentTask,\n"
+                "    ObjectiveParams, TrainingModel, TrainingParams, make_physics, policy_cost)\n")
+
+
+@pytest.fixture
+def toy_package(tmp_path, monkeypatch):
+    """An importable package ``toy_pkg`` outside mjadapt (removed from sys.modules after)."""
+    pkg = tmp_path / "toy_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield pkg
+    for name in [m for m in sys.modules if m == "toy_pkg" or m.startswith("toy_pkg.")]:
+        del sys.modules[name]
+
+
+def _toy_task(tmp_path: Path, scenario: str) -> Path:
+    text = BASE.replace('id = "linear-car"', 'id = "toy"').replace('scenario = "linear-car"',
+                                                                 f'scenario = "{scenario}"')
+    return _write(tmp_path, text, "toy.toml")
+
+
+def test_a_scenario_can_be_any_module_that_defines_the_required_names(tmp_path, toy_package):
+    (toy_package / "toy_scenario.py").write_text(TOY_SCENARIO)
+    task = load_task_file(_toy_task(tmp_path, "toy_pkg.toy_scenario"))
+    reference = load_task("linear-car")
+    assert task.scenario == "toy_pkg.toy_scenario"
+    assert task.describe()["deployment"] == reference.describe()["deployment"]
+    for env_kind in ("training", "deployment"):   # the same physics as the built-in module's
+        a, b = make_env(task, env_kind, seed=0, steps=3), make_env(reference, env_kind, seed=0, steps=3)
+        a.reset(), b.reset()
+        for _ in range(3):
+            np.testing.assert_array_equal(a.step([1.0]).observation["state"], b.step([1.0]).observation["state"])
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-m", "mjadapt.cli", "describe", str(tmp_path / "toy.toml")],
+                          capture_output=True, text=True, env=env)
+    assert proc.returncode == 0 and '"task": "toy"' in proc.stdout, proc.stderr
+
+
+@pytest.mark.parametrize("scenario,module_text,expect", [
+    ("toy_pkg.partial", TOY_SCENARIO.replace(" DeploymentTask,", "").replace(" policy_cost)", ")"),
+     "scenario module 'toy_pkg.partial' lacks policy_cost, DeploymentTask"),
+    ("toy_pkg.broken", "import no_such_dependency_xyz\n",
+     "scenario module 'toy_pkg.broken' does not import: ModuleNotFoundError"),
+    ("toy_pkg.missing", None, "unknown scenario (known: car, linear-car, cruise"),
+    ("no_such_pkg_xyz.scenario", None, "no module 'no_such_pkg_xyz' is importable"),
+    ("not a module", None, "unknown scenario (known: car, linear-car, cruise"),
+])
+def test_a_scenario_module_that_is_missing_or_incomplete_is_one_line(tmp_path, toy_package, scenario,
+                                                                     module_text, expect):
+    if module_text is not None:
+        (toy_package / f"{scenario.split('.')[-1]}.py").write_text(module_text)
+    with pytest.raises(TaskError) as err:
+        load_task_file(_toy_task(tmp_path, scenario))
+    msg = str(err.value)
+    assert msg.startswith(f"toy.toml: scenario = {scenario!r}: ") and expect in msg and "\n" not in msg, msg
