@@ -10,9 +10,11 @@ scenario needs no edit of mjadapt.
 from __future__ import annotations
 
 import importlib
+import weakref
 from types import ModuleType
 from typing import Any
 
+from mjadapt.cache import one_line
 from mjadapt.schema import TaskError
 
 #: Built-in scenario ids and their modules.
@@ -23,34 +25,33 @@ SCENARIOS = {"car": "mjadapt.scenarios.car", "linear-car": "mjadapt.scenarios.li
 REQUIRED = ("STATE_NAMES", "TrainingParams", "DeploymentParams", "ObjectiveParams", "TrainingModel",
             "policy_cost", "make_physics", "DeploymentTask")
 ENVIRONMENTS = ("deployment", "training")
+_KNOWN = f"known: {', '.join(SCENARIOS)}; or the dotted path of a scenario module"
+#: Modules already checked for REQUIRED (the environments look their scenario up every step).
+_COMPLETE: weakref.WeakSet[ModuleType] = weakref.WeakSet()
 
 
 def scenario_module(name: str) -> ModuleType:
     """The module of scenario ``name`` (a built-in id or a module path); one-line TaskError
     if it does not import or lacks a :data:`REQUIRED` name."""
-    known = f"known: {', '.join(SCENARIOS)}; or the dotted path of a scenario module"
     path = SCENARIOS.get(name) if isinstance(name, str) else None
     if path is None:
         if not isinstance(name, str) or not all(part.isidentifier() for part in name.split(".")):
-            raise TaskError(f"unknown scenario ({known})")
+            raise TaskError(f"unknown scenario ({_KNOWN})")
         path = name
     try:
         module = importlib.import_module(path)
-    except ModuleNotFoundError as err:
-        if err.name == path or path.startswith(f"{err.name}."):   # the module itself is missing
-            raise TaskError(f"unknown scenario ({known}; no module {err.name!r} is importable)") from None
-        raise TaskError(f"scenario module {path!r} does not import: {_one_line(err)}") from None
     except (ImportError, SyntaxError) as err:
-        raise TaskError(f"scenario module {path!r} does not import: {_one_line(err)}") from None
-    missing = [n for n in REQUIRED if not hasattr(module, n)]
-    if missing:
-        raise TaskError(f"scenario module {path!r} lacks {', '.join(missing)} "
-                        f"(a scenario module defines {', '.join(REQUIRED)})")
+        if isinstance(err, ModuleNotFoundError) and (err.name == path or path.startswith(f"{err.name}.")):
+            raise TaskError(f"unknown scenario ({_KNOWN}; no module {err.name!r} is importable)") from None
+        raise TaskError(f"scenario module {path!r} does not import: "
+                        f"{err.__class__.__name__}: {one_line(err)}") from None
+    if module not in _COMPLETE:
+        missing = [n for n in REQUIRED if not hasattr(module, n)]
+        if missing:
+            raise TaskError(f"scenario module {path!r} lacks {', '.join(missing)} "
+                            f"(a scenario module defines {', '.join(REQUIRED)})")
+        _COMPLETE.add(module)
     return module
-
-
-def _one_line(err: BaseException) -> str:
-    return f"{err.__class__.__name__}: {' '.join(str(err).split())}"
 
 
 def training_model(task: Any):
