@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from mjadapt.scenarios import scenario_module
+from mjadapt.schema import TaskError
 
 #: Metres between the lanes of scenes that draw one lane per method.
 LANE_SPACING = 4.0
@@ -200,7 +201,7 @@ def scene_named(name: str | None) -> Scene:
 def _scene(name: str | None, task: Any, params: Any) -> Scene:
     try:
         module = scenario_module(name)
-    except (KeyError, ImportError):        # not a scenario this installation knows: nothing to ask
+    except TaskError:                      # not a scenario this installation knows: nothing to ask
         return Scene(name or "generic")
     make = getattr(module, "scene", None)
     return make(task, params) if make is not None else Scene(name)
