@@ -9,9 +9,8 @@ any method.
 Centre. ``centre="nominal"`` (default) fixes c = target − μ_NN(μ_s, a), the
 residual of the state set's centre; ``"origin"`` is the paper's c = 0. Any fixed
 c is sound (Lemma 2 with target − c), and the residual spread is far smaller
-than its offset from 0, so the nominal centre is much tighter (measured in
-/work/notes/certs.md): with c = 0 the ellipsoid must contain the origin's
-direction of offset on both sides.
+than its offset from 0, so the nominal centre is much tighter (docs/certificates.md):
+with c = 0 the ellipsoid must contain the origin's direction of offset on both sides.
 
 Conditioning. The program is solved in a whitened frame: the state as
 s = A z with A Aᵀ = Σ (the state set becomes a ball) and the output as
@@ -46,25 +45,26 @@ because the pieces cover the set. A second solve frees the centre too (Ω^½ and
 shift as variables, through a Schur complement): the nonlinear image's middle is not
 the nominal residual. The smallest certificate is kept. A branched program that stalls
 keeps its last point: the a-posteriori check (Ω/(1 + η)) makes any point sound.
+
+The programs themselves are in lemma2.py, the ellipsoid samplers and measures in
+ellipsoids.py; this module is the strategy that chooses among them.
 """
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
 
 from .bounds import COV_EPS_LADDER, ellipsoid_bounds, psd_sqrt, regularised_cov, residual_scale
+from .ellipsoids import cov_factor, ellipsoid_form, min_volume_ellipsoid, sample_ellipsoid, sample_surface
+from .lemma2 import CERT_FAMILIES, LemmaProgram
 from .network import ReluNet
 from .pieces import certify_pieces, phase_pieces
 from .relaxation import lp_bounds
-from .quadratic import (BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale,
-                        sym_embed)
-from .solve import Compiled, ProgramCache, finite, guarded, over_cov_ladder, variable
+from .quadratic import UNSTABLE, Lift, stability, state_qc, state_scale
+from .solve import ProgramCache, finite, guarded, over_cov_ladder
 
-# Smallest family set that matched the full set's log det on random nets (see ReluQC).
-CERT_FAMILIES = ("lambda", "xcut", "dtri")
 FLAT_FLOOR = 1e-3  # relative eigenvalue floor of the regulariser's shape (see linearised_image)
 # Relative eigenvalue floors of the frame: the state set's (keeps A invertible) and the
 # image's, which is flat where fewer paths are active than outputs: there the frame must
@@ -84,11 +84,6 @@ DEFAULT_BRANCH = BRANCH_NEURONS
 # compile memory grows with it; unbounded, 40+ pieces took 24 GB and 13 pieces with 13
 # relaxed neurons each 8 GB. The cruise pieces of 8 fully branched neurons are ~7·10⁴.
 BRANCH_BUDGET = 2e5
-# Outward padding of a branched neuron's phase and bound functions, relative to its
-# bound range (see _LemmaPiece.update_phases): keeps them ≥ 0 under rounding.
-PHASE_SLACK = 1e-6
-PHASE_FLOOR = 1e-10   # and absolute, relative to 1 + |offset| (the offset's rounding)
-BRANCH_PRODUCTS = "all"
 # A certificate over RETRY_LOOSER times the volume of RETRY_SAMPLES sampled residuals'
 # minimum-volume ellipsoid is also tried with the other bounds (see ReachCertifier._attempt).
 RETRY_LOOSER = 1.5
@@ -103,133 +98,12 @@ class CertResult:
     solve_ms: float  # whole call: bounds, parameter updates, cvxpy, solver
     solver_ms: float  # Clarabel's own time
     reason: str = ""
-    inflation: float = 0.0  # η ≥ 0 of the a-posteriori repair Ω ← Ω/(1+η) (see _LemmaProgram.violation)
+    inflation: float = 0.0  # η ≥ 0 of the a-posteriori repair Ω ← Ω/(1+η) (see LemmaPiece.violation)
     cov_eps: float = 0.0  # regularisation of Σ that succeeded (bounds.COV_EPS_LADDER)
     centre: np.ndarray | None = None  # c of {r : (r − c)ᵀΩ(r − c) ≤ 1}; None means 0
     pieces: int = 1  # state-set pieces certified (> 1: branched on neuron phases)
     branch_failed: bool = False  # a branched program failed (fewer pieces were used)
 
-
-class _LemmaPiece:
-    """Lemma 2's LMI for one piece of the state set, on a shared Ω̃ and state QC.
-
-    ``code`` is the stability pattern, with ±BRANCHED for neurons whose phase the piece
-    fixes: they are eliminated like stable neurons and their phase y ≥ 0 (or ≤ 0)
-    enters as one more quadratic constraint, y(u − y) ≥ 0 (or (y − l)(−y) ≥ 0).
-    """
-
-    def __init__(self, net: ReluNet, code: np.ndarray, scale: float, families, omega_t, Qs,
-                 shift=None):
-        code = np.asarray(code, np.int8)
-        lift = self.lift = Lift(net, np.sign(code), with_state=True, with_action=False, state_scale=scale)
-        self.pattern = lift.pattern
-        self.branched = np.flatnonzero(np.abs(code) == BRANCHED)
-        self.phase = np.sign(code[self.branched])
-        self.relu = ReluQC(lift, families)
-        self.out = OutputForm(lift)
-        self.omega_t, self.Qs, N = omega_t, Qs, lift.N
-        self.tau1, cons = variable(nonneg=True, name="tau1")
-        self.mults = self.relu.multipliers()
-        cons += self.relu.sign_constraints(self.mults)
-        G = (np.outer(lift.e, lift.e) - sym_embed(self.tau1 * Qs, lift.E_s)
-             - self.relu.matrix(self.mults))
-        # every product of two of the branch's nonnegative linear functions (2 per neuron)
-        m = len(self.branched)
-        self.pairs = ([(2 * k, 2 * k + 1) for k in range(m)] + [(2 * i, 2 * j) for i, j in itertools.combinations(range(m), 2)]
-                      if BRANCH_PRODUCTS == "phases" else list(itertools.combinations(range(2 * m), 2)))
-        self.phase_qc = [cp.Parameter((N, N), symmetric=True, name=f"phase{p}_{q}") for p, q in self.pairs]
-        if self.phase_qc:
-            self.nu, c_nu = variable(len(self.phase_qc), nonneg=True, name="nu_phase")
-            cons += c_nu
-            G = G - sum(self.nu[i] * P for i, P in enumerate(self.phase_qc))
-        self.G, self.shift = G, shift
-        if shift is None:       # fixed centre: G − CᵀΩ̃C/σ² ⪰ 0
-            self.constraints = [self.out.lmi(G, omega_t)] + cons
-        else:                   # free centre: ‖Ã C z/σ + b̃‖² ≤ zᵀGz, Ã = σΩ^½ (omega_t), b̃ = shift
-            k = net.n_out
-            M = omega_t @ self._scaled_C() + cp.reshape(shift, (k, 1), order="C") @ lift.e[None, :]
-            self.constraints = [cp.bmat([[G, M.T], [M, np.eye(k)]]) >> 0] + cons
-
-    def _scaled_C(self):
-        out, k = self.out, self.lift.net.n_out
-        return out.inv_s * self.lift.C0 + cp.reshape(out.d_s1, (k, 1), order="C") @ self.lift.e[None, :]
-
-    def update_phases(self, c_all: np.ndarray, lo_all: np.ndarray, hi_all: np.ndarray) -> None:
-        """The branch constraints' matrices from every neuron's offset and bounds.
-
-        A neuron fixed active has y ∈ [0, u]: y ≥ 0 and u − y ≥ 0; fixed inactive,
-        y ∈ [l, 0]: y − l ≥ 0 and −y ≥ 0 (y = vᵀz). On the piece every product of two
-        such functions is ≥ 0: the own pair is the phase, the cross pairs tie the
-        branched neurons' halfspaces together (RLT products), which the S-procedure
-        cannot derive from the single pairs.
-
-        Each function is padded by PHASE_SLACK (relative to its bound range, plus an
-        absolute floor for the offset's rounding): where a neuron is constant on the
-        piece and sits on its bound, y − l came out −10⁻²¹, and the product normalised
-        to O(1) became a false constraint (linear car, certificates missing 99.9 % of
-        their own set)."""
-        e = self.lift.e
-        f = []
-        for j, sign in zip(self.branched, self.phase):
-            v = self.lift.L_all[j] + c_all[j] * e
-            pad = (PHASE_SLACK * (hi_all[j] - lo_all[j]) + PHASE_FLOOR * (1.0 + abs(c_all[j]))) * e
-            f += ([v + pad, (hi_all[j] * e - v) + pad] if sign > 0
-                  else [pad - v, (v - lo_all[j] * e) + pad])   # phase, bound
-        for P, (p, q) in zip(self.phase_qc, self.pairs):
-            M = 0.5 * (np.outer(f[p], f[q]) + np.outer(f[q], f[p]))
-            P.value = M / max(float(np.abs(M).max()), 1e-300)
-
-    def violation(self, rho: float, cov: np.ndarray, hi: np.ndarray, d: np.ndarray) -> float:
-        """A-posteriori check of the solver's point, made rigorous.
-
-        With multipliers clipped to their cones the LMI matrix M (recomputed in
-        numpy) satisfies zᵀMz ≥ λ_min‖z‖², so rᵀΩr ≤ 1 + η with
-        η = max(0, −λ_min)·max‖z‖² over the state ellipsoid and the boxes
-        x ∈ [0, u]. Ω/(1 + η) is then a valid certificate.
-        """
-        lift = self.lift
-        tau = max(float(self.tau1.value), 0.0)
-        phases = sum((max(float(nu), 0.0) * P.value for nu, P in
-                      zip(np.atleast_1d(self.nu.value) if self.phase_qc else [], self.phase_qc)),
-                     np.zeros((lift.N, lift.N)))
-        if self.shift is None:
-            form = self.out.form_value(self.out.omega(self.omega_t.value), d)
-        else:
-            C = self.lift.C0.copy()
-            C[:, lift.last] += d
-            Mz = self.omega_t.value @ C / self.out.scale + np.outer(self.shift.value, lift.e)
-            form = Mz.T @ Mz
-        M = (np.outer(lift.e, lift.e) - tau * sym_embed(self.Qs.value, lift.E_s)
-             - self.relu.matrix_value(self.mults) - phases - form)
-        lam = np.linalg.eigvalsh(0.5 * (M + M.T))[0]
-        z2 = 1.0 + rho * np.trace(cov) / lift.state_scale ** 2 + float(np.sum(hi ** 2))
-        return max(0.0, -lam) * z2
-
-
-class _LemmaProgram:
-    """Lemma 2 for one or more pieces of the state set (rows of ``codes``), one Ω for all.
-
-    Objective log det Ω̃ − flat_reg·tr(Ω̃ S̃), the regulariser in whitened units:
-    tr(Ω̃ S̃) = tr(Ω S), S the linearised image shape.
-    """
-
-    def __init__(self, net: ReluNet, codes: np.ndarray, scale: float, families, flat_reg: float,
-                 free_centre: bool = False):
-        codes = np.atleast_2d(np.asarray(codes, np.int8))
-        n, k = net.n_state, net.n_out
-        self.Qs = cp.Parameter((n + 1, n + 1), name="Qs")
-        self.omega_t, _ = variable((k, k), symmetric=True, name="Omega_scaled")
-        self.shift = cp.Variable(k, name="shift") if free_centre else None
-        self.pieces = [_LemmaPiece(net, c, scale, families, self.omega_t, self.Qs, self.shift) for c in codes]
-        self.lift = self.pieces[0].lift
-        self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")   # free: its square root
-        # free centre: omega_t is Ã = σΩ^½ and shape_t S̃^½, so log det Ã − √flat_reg·tr(Ã S̃^½)
-        # has the fixed program's optimum for a flat set (Ω̃ = S̃⁻¹/flat_reg): with flat_reg
-        # itself the flat semi-axes fell to flat_reg² of the image's, too thin for float64
-        reg = np.sqrt(flat_reg) if free_centre else flat_reg
-        obj = cp.log_det(self.omega_t) - reg * cp.trace(self.omega_t @ self.shape_t)
-        self.problem = cp.Problem(cp.Maximize(obj), [c for p in self.pieces for c in p.constraints])
-        self.compiled = Compiled(self.problem)
 
 
 def _floored(cov: np.ndarray, floor: float) -> np.ndarray:
@@ -301,7 +175,7 @@ class ReachCertifier:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
         self.branch, self.lp_bounds = branch, lp_bounds
-        self._factory = lambda nn, pat, sc, **kw: _LemmaProgram(nn, pat, sc, families, flat_reg, **kw)
+        self._factory = lambda nn, pat, sc, **kw: LemmaProgram(nn, pat, sc, families, flat_reg, **kw)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
         self.programs = ProgramCache(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), max_programs)
@@ -352,7 +226,7 @@ class ReachCertifier:
         fresh = refit or f is None or not (_within(f.A, state, FRAME_TOLERANCE)
                                            and _within(f.B, image, FRAME_TOLERANCE))
         if fresh:
-            f = self.frame = _Frame(self.net, _set_factor(state), _set_factor(image), self._factory,
+            f = self.frame = _Frame(self.net, cov_factor(state), cov_factor(image), self._factory,
                                     self._max_programs, self.programs)
             self.frames_built += 1
         nominal = self.net.forward(mean[None], action[None])[0]
@@ -462,7 +336,7 @@ class ReachCertifier:
 
     def _lemma(self, net, programs, codes, bounds, mean, cov, rho, action, target,
                free: bool = False) -> CertResult:
-        """Lemma 2 for the pieces ``codes`` (one pattern code per row, see _LemmaPiece);
+        """Lemma 2 for the pieces ``codes`` (one pattern code per row, see lemma2.LemmaPiece);
         ``free``: the centre is a variable too, started from self.centre's."""
         codes = np.atleast_2d(codes)
         lo_all = np.concatenate([b[0] for b in bounds])
@@ -582,37 +456,6 @@ def linearised_image(net: ReluNet, mean, cov, rho, action) -> np.ndarray:
     return S + floor * np.eye(k)
 
 
-def _set_factor(cov) -> np.ndarray:
-    """F with F Fᵀ = Σ exactly (eigenvalues below 0 from rounding clipped): the samplers
-    draw from the set itself, not from a regularised, larger one."""
-    w, V = np.linalg.eigh(0.5 * (np.atleast_2d(cov) + np.atleast_2d(cov).T))
-    return V * np.sqrt(np.clip(w, 0.0, None))
-
-
-def sample_ellipsoid(mean, cov, rho, n_samples, rng: np.random.Generator) -> np.ndarray:
-    """Uniform samples in E(mean, rho Σ)."""
-    mean = np.asarray(mean, float).reshape(-1)
-    n = mean.size
-    g = rng.normal(size=(n_samples, n))
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    u = g * rng.uniform(size=(n_samples, 1)) ** (1.0 / n)
-    return mean + np.sqrt(rho) * u @ _set_factor(cov).T
-
-
-def sample_surface(mean, cov, rho, n_samples, rng: np.random.Generator) -> np.ndarray:
-    """Uniform directions on the boundary of E(mean, rho Σ): where residuals are extreme."""
-    mean = np.asarray(mean, float).reshape(-1)
-    g = rng.normal(size=(n_samples, mean.size))
-    g /= np.linalg.norm(g, axis=1, keepdims=True)
-    return mean + np.sqrt(rho) * g @ _set_factor(cov).T
-
-
-def ellipsoid_form(r: np.ndarray, omega: np.ndarray, centre=None) -> np.ndarray:
-    """(r − c)ᵀΩ(r − c) per row of r."""
-    d = np.atleast_2d(r) - (0.0 if centre is None else np.asarray(centre, float))
-    return np.einsum("bi,ij,bj->b", d, omega, d)
-
-
 def coverage(net: ReluNet, state_mean, state_cov, rho, action, target, omega,
              n_samples: int = 2000, rng: np.random.Generator | None = None,
              tol: float = 1e-6, centre=None) -> float:
@@ -626,48 +469,3 @@ def coverage(net: ReluNet, state_mean, state_cov, rho, action, target, omega,
     return float(np.mean(ellipsoid_form(r, omega, centre) <= 1.0 + tol))
 
 
-def min_volume_ellipsoid(points: np.ndarray, tol: float = 1e-3, max_iter: int = 5000
-                         ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Minimum-volume enclosing ellipsoid {x : (x − c)ᵀA(x − c) ≤ 1} (Khachiyan's algorithm).
-
-    The points are whitened by their own covariance first (fast, scale-free
-    convergence); the result is shrunk-to-fit so it contains every point exactly,
-    and is within a factor (1 + tol)^(d/2) of the optimal volume. None when the
-    points do not span their space (zero volume).
-    """
-    P = np.asarray(points, float)
-    N, d = P.shape
-    if N <= d:
-        return None
-    mu = P.mean(0)
-    w, V = np.linalg.eigh(np.cov(P, rowvar=False).reshape(d, d))
-    if w[0] <= 1e-12 * max(w[-1], 1e-300):
-        return None
-    T = V / np.sqrt(w)                      # whitening: y = (x − mu) T
-    Y = (P - mu) @ T
-    Q = np.hstack([Y, np.ones((N, 1))])
-    u = np.full(N, 1.0 / N)
-    for _ in range(max_iter):
-        X = Q.T @ (u[:, None] * Q)
-        M = np.einsum("ij,jk,ik->i", Q, np.linalg.inv(X), Q)
-        j = int(np.argmax(M))
-        step = (M[j] - d - 1.0) / ((d + 1.0) * (M[j] - 1.0))
-        if step < tol:
-            break
-        u *= 1.0 - step
-        u[j] += step
-    c = u @ Y
-    A = np.linalg.inv((Y.T * u) @ Y - np.outer(c, c)) / d
-    A /= max(ellipsoid_form(Y, A, c).max(), 1e-300)   # contain every point exactly
-    # back to x: y − c = (x − x_c) T with x_c = mu + c T⁻¹
-    centre = mu + np.linalg.solve(T.T, c)
-    return centre, T @ A @ T.T
-
-
-def volume_ratio(omega: np.ndarray, points: np.ndarray) -> float | None:
-    """vol{rᵀΩr ≤ 1 (any centre)} / vol(MVEE of the points): 1 is perfectly tight."""
-    fit = min_volume_ellipsoid(points)
-    if fit is None or omega is None:
-        return None
-    _, A = fit
-    return float(np.exp(0.5 * (np.linalg.slogdet(A)[1] - np.linalg.slogdet(omega)[1])))

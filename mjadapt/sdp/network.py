@@ -1,7 +1,7 @@
 """Folded ReLU MLP: the only network form the convex programs understand.
 
 Input/output normalisation must already be folded into the first and last
-layers (DESIGN §3), so every program sees x0 = [s; a] -> affine -> ReLU ... -> affine.
+layers (docs/design.md §3), so every program sees x0 = [s; a] -> affine -> ReLU ... -> affine.
 """
 from __future__ import annotations
 

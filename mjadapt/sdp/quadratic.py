@@ -6,7 +6,7 @@ lifted (moment) SDP imposes tr(M_j P) ≥ 0.
 
 Coordinates.
 * u = (s − μ_s)/σ_s: the state block is centred and scaled, so the state set is
-  Q_s(0, Σ/σ_s², ρ) (DESIGN §3 formula with μ = 0) and μ_s only enters constant
+  Q_s(0, Σ/σ_s², ρ) (docs/design.md §3 formula with μ = 0) and μ_s only enters constant
   offsets. Large state means (car positions) and tiny covariances stay out of
   the solver data. σ_s (state_scale) is fixed per compiled program: a power of
   √10 near the largest semi-axis of the state set (see `state_scale`).
@@ -14,7 +14,7 @@ Coordinates.
   fixed); they are then folded into those offsets.
 * x_U holds only the *unstable* neurons (pre-activation bounds straddle 0).
   Stable neurons are substituted exactly: x = y (l ≥ 0) or x = 0 (u ≤ 0). This
-  is the "identity / zero" treatment of DESIGN §3 done by elimination instead of
+  is the "identity / zero" treatment of docs/design.md §3 done by elimination instead of
   multipliers: multipliers would have to grow without bound to pin a stable
   neuron (slow, inaccurate interior-point solves), and the eliminated program is
   smaller. The maps therefore depend on the stability *pattern*; the programs

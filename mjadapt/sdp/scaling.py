@@ -7,7 +7,7 @@ state mean slightly (consecutive steps of an episode). The first call of a
 network compiles its program and is reported apart (first_ms); later calls
 that met a new stability pattern compile again and are counted in `builds`.
 Per-component medians of the steady-state calls (the timers of
-mjadapt.profile): interval bounds, parameter update, cone data (ConeData),
+mjadapt.sdp.timing): interval bounds, parameter update, cone data (ConeData),
 Clarabel (setup + solve) and extraction; `other` is the rest of the call
 (checks, a-posteriori repair, the Σ ladder's extra attempts).
 """
@@ -25,6 +25,7 @@ from .lifted import LiftedSDP
 from .network import random_relu_net
 from .quadratic import chi2_radius
 from .theorem1 import PaperSDP
+from .timing import Timers, instrumented
 
 N_STATE, N_ACTION = 4, 1
 
@@ -62,10 +63,8 @@ COMPONENTS = {"bounds_ms": "interval bounds",
 def scaling_table(repeats: int = 20, widths=(8, 16, 32, 64), depths=(1, 2, 3), seed: int = 0,
                   sigma: float = 0.05) -> list[dict]:
     """One row per (method, width, depth): whole-call and solver-only ms (median, p95)."""
-    from mjadapt.profile import Timers, instrumented
-
     timers = Timers()
-    with instrumented(timers, only="mjadapt.sdp"):
+    with instrumented(timers):
         return _table(timers, repeats, widths, depths, seed, sigma)
 
 

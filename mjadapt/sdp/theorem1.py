@@ -4,7 +4,7 @@
     s.t. −τ₁M_s − E₂ᵀ[[−U, V], [Vᵀ, τ₂]]E₂ − M_φ + M_out ⪰ 0,
          Uℓ ≤ V ≤ Uu,  tr(U)·δ ≤ τ₂;          action a^c = U⁻¹V.
 
-Measured property (DESIGN §3), expected and tested, not "fixed": dropping
+Measured property (docs/design.md §3), expected and tested, not "fixed": dropping
 −VᵀU⁻¹V (Appendix C) turns the action constraint into −aᵀUa + 2aᵀV + τ₂ ≥ 0,
 which holds at a = 0 for every feasible point. The certified action set always
 contains a = 0 and a^c collapses towards 0.
@@ -22,7 +22,7 @@ import cvxpy as cp
 import numpy as np
 
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
-from .certificate import CERT_FAMILIES
+from .lemma2 import CERT_FAMILIES
 from .network import ReluNet
 from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed, unstable_bounds
 from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
@@ -147,7 +147,7 @@ def convex_concave_iterations(net: ReluNet, low, high, delta, state_mean, state_
 
     Iteration 0 is Theorem 1 itself (μ₀ = 0); iteration j+1 linearises
     VᵀU⁻¹V ≥ 2μ_jᵀV − μ_jᵀUμ_j at μ_j = a^c_j. The old centre stays inside each
-    new action set, so the action can only drift; DESIGN §3 measured < 0.01 per step.
+    new action set, so the action can only drift; docs/design.md §3 measured < 0.01 per step.
     flat_reg keeps the linearised programs bounded (they get unbounded more often).
     """
     sdp = PaperSDP(net, low, high, delta, solver_opts=solver_opts, convex_concave=True,

@@ -1,0 +1,149 @@
+"""Lemma 2's programs: the LMI on one or more pieces of the state set, one Ω for all.
+
+For s in E(μ_s, ρΣ) and a fixed action folded into the net, the residual
+r = target − μ_NN(s, a) lies in {r : (r − c)ᵀΩ(r − c) ≤ 1} if
+τ₁M_s + M_φ − M_out ⪯ 0 (the S-procedure on the state ellipsoid, the ReLU quadratic
+constraints and the output form). A piece fixes the phases of some unstable neurons
+(branching, see certificate.py); every piece shares Ω̃ and the state QC. The strategy
+that chooses bounds, frames and pieces is :class:`~mjadapt.sdp.certificate.ReachCertifier`.
+"""
+from __future__ import annotations
+
+import itertools
+
+import cvxpy as cp
+import numpy as np
+
+from .network import ReluNet
+from .quadratic import BRANCHED, Lift, OutputForm, ReluQC, sym_embed
+from .solve import Compiled, variable
+
+# Smallest family set that matched the full set's log det on random nets (see ReluQC).
+CERT_FAMILIES = ("lambda", "xcut", "dtri")
+# Outward padding of a branched neuron's phase and bound functions, relative to its
+# bound range (see LemmaPiece.update_phases): keeps them ≥ 0 under rounding.
+PHASE_SLACK = 1e-6
+PHASE_FLOOR = 1e-10   # and absolute, relative to 1 + |offset| (the offset's rounding)
+BRANCH_PRODUCTS = "all"
+
+
+class LemmaPiece:
+    """Lemma 2's LMI for one piece of the state set, on a shared Ω̃ and state QC.
+
+    ``code`` is the stability pattern, with ±BRANCHED for neurons whose phase the piece
+    fixes: they are eliminated like stable neurons and their phase y ≥ 0 (or ≤ 0)
+    enters as one more quadratic constraint, y(u − y) ≥ 0 (or (y − l)(−y) ≥ 0).
+    """
+
+    def __init__(self, net: ReluNet, code: np.ndarray, scale: float, families, omega_t, Qs,
+                 shift=None):
+        code = np.asarray(code, np.int8)
+        lift = self.lift = Lift(net, np.sign(code), with_state=True, with_action=False, state_scale=scale)
+        self.pattern = lift.pattern
+        self.branched = np.flatnonzero(np.abs(code) == BRANCHED)
+        self.phase = np.sign(code[self.branched])
+        self.relu = ReluQC(lift, families)
+        self.out = OutputForm(lift)
+        self.omega_t, self.Qs, N = omega_t, Qs, lift.N
+        self.tau1, cons = variable(nonneg=True, name="tau1")
+        self.mults = self.relu.multipliers()
+        cons += self.relu.sign_constraints(self.mults)
+        G = (np.outer(lift.e, lift.e) - sym_embed(self.tau1 * Qs, lift.E_s)
+             - self.relu.matrix(self.mults))
+        # every product of two of the branch's nonnegative linear functions (2 per neuron)
+        m = len(self.branched)
+        self.pairs = ([(2 * k, 2 * k + 1) for k in range(m)] + [(2 * i, 2 * j) for i, j in itertools.combinations(range(m), 2)]
+                      if BRANCH_PRODUCTS == "phases" else list(itertools.combinations(range(2 * m), 2)))
+        self.phase_qc = [cp.Parameter((N, N), symmetric=True, name=f"phase{p}_{q}") for p, q in self.pairs]
+        if self.phase_qc:
+            self.nu, c_nu = variable(len(self.phase_qc), nonneg=True, name="nu_phase")
+            cons += c_nu
+            G = G - sum(self.nu[i] * P for i, P in enumerate(self.phase_qc))
+        self.G, self.shift = G, shift
+        if shift is None:       # fixed centre: G − CᵀΩ̃C/σ² ⪰ 0
+            self.constraints = [self.out.lmi(G, omega_t)] + cons
+        else:                   # free centre: ‖Ã C z/σ + b̃‖² ≤ zᵀGz, Ã = σΩ^½ (omega_t), b̃ = shift
+            k = net.n_out
+            M = omega_t @ self._scaled_C() + cp.reshape(shift, (k, 1), order="C") @ lift.e[None, :]
+            self.constraints = [cp.bmat([[G, M.T], [M, np.eye(k)]]) >> 0] + cons
+
+    def _scaled_C(self):
+        out, k = self.out, self.lift.net.n_out
+        return out.inv_s * self.lift.C0 + cp.reshape(out.d_s1, (k, 1), order="C") @ self.lift.e[None, :]
+
+    def update_phases(self, c_all: np.ndarray, lo_all: np.ndarray, hi_all: np.ndarray) -> None:
+        """The branch constraints' matrices from every neuron's offset and bounds.
+
+        A neuron fixed active has y ∈ [0, u]: y ≥ 0 and u − y ≥ 0; fixed inactive,
+        y ∈ [l, 0]: y − l ≥ 0 and −y ≥ 0 (y = vᵀz). On the piece every product of two
+        such functions is ≥ 0: the own pair is the phase, the cross pairs tie the
+        branched neurons' halfspaces together (RLT products), which the S-procedure
+        cannot derive from the single pairs.
+
+        Each function is padded by PHASE_SLACK (relative to its bound range, plus an
+        absolute floor for the offset's rounding): where a neuron is constant on the
+        piece and sits on its bound, y − l came out −10⁻²¹, and the product normalised
+        to O(1) became a false constraint (linear car, certificates missing 99.9 % of
+        their own set)."""
+        e = self.lift.e
+        f = []
+        for j, sign in zip(self.branched, self.phase):
+            v = self.lift.L_all[j] + c_all[j] * e
+            pad = (PHASE_SLACK * (hi_all[j] - lo_all[j]) + PHASE_FLOOR * (1.0 + abs(c_all[j]))) * e
+            f += ([v + pad, (hi_all[j] * e - v) + pad] if sign > 0
+                  else [pad - v, (v - lo_all[j] * e) + pad])   # phase, bound
+        for P, (p, q) in zip(self.phase_qc, self.pairs):
+            M = 0.5 * (np.outer(f[p], f[q]) + np.outer(f[q], f[p]))
+            P.value = M / max(float(np.abs(M).max()), 1e-300)
+
+    def violation(self, rho: float, cov: np.ndarray, hi: np.ndarray, d: np.ndarray) -> float:
+        """A-posteriori check of the solver's point, made rigorous.
+
+        With multipliers clipped to their cones the LMI matrix M (recomputed in
+        numpy) satisfies zᵀMz ≥ λ_min‖z‖², so rᵀΩr ≤ 1 + η with
+        η = max(0, −λ_min)·max‖z‖² over the state ellipsoid and the boxes
+        x ∈ [0, u]. Ω/(1 + η) is then a valid certificate.
+        """
+        lift = self.lift
+        tau = max(float(self.tau1.value), 0.0)
+        phases = sum((max(float(nu), 0.0) * P.value for nu, P in
+                      zip(np.atleast_1d(self.nu.value) if self.phase_qc else [], self.phase_qc)),
+                     np.zeros((lift.N, lift.N)))
+        if self.shift is None:
+            form = self.out.form_value(self.out.omega(self.omega_t.value), d)
+        else:
+            C = self.lift.C0.copy()
+            C[:, lift.last] += d
+            Mz = self.omega_t.value @ C / self.out.scale + np.outer(self.shift.value, lift.e)
+            form = Mz.T @ Mz
+        M = (np.outer(lift.e, lift.e) - tau * sym_embed(self.Qs.value, lift.E_s)
+             - self.relu.matrix_value(self.mults) - phases - form)
+        lam = np.linalg.eigvalsh(0.5 * (M + M.T))[0]
+        z2 = 1.0 + rho * np.trace(cov) / lift.state_scale ** 2 + float(np.sum(hi ** 2))
+        return max(0.0, -lam) * z2
+
+
+class LemmaProgram:
+    """Lemma 2 for one or more pieces of the state set (rows of ``codes``), one Ω for all.
+
+    Objective log det Ω̃ − flat_reg·tr(Ω̃ S̃), the regulariser in whitened units:
+    tr(Ω̃ S̃) = tr(Ω S), S the linearised image shape.
+    """
+
+    def __init__(self, net: ReluNet, codes: np.ndarray, scale: float, families, flat_reg: float,
+                 free_centre: bool = False):
+        codes = np.atleast_2d(np.asarray(codes, np.int8))
+        n, k = net.n_state, net.n_out
+        self.Qs = cp.Parameter((n + 1, n + 1), name="Qs")
+        self.omega_t, _ = variable((k, k), symmetric=True, name="Omega_scaled")
+        self.shift = cp.Variable(k, name="shift") if free_centre else None
+        self.pieces = [LemmaPiece(net, c, scale, families, self.omega_t, self.Qs, self.shift) for c in codes]
+        self.lift = self.pieces[0].lift
+        self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")   # free: its square root
+        # free centre: omega_t is Ã = σΩ^½ and shape_t S̃^½, so log det Ã − √flat_reg·tr(Ã S̃^½)
+        # has the fixed program's optimum for a flat set (Ω̃ = S̃⁻¹/flat_reg): with flat_reg
+        # itself the flat semi-axes fell to flat_reg² of the image's, too thin for float64
+        reg = np.sqrt(flat_reg) if free_centre else flat_reg
+        obj = cp.log_det(self.omega_t) - reg * cp.trace(self.omega_t @ self.shape_t)
+        self.problem = cp.Problem(cp.Maximize(obj), [c for p in self.pieces for c in p.constraints])
+        self.compiled = Compiled(self.problem)
