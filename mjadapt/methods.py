@@ -10,8 +10,10 @@ is ``paper-sdp+cmp``. Every component applies to every optimiser that can
 honour it; the parser rejects what an optimiser cannot honour in one line,
 so that any difference in a table is the effect of one named component.
 
-Metrics and recordings name a method by its resolved spec (:attr:`MethodSpec.text`)
-and its :attr:`MethodSpec.components`.
+Specs are parsed once, where they enter (:func:`resolve`: the CLI's strings, a bench
+job's list); from there :class:`MethodSpec` objects travel to the runner and the
+episode loop. Metrics and recordings name a method by its resolved spec
+(:attr:`MethodSpec.text`) and its :attr:`MethodSpec.components`.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import dataclass, field
+from typing import Iterable
 
 import numpy as np
 
@@ -157,12 +160,22 @@ def sort_key(spec: str | MethodSpec) -> tuple:
 
 
 class Method:
-    """One spec made runnable: the optimiser, its objective at horizon H, and +cmp around it."""
+    """One spec made runnable: the optimiser, its objective at horizon H, and +cmp around it.
 
-    def __init__(self, context: Context, spec: str | MethodSpec):
-        self.spec = parse_spec(spec)
+    budget_ms: for an optimiser with ``budget_from`` (pso-p95), the decision-time budget
+    the runner measured for it (that optimiser's p95 in the same run); None: its default.
+    """
+
+    def __init__(self, context: Context, spec: MethodSpec, budget_ms: float | None = None):
+        if not isinstance(spec, MethodSpec):
+            raise TypeError(f"Method takes a parsed MethodSpec (methods.parse_spec), not {spec!r}")
+        cls = optimiser_class(spec.optimiser)
+        if budget_ms is not None and cls.budget_from is None:
+            raise ValueError(f"method {spec.text!r}: its optimiser takes no measured budget")
+        self.spec = spec
         self.context = context
-        self.optimiser = optimiser_class(self.spec.optimiser)(context, self.spec.horizon)
+        extra = {} if cls.budget_from is None else {"budget_ms": budget_ms}
+        self.optimiser = cls(context, spec.horizon, **extra)
         self.needs_env = self.optimiser.needs_env
         self.needs_surrogates = self.spec.needs_surrogates
 
@@ -201,17 +214,19 @@ class Method:
         return d
 
 
-def build(context: Context, spec: str | MethodSpec) -> Method:
-    return Method(context, spec)
+def resolve(specs: Iterable[str | MethodSpec] | None, task=None) -> list[MethodSpec]:
+    """The one parse of a run's methods: requested specs (or the task's default roster),
+    repeats dropped, in the order given except that an optimiser another one takes its
+    budget from runs first (paper-sdp before pso-p95: the runner measures it and passes
+    the budget). A bad spec, or one whose optimiser does not import, is a TaskError."""
+    try:
+        parsed = [parse_spec(s) for s in (specs or default_roster(task))]
+        unique = list({p.text: p for p in parsed}.values())
+        sources = {optimiser_class(p.optimiser).budget_from for p in unique} - {None}
+    except ImportError as err:
+        raise TaskError(f"methods {specs!r}: not available in this build ({err})") from None
+    return sorted(unique, key=lambda p: p.optimiser not in sources)
 
 
-def resolve(specs: list[str] | None, task=None) -> list[MethodSpec]:
-    """Parse requested specs (or the default roster), drop repeats, paper-sdp first
-    (its measured solve-time p95 sets ``pso-p95``'s budget)."""
-    parsed = [parse_spec(s) for s in (specs or default_roster(task))]
-    unique = list({p.text: p for p in parsed}.values())
-    return sorted(unique, key=lambda p: p.optimiser != "paper-sdp")
-
-
-__all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "build",
-           "resolve"]
+__all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "resolve",
+           "ROSTER_EXCLUDED", "ROSTER_HORIZON"]

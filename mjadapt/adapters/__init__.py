@@ -1,16 +1,17 @@
 """Optimiser registry: id -> class (one file per optimiser).
 
-A *method* is a spec ``OPTIMISER[@H][+cmp]`` composed in ``mjadapt.methods``;
-this table lists only the optimisers. Adding one is one file plus one line here.
+A *method* is a spec ``OPTIMISER[@H][+cmp]`` composed in ``mjadapt.methods``
+(which imports this package, never the other way round); this table lists only
+the optimisers. Adding one is one file plus one line here.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from mjadapt.adapters.base import Adapter, Context, Decision, Objective, Optimiser, StepInput
+from mjadapt.adapters.base import Context, Decision, Objective, Optimiser, StepInput
 
-# id -> "module:Class", in table order.
+# id -> "module:Class", in table order (the tables' and the default roster's order).
 OPTIMISERS = {
     "none": "none:NoAdaptation",
     "paper-sdp": "paper_sdp:PaperSdpAdapter",
@@ -26,29 +27,16 @@ OPTIMISERS = {
     "mppi-deep": "planners:MppiDeepPlanner",
     "sim-oracle": "sim_oracle:SimOracleAdapter",
 }
-METHODS = OPTIMISERS   # the old name (registry order is the tables' order)
 
 
 def optimiser_class(name: str) -> type[Optimiser]:
+    """The class of a registered optimiser; its module is imported on first use, so a
+    run imports only the optimisers it names (and a broken one fails only its specs)."""
     if name not in OPTIMISERS:
         raise KeyError(f"unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)})")
     module, cls = OPTIMISERS[name].split(":")
     return getattr(importlib.import_module(f"mjadapt.adapters.{module}"), cls)
 
 
-def adapter_class(spec: str) -> type[Optimiser]:
-    """The optimiser class of a method spec (raises TaskError for a bad spec)."""
-    from mjadapt.methods import parse_spec
-
-    return optimiser_class(parse_spec(spec).optimiser)
-
-
-def available_methods(task=None) -> list[str]:
-    """The default (factorial) roster of method specs."""
-    from mjadapt.methods import default_roster
-
-    return default_roster(task)
-
-
-__all__ = ["Adapter", "Optimiser", "Objective", "Context", "Decision", "StepInput", "OPTIMISERS",
-           "METHODS", "optimiser_class", "adapter_class", "available_methods"]
+__all__ = ["Optimiser", "Objective", "Context", "Decision", "StepInput", "OPTIMISERS",
+           "optimiser_class"]

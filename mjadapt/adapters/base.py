@@ -31,7 +31,6 @@ class Context:
     policy: Any                # mjadapt.policy.Policy: pi* and tau_opt
     surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
     seed: int = 0
-    measured: dict = field(default_factory=dict)   # e.g. paper-sdp solve-time p95, for budgets
 
     @property
     def low(self) -> np.ndarray:
@@ -148,7 +147,9 @@ class Optimiser(abc.ABC):
     ``max_horizon``: the largest H it honours (None: any); ``sequence``: H is
     the length of an action sequence (receding horizon) rather than a hold;
     ``comparable``: whether ``+cmp`` means anything for it;
-    ``rate_penalty``: whether it adds the action-rate term to its objective.
+    ``rate_penalty``: whether it adds the action-rate term to its objective;
+    ``budget_from``: the optimiser whose measured decision times (p95, same run) cap
+    this one's (the runner measures it first and passes ``budget_ms``; None: no such cap).
     """
 
     id: str = ""
@@ -160,6 +161,7 @@ class Optimiser(abc.ABC):
     timed: bool = True                 # its decision time is reported (``none`` decides nothing)
     needs_surrogates: bool = True
     needs_env: bool = False
+    budget_from: str | None = None
 
     def __init__(self, context: Context, horizon: int = 1):
         self.context = context
@@ -176,8 +178,6 @@ class Optimiser(abc.ABC):
         """The batched model ``f(s, a) -> s'`` named by ``model`` (surrogate models only)."""
         return getattr(self.context.surrogates, self.model)
 
-
-Adapter = Optimiser   # the old name
 
 
 def residual_norm(predict, state: np.ndarray, actions: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 Step 1 uses pi* (Algorithm 1's rule, part of this optimiser; it is not a
 proposal, so ``+cmp`` leaves it alone). Afterwards the convex program of
 Theorem 1 is solved over the predicted state set and a^c = U^-1 V is the
-candidate. Known property (DESIGN §3, README): the relaxed action constraint
+candidate. Known property (docs/design.md §3, README): the relaxed action constraint
 always admits a = 0, so a^c collapses towards 0; the benchmark reports what
 the method does, it is not tuned. The program maximises log det Omega of the
 certified residual ellipsoid, with no action objective: it cannot take the
@@ -22,6 +22,7 @@ import numpy as np
 
 from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.sdp.theorem1 import PaperSDP
+from mjadapt.sdp.unroll import HorizonNets
 
 
 class PaperSdpAdapter(Optimiser):
@@ -34,8 +35,6 @@ class PaperSdpAdapter(Optimiser):
         self.programs: dict[int, PaperSDP] = {}
         self.nets = None
         if horizon > 1:
-            from mjadapt.sdp.unroll import HorizonNets
-
             self.nets = HorizonNets(context.surrogates, context.low, context.high)
         self.program = self.program_for(horizon)
 

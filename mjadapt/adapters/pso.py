@@ -3,7 +3,8 @@
 ``pso`` searches over mu_NN (the surrogate the SDPs use), ``pso-deep`` over the
 deep surrogate mu*_NN. The per-step wall-time cap is the paper's 0.027 s
 (``pso_budget_s``); ``pso-p95`` caps it at the measured p95 solve time of
-``paper-sdp`` in the same run. A fixed iteration count keeps runs
+``paper-sdp`` in the same run (the runner measures it and passes ``budget_ms``; without a
+paper-sdp run it keeps the paper's cap). A fixed iteration count keeps runs
 deterministic; steps that hit the cap are counted in the method's info.
 pi*(s_t) is one of the initial particles, so PSO never does worse than pi* on
 its own objective. ``@H`` holds each particle H steps through the model.
@@ -42,7 +43,11 @@ class PsoDeepAdapter(PsoAdapter):
 
 class PsoMeasuredBudgetAdapter(PsoAdapter):
     id = "pso-p95"
+    budget_from = "paper-sdp"
+
+    def __init__(self, context, horizon: int = 1, budget_ms: float | None = None):
+        super().__init__(context, horizon)
+        self.budget_ms = budget_ms     # paper-sdp's p95 decision time in this run, if it ran
 
     def budget_s(self) -> float:
-        p95 = self.context.measured.get("paper-sdp_p95_ms")
-        return self.context.task.adapter.pso_budget_s if p95 is None else p95 / 1e3
+        return self.context.task.adapter.pso_budget_s if self.budget_ms is None else self.budget_ms / 1e3

@@ -15,6 +15,7 @@ import numpy as np
 
 from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.adapters.search import grid_search
+from mjadapt.rollout import Rollout
 
 
 class SimOracleAdapter(Optimiser):
@@ -43,8 +44,6 @@ class SimOracleAdapter(Optimiser):
 
     def _rollout(self, env):
         """One Rollout per live env (a run gives each method a fresh env)."""
-        from mjadapt.rollout import Rollout
-
         if getattr(self, "_ro_env", None) is not env:
             if getattr(self, "_ro", None) is not None:
                 self._ro.close()

@@ -186,19 +186,18 @@ class Plan:
 
 def resolve(methods: list[str] | None, task=None) -> tuple[list[str], dict[str, str]]:
     """Requested method specs (must all work), or the task's default roster (those that import)."""
-    from mjadapt.adapters import adapter_class, available_methods
-    from mjadapt.run import resolve_methods
+    from mjadapt.methods import default_roster, parse_spec, resolve as resolve_specs
 
     if methods:
-        return resolve_methods(list(methods), task), {}
+        return [s.text for s in resolve_specs(list(methods), task)], {}
     ok, skipped = [], {}
-    for m in available_methods(task):
+    for m in default_roster(task):
         try:
-            adapter_class(m)
+            parse_spec(m)
             ok.append(m)
         except Exception as err:  # noqa: BLE001 - a broken module must not stop the bench
             skipped[m] = f"{err.__class__.__name__}: {err}"
-    return resolve_methods(ok, task), skipped
+    return [s.text for s in resolve_specs(ok, task)], skipped
 
 
 def seed_list(seeds: int | Iterable[int] | None, quick: bool) -> list[int]:
@@ -304,12 +303,12 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
 
 def map_method_list(methods: Iterable[str] | None) -> tuple[list[str], list[str]]:
     """``none`` plus the map methods that resolve here, and those that do not."""
-    from mjadapt.run import resolve_methods
+    from mjadapt.methods import resolve as resolve_specs
 
     ok, missing = ["none"], []
     for m in methods if methods is not None else MAP_METHODS:
         try:
-            text = resolve_methods([m])[0]
+            text = resolve_specs([m])[0].text
         except TaskError:
             missing.append(m)
             continue
