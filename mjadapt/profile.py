@@ -13,35 +13,27 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import os
 import platform
 import sys
 import tempfile
 import time
-from collections import defaultdict
 from pathlib import Path
 
-# (label, module, attribute path): wrapped for the duration of a profile. Names a
-# module imports (`from .bounds import preactivation_bounds`) are wrapped there.
-COMPONENTS = [
-    ("program build (per new stability pattern)", "mjadapt.sdp.solve", "ProgramCache.build"),
-    ("cvxpy compile (first solve of a program)", "mjadapt.sdp.solve", "Compiled._compile"),
-    ("interval bounds", "mjadapt.sdp.theorem1", "preactivation_bounds"),
-    ("interval bounds", "mjadapt.sdp.lifted", "preactivation_bounds"),
-    ("interval bounds", "mjadapt.sdp.certificate", "preactivation_bounds"),
-    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "Lift.offsets"),
-    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "ReluQC.update"),
-    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.quadratic", "OutputForm.update"),
-    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.theorem1", "state_qc"),
-    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.lifted", "state_qc"),
-    ("parameter update (offsets, QC coefficients, Q_s)", "mjadapt.sdp.certificate", "state_qc"),
-    ("cone data: apply_parameters + CSC", "mjadapt.sdp.solve", "Compiled._data"),
-    ("Clarabel (setup + solve)", "mjadapt.sdp.solve", "Compiled._solve"),
-    ("extraction (x -> variables)", "mjadapt.sdp.solve", "Compiled._extract"),
-    ("certificate a-posteriori check", "mjadapt.sdp.certificate", "_LemmaProgram.violation"),
-    ("certificate total (Lemma 2)", "mjadapt.sdp.certificate", "ReachCertifier.certify"),
-    ("certificate Monte-Carlo coverage", "mjadapt.sdp.certificate", "coverage"),
+import numpy as np
+import torch
+
+from mjadapt import run as run_mod
+from mjadapt import surrogates as sm
+from mjadapt.adapters import sim_oracle
+from mjadapt.cache import atomic_write_text
+from mjadapt.sdp import solve
+from mjadapt.sdp.timing import SDP_COMPONENTS, Timers, instrumented
+
+# (label, module, attribute path): wrapped for the duration of a profile (sdp.timing). Names
+# a module imports (`from .bounds import preactivation_bounds`) are wrapped there.
+COMPONENTS = SDP_COMPONENTS + [
+    ("certificate Monte-Carlo coverage", "mjadapt.episode.certify", "coverage"),
     ("surrogate mu", "mjadapt.surrogates", "Surrogates.mu"),
     ("surrogate deep", "mjadapt.surrogates", "Surrogates.deep"),
     ("surrogate sigma", "mjadapt.surrogates", "Surrogates.sigma"),
@@ -57,76 +49,16 @@ COMPONENTS = [
 ]
 
 
-class Timers:
-    """Inclusive wall (ms) and process CPU (cpu_ms) time per label."""
-
-    def __init__(self):
-        self.ms = defaultdict(float)
-        self.cpu_ms = defaultdict(float)
-        self.cpu_samples = defaultdict(list)
-        self.calls = defaultdict(int)
-
-    def wrap(self, label, fn):
-        @functools.wraps(fn)
-        def timed(*args, **kwargs):
-            t0, c0 = time.perf_counter(), time.process_time()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                self.ms[label] += 1e3 * (time.perf_counter() - t0)
-                cpu = 1e3 * (time.process_time() - c0)
-                self.cpu_ms[label] += cpu
-                self.cpu_samples[label].append(cpu)
-                self.calls[label] += 1
-        return timed
-
-    def reset(self):
-        self.ms.clear()
-        self.cpu_ms.clear()
-        self.cpu_samples.clear()
-        self.calls.clear()
-
-
-@contextlib.contextmanager
-def instrumented(timers: Timers, only: str = "mjadapt"):
-    """Wrap every COMPONENTS entry (of modules under `only`) that exists here; undo on exit."""
-    import importlib
-
-    undo = []
-    for label, mod_name, path in COMPONENTS:
-        if not mod_name.startswith(only):
-            continue
-        try:
-            owner = importlib.import_module(mod_name)
-        except ImportError:
-            continue
-        *parents, attr = path.split(".")
-        for p in parents:
-            owner = getattr(owner, p, None)
-        if owner is None or attr not in vars(owner):
-            continue
-        orig = vars(owner)[attr]
-        setattr(owner, attr, timers.wrap(label, orig))
-        undo.append((owner, attr, orig))
-    try:
-        yield timers
-    finally:
-        for owner, attr, orig in reversed(undo):
-            setattr(owner, attr, orig)
-
-
 def profile_run(task_id: str, methods: list[str], steps: int, record: bool = False, seed: int = 0):
     """{method: {label: (ms per step, calls per step)}} plus the decision-time medians."""
-    from mjadapt import episode, run as run_mod
-
     timers = Timers()
     rows: dict[str, dict] = {}
-    orig = episode.run_method
+    orig = run_mod.run_method
 
-    def run_method(context, method, env, n, recorder=None, certifier=None, progress=False):
+    def run_method(context, spec, env, n, **kwargs):
         timers.reset()
         t0, c0 = time.perf_counter(), time.process_time()
-        trace = orig(context, method, env, n, recorder, certifier, progress)
+        trace = orig(context, spec, env, n, **kwargs)
         wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
         solve = [v for v in trace.solve_ms if v is not None]
         solver = [v for v in trace.solver_ms if v is not None]
@@ -136,14 +68,14 @@ def profile_run(task_id: str, methods: list[str], steps: int, record: bool = Fal
         table["  of which the solver's own time (solver_ms)"] = (sum(solver) / n, len(solver) / n, None)
         table["whole step (episode wall / steps)"] = (wall / n, 1.0, cpu / n)
         cert = "certificate total (Lemma 2)"
-        rows[method] = {"table": table,
+        rows[spec.text] = {"table": table,
                         "solve_ms_median": float(_median(solve)) if solve else None,
                         "decision_cpu_ms": _cpu_median(timers, "decision (Method.act)"),
                         "certificate_ms": _per_call(timers, cert, "ms"),
                         "certificate_cpu_ms": _cpu_median(timers, cert)}
         return trace
 
-    with tempfile.TemporaryDirectory() as tmp, instrumented(timers):
+    with tempfile.TemporaryDirectory() as tmp, instrumented(timers, COMPONENTS):
         run_mod.run_method = run_method
         try:
             run_mod.execute(task_id, methods=methods, steps=steps, seed=seed, out=Path(tmp),
@@ -164,8 +96,6 @@ def _cpu_median(timers: Timers, label: str):
 
 
 def _median(x):
-    import numpy as np
-
     return np.median(x)
 
 
@@ -206,13 +136,6 @@ def legacy():
     """The per-step paths before issue #16, for side-by-side measurements (--ab): torch
     forwards of the small nets, cvxpy's apply_parameters + validated variable values, and the
     sim-oracle stepping the live env candidate by candidate."""
-    import numpy as np
-    import torch
-
-    from mjadapt import surrogates as sm
-    from mjadapt.adapters import sim_oracle
-    from mjadapt.sdp import solve
-
     def torch_fn(model_attr):
         def f(self, s, a):
             s, a = np.asarray(s, dtype=np.float64), np.asarray(a, dtype=np.float64)
@@ -255,8 +178,6 @@ def legacy():
 
 def ab_table(task_id: str, methods: list[str], steps: int, repeats: int = 2) -> str:
     """Before (legacy) / after, interleaved per method (B A A B ...), medians over repeats."""
-    import numpy as np
-
     keys = ("solve_ms_median", "decision_cpu_ms", "certificate_ms", "certificate_cpu_ms")
     res = {m: {mode: {k: [] for k in keys} for mode in ("before", "after")} for m in methods}
     for r in range(repeats):
@@ -303,8 +224,6 @@ def main(argv=None) -> int:
         rows = profile_run(args.task, methods, args.steps, record=args.record)
         text = markdown(args.task, args.steps, rows, command)
     if args.out:
-        from mjadapt.cache import atomic_write_text
-
         atomic_write_text(Path(args.out), text)
     print(text)
     return 0

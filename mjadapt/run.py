@@ -1,10 +1,11 @@
 """One benchmark run: a task variant, an environment, several methods, one seed.
 
 All methods share tau_opt and the seed and go into one metrics file and one
-recording. Methods are specs ``OPTIMISER[@H][+cmp]`` (mjadapt.methods); none
-given means the factorial default roster. ``paper-sdp`` specs run first so that
-budgets derived from its measured solve time (``pso-p95``) are available to
-later methods.
+recording. Methods are specs ``OPTIMISER[@H][+cmp]`` (mjadapt.methods), parsed
+once at the door; none given means the factorial default roster. A method whose
+optimiser takes its budget from another's measured decision times (``pso-p95``:
+paper-sdp's p95) gets it from the runner (:func:`measured_budget_ms`); the
+parse orders such a source before it.
 """
 
 from __future__ import annotations
@@ -12,14 +13,18 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Sequence
 
 from mjadapt import cache
-from mjadapt.adapters import Context
-from mjadapt.episode import metrics, run_method
-from mjadapt.methods import parse_spec, resolve
+from mjadapt import policy as policy_mod
+from mjadapt import surrogates as sur_mod
+from mjadapt.adapters import Context, optimiser_class
+from mjadapt.episode import RecordingObserver, metrics, run_method
+from mjadapt.methods import MethodSpec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.schema import TaskError, as_dict
-from mjadapt.tasks import MAX_SEED, load_task
+from mjadapt.sdp.certificate import ReachCertifier
+from mjadapt.tasks import MAX_SEED, Task, load_task
 from mjadapt.threads import pinned
 
 
@@ -33,21 +38,25 @@ def default_out(task_id: str, variant: str, env: str, seed: int) -> Path:
     return out
 
 
-def resolve_methods(methods: list[str] | None, task=None) -> list[str]:
-    """Resolved specs of ``methods`` (or the default roster), paper-sdp first; bad specs
-    raise a one-line TaskError."""
-    try:
-        return [s.text for s in resolve(methods, task)]
-    except ImportError as err:
-        raise TaskError(f"methods {methods!r}: not available in this build ({err})") from None
+def measured_budget_ms(spec: MethodSpec, rows: list[dict]) -> float | None:
+    """The decision-time budget ``spec`` takes from the methods already run (``rows``, in
+    run order): the solve-time p95 of the first run of its optimiser's ``budget_from`` that
+    has one; None if it takes none or none such ran (the optimiser's own default then)."""
+    source = optimiser_class(spec.optimiser).budget_from
+    if source is None:
+        return None
+    return next((r["solve_ms_p95"] for r in rows
+                 if r["components"]["optimiser"] == source and r["solve_ms_p95"] is not None), None)
 
 
-def execute(task_id: str, variant: str | None = None, env: str = "deployment",
-            methods: list[str] | None = None, seed: int = 0, steps: int | None = None,
+def execute(task: Task | str | Path, variant: str | None = None, env: str = "deployment",
+            methods: Sequence[str | MethodSpec] | None = None, seed: int = 0, steps: int | None = None,
             out: Path | None = None, record: bool = True, progress: bool = True,
             params=None, on_trace=None, surrogate_variant=None) -> tuple[Path, dict]:
     """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
 
+    task: a loaded :class:`~mjadapt.tasks.Task`, or a task id / task file (loaded here,
+    once). methods: specs as strings (parsed here, once) or :class:`MethodSpec` objects.
     variant: a declared variant or a derived one (``deploy+speed=5.4``, see
     :meth:`mjadapt.tasks.Task.derive`). Interrupted (Ctrl-C), it still writes
     metrics.json for the methods that finished, with ``"complete": false``, and
@@ -61,26 +70,24 @@ def execute(task_id: str, variant: str | None = None, env: str = "deployment",
     the adapters use instead of the variant's (e.g. retrained at a shift-map point).
     """
     with pinned():
-        return _execute(task_id, variant, env, methods, seed, steps, out, record, progress, params,
-                        on_trace, surrogate_variant)
+        return _execute(task if isinstance(task, Task) else load_task(task), variant, env, methods,
+                        seed, steps, out, record, progress, params, on_trace, surrogate_variant)
 
 
-def _execute(task_id, variant, env, methods, seed, steps, out, record, progress, params,
-             on_trace, surrogate_variant=None) -> tuple[Path, dict]:
-    from mjadapt import policy as policy_mod
-
-    task = load_task(task_id)
+def _execute(task: Task, variant, env, methods, seed, steps, out, record, progress, params, on_trace,
+             surrogate_variant) -> tuple[Path, dict]:
     v = task.variant(variant)
     if env not in ENVIRONMENTS:
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
-    methods = resolve_methods(methods, task)
+    specs = resolve(methods, task)       # the one parse of the specs
+    methods = [s.text for s in specs]
     horizon = task.episode.steps
     steps = horizon if steps is None else steps
     if not 1 <= steps <= horizon:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon {horizon}")
     if not 0 <= seed <= MAX_SEED:
         raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
-    needs = [m for m in methods if parse_spec(m).needs_surrogates]
+    needs = [s.text for s in specs if s.needs_surrogates]
     if env == "training" and needs:
         raise TaskError(f"methods {', '.join(needs)} adapt to a deployment environment; "
                         f"use --env deployment (the training env runs only 'none')")
@@ -89,16 +96,8 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
 
     pi = policy_mod.load_or_train(task, progress=progress)
     sur = None
-    new_certifier = None
     if env == "deployment":
-        from mjadapt import surrogates as sur_mod
-        from mjadapt.sdp.certificate import ReachCertifier
-
         sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
-        # one per method: a certifier keeps its whitening frame and compiled programs, so a
-        # shared one would make a method's certificates depend on the methods run before it
-        def new_certifier():
-            return ReachCertifier(sur.relu_net)
 
     def new_env():
         if params is not None:
@@ -114,10 +113,11 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
 
     recorder = None
     if record:
-        from mjadapt.recording import Recorder
+        from mjadapt.recording import Recorder  # lazy: rerun is heavy, only a recording run needs it
 
         recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods))
         recorder.log_reference(pi.tau_opt[: steps + 1])
+    observers = [RecordingObserver(recorder)] if recorder is not None else []
     runs = []
     result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
               "tau_opt_source": "pi* in the training model, reference seed "
@@ -127,16 +127,17 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
     complete = False
     t_start = time.perf_counter()
     try:
-        for i, m in enumerate(methods, 1):
-            label = f"method {i}/{len(methods)} {m}"
-            certifier = new_certifier() if new_certifier is not None else None
-            trace = run_method(context, m, new_env(), steps, recorder, certifier, label if progress else False)
+        for i, spec in enumerate(specs, 1):
+            label = f"method {i}/{len(specs)} {spec.text}"
+            # one certifier per method: it keeps its whitening frame and compiled programs, so a
+            # shared one would make a method's certificates depend on the methods run before it
+            certifier = ReachCertifier(sur.relu_net) if sur is not None else None
+            trace = run_method(context, spec, new_env(), steps, certifier=certifier, observers=observers,
+                               progress=label if progress else False,
+                               budget_ms=measured_budget_ms(spec, runs))
             if on_trace is not None:
                 on_trace(trace)
             row = metrics(task, trace, pi.tau_opt[: steps + 1])
-            if (row["components"]["optimiser"] == "paper-sdp" and row["solve_ms_p95"] is not None
-                    and "paper-sdp_p95_ms" not in context.measured):
-                context.measured["paper-sdp_p95_ms"] = row["solve_ms_p95"]
             runs.append(row)
             if progress:
                 what = (f"tracking error mean {row['tracking_error_mean']:.4g}"
@@ -144,7 +145,7 @@ def _execute(task_id, variant, env, methods, seed, steps, out, record, progress,
                 if row.get("diverged_at") is not None:
                     what += f", diverged at step {row['diverged_at']}"
                 print(f"  {label}: {task.id}/{v.name} {env}: {what}  ({trace.wall_s:.1f} s)"
-                      f"{_estimate(time.perf_counter() - t_start, i, len(methods))}", flush=True)
+                      f"{_estimate(time.perf_counter() - t_start, i, len(specs))}", flush=True)
         complete = True
         result["complete"] = True
         if recorder is not None:
@@ -191,4 +192,4 @@ def tracking_errors(result: dict) -> dict[str, float]:
     return {r["method"]: r["tracking_error_mean"] for r in result["runs"]}
 
 
-__all__ = ["execute", "default_out", "resolve_methods", "load_metrics", "tracking_errors"]
+__all__ = ["execute", "default_out", "measured_budget_ms", "load_metrics", "tracking_errors"]

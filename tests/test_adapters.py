@@ -1,5 +1,5 @@
 """Each adapter finds the known minimiser of a synthetic surrogate (paper-sdp excepted:
-DESIGN §3), for m = 1 and m = 2; PSO respects its budget and is seed-deterministic."""
+docs/design.md §3), for m = 1 and m = 2; PSO respects its budget and is seed-deterministic."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mjadapt.adapters import Context, StepInput
-from mjadapt.methods import build
+from mjadapt.methods import Method, parse_spec
 from mjadapt.adapters.search import grid_search, particle_swarm
 from mjadapt.sdp.network import random_relu_net
 from mjadapt.tasks import load_task
@@ -64,7 +64,7 @@ def test_methods_find_the_known_minimiser(method, m):
     hits = 0
     for seed in range(3):
         ctx, step, a_star = synthetic_context(m, seed)
-        adapter = build(ctx, method)
+        adapter = Method(ctx, parse_spec(method))
         decision = adapter.act(step)
         a = np.asarray(decision.action)
         assert a.shape == (m,) and np.all(np.abs(a) <= 1 + 1e-9)
@@ -74,7 +74,7 @@ def test_methods_find_the_known_minimiser(method, m):
 
 
 def test_paper_sdp_runs_but_its_action_collapses_to_zero():
-    """DESIGN §3: the relaxed action constraint admits a = 0, so a^c ~ 0 whatever the target."""
+    """docs/design.md §3: the relaxed action constraint admits a = 0, so a^c ~ 0 whatever the target."""
     from mjadapt.sdp.theorem1 import PaperSDP
 
     for seed in range(3):

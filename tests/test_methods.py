@@ -14,7 +14,7 @@ from mjadapt.adapters import OPTIMISERS, Context, StepInput, optimiser_class
 from mjadapt.adapters.base import Objective, compare_with_policy, residual_norm
 from mjadapt.adapters.planners import cross_entropy, mppi
 from mjadapt.episode import Trace, distance_to_polyline, metrics, run_method
-from mjadapt.methods import ALIASES, build, default_roster, parse_spec
+from mjadapt.methods import ALIASES, Method, default_roster, parse_spec
 from mjadapt.schema import TaskError
 from mjadapt.tasks import load_task
 from test_adapters import SyntheticSurrogates, synthetic_context
@@ -114,8 +114,8 @@ def test_grid_plus_cmp_applies_exactly_eq12_to_grids_candidate():
         ctx, step, _ = synthetic_context(1, seed)
         ctx = _deep_differs(ctx, seed)
         step = dataclasses.replace(step, policy_action=np.array([0.6 * (-1) ** seed]))
-        plain = build(ctx, "grid").act(step)
-        with_cmp = build(ctx, "grid+cmp").act(step)
+        plain = Method(ctx, parse_spec("grid")).act(step)
+        with_cmp = Method(ctx, parse_spec("grid+cmp")).act(step)
         np.testing.assert_array_equal(with_cmp.info["candidate"], plain.action)
         err = residual_norm(ctx.surrogates.deep, step.state,
                             np.stack([step.policy_action, plain.action]), step.target)
@@ -174,8 +174,8 @@ def test_paper_sdp_plus_cmp_is_algorithm_1_step_by_step(monkeypatch):
     monkeypatch.setattr(methods_mod, "optimiser_class",
                         lambda name: Reference if name == "old-paper-sdp" else real(name))
     steps = 12
-    new = run_method(ctx, "paper-sdp+cmp", make_env(task, "deployment", "deploy", seed=0, steps=steps), steps)
-    old = run_method(ctx, "old-paper-sdp", make_env(task, "deployment", "deploy", seed=0, steps=steps), steps)
+    new = run_method(ctx, parse_spec("paper-sdp+cmp"), make_env(task, "deployment", "deploy", seed=0, steps=steps), steps)
+    old = run_method(ctx, parse_spec("old-paper-sdp"), make_env(task, "deployment", "deploy", seed=0, steps=steps), steps)
     np.testing.assert_array_equal(new.actions, old.actions)
     np.testing.assert_array_equal(new.states, old.states)
     assert new.fallbacks == 0 and new.kept_policy is not None
@@ -242,7 +242,7 @@ def test_planners_find_the_known_optimum_of_a_linear_model(planner, tol):
 @pytest.mark.parametrize("method", ["cem@4", "mppi@4", "cem-deep@4"])
 def test_planner_optimisers_warm_start_and_repeat(method):
     ctx, step, a_star = synthetic_context(1, 0)
-    m1, m2 = build(ctx, method), build(ctx, method)
+    m1, m2 = Method(ctx, parse_spec(method)), Method(ctx, parse_spec(method))
     m1.reset(), m2.reset()
     future = np.tile(step.target, (4, 1))
     step = dataclasses.replace(step, future=future)
@@ -261,8 +261,8 @@ def test_a_heavy_action_rate_penalty_holds_every_optimiser_at_the_previous_actio
                                                                       action_rate_weight=1e4))
     step = dataclasses.replace(step, prev_action=prev, future=np.tile(step.target, (3, 1)),
                                policy_action=prev)
-    free = build(ctx, method).act(step).action
-    held = build(dataclasses.replace(ctx, task=heavy), method).act(step).action
+    free = Method(ctx, parse_spec(method)).act(step).action
+    held = Method(dataclasses.replace(ctx, task=heavy), parse_spec(method)).act(step).action
     assert abs(held[0] - prev[0]) < 0.02 < abs(free[0] - prev[0])
 
 

@@ -84,13 +84,14 @@ def test_tau_opt_tracks_the_training_model_and_the_shift_shows():
     """pi* in its own training model stays near tau_opt; in MuJoCo deployment it drifts (>= 5x)."""
     from mjadapt.adapters import Context
     from mjadapt.episode import run_method
+    from mjadapt.methods import parse_spec
     from mjadapt.scenarios import make_env
 
     for task_id in ("car", "linear-car"):
         task = load_task(task_id)
         pi = policy.load_or_train(task, progress=False)
         ctx = Context(task, pi)
-        err = {env: metrics(task, run_method(ctx, "none", make_env(task, env, seed=0),
+        err = {env: metrics(task, run_method(ctx, parse_spec("none"), make_env(task, env, seed=0),
                                              task.episode.steps))["tracking_error_mean"]
                for env in ("training", "deployment")}
         assert err["deployment"] >= 5 * err["training"], (task_id, err)

@@ -48,7 +48,7 @@ def test_interval_bounds_contain_sampled_preactivations(hidden):
 def test_lp_bounds_contain_sampled_preactivations_and_tighten(hidden):
     """The LP relaxation's bounds hold every sampled pre-activation, are never looser than
     the interval/symbolic ones they start from, and are tighter somewhere."""
-    from mjadapt.sdp.certificate import sample_surface
+    from mjadapt.sdp.ellipsoids import sample_surface
     from mjadapt.sdp.relaxation import lp_bounds
 
     rng, net, mean, cov, action, _ = _case(3, hidden, sigma=0.3)
@@ -110,7 +110,7 @@ def test_branching_on_neuron_phases_is_sound_and_never_looser(seed, monkeypatch)
     single relaxed program's (branch=0), usually much smaller. (The retries of a loose
     certificate are off: they would compare other programs.)"""
     from mjadapt.sdp import certificate as C
-    from mjadapt.sdp.certificate import min_volume_ellipsoid, sample_surface
+    from mjadapt.sdp.ellipsoids import min_volume_ellipsoid, sample_surface
 
     monkeypatch.setattr(C, "RETRY_LOOSER", np.inf)
     rng, net, mean, cov, action, target = _case(seed, (6, 6), sigma=0.3)
@@ -153,7 +153,7 @@ def test_linear_pieces_certificate_is_sound_and_tighter_than_the_relaxed_one(see
     holds every sampled residual (interior and surface) and is no larger than the relaxed
     program's certificate, within a few times the residuals' minimum-volume ellipsoid."""
     from mjadapt.sdp import pieces
-    from mjadapt.sdp.certificate import sample_surface, volume_ratio
+    from mjadapt.sdp.ellipsoids import sample_surface, volume_ratio
     from mjadapt.sdp.quadratic import UNSTABLE, stability
     from mjadapt.sdp.relaxation import lp_bounds
 
@@ -239,7 +239,7 @@ def test_certificate_reuses_compiled_program_and_handles_singular_cov():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_sdp_feasible_and_collapses_to_zero(seed):
-    """The documented property (DESIGN §3): a = 0 is always in the certified action set."""
+    """The documented property (docs/design.md §3): a = 0 is always in the certified action set."""
     _, net, mean, cov, action, target = _case(seed, sigma=0.03, noise=0.0)
     sdp = PaperSDP(net, [-1.0], [1.0], delta=1e-4)
     res = sdp.solve(mean, cov, RHO, target)

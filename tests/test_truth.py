@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from mjadapt.episode import CERT_OK, Trace, metrics, run_method, truth_metrics
-from mjadapt.sdp.certificate import (CertResult, ReachCertifier, min_volume_ellipsoid, sample_surface,
-                                     volume_ratio)
+from mjadapt.methods import parse_spec
+from mjadapt.sdp.certificate import CertResult, ReachCertifier
+from mjadapt.sdp.ellipsoids import min_volume_ellipsoid, sample_surface, volume_ratio
 from mjadapt.surrogates import conformal_scales
 from mjadapt.tasks import load_task
 
@@ -122,7 +123,7 @@ def test_a_certificate_failure_is_counted_not_dropped():
     from mjadapt.scenarios import make_env
 
     task, ctx = _context("linear-car", samples=64)
-    trace = run_method(ctx, "none", make_env(task, "deployment", seed=0, steps=10), 10,
+    trace = run_method(ctx, parse_spec("none"), make_env(task, "deployment", seed=0, steps=10), 10,
                        certifier=_FailingCertifier(ctx.surrogates.relu_net))
     m = metrics(task, trace)
     assert m["certified_steps"] == 10 and m["certificate_failures"] == 5
@@ -139,7 +140,7 @@ def test_true_state_set_through_the_full_pipeline_stays_in_the_certificate(task_
     from mjadapt.scenarios import make_env
 
     task, ctx = _context(task_id, samples=500)
-    trace = run_method(ctx, "none", make_env(task, "deployment", seed=0, steps=steps), steps,
+    trace = run_method(ctx, parse_spec("none"), make_env(task, "deployment", seed=0, steps=steps), steps,
                        certifier=ReachCertifier(ctx.surrogates.relu_net))
     m = metrics(task, trace)
     assert m["certified_steps"] == steps and m["certificate_failures"] == 0, m["certificate_failure_reasons"]
@@ -158,7 +159,7 @@ def test_branched_certificate_holds_where_a_neuron_is_constant_on_its_bound():
     import json
     from pathlib import Path
 
-    from mjadapt.sdp.certificate import ellipsoid_form, sample_ellipsoid
+    from mjadapt.sdp.ellipsoids import ellipsoid_form, sample_ellipsoid
 
     case = json.loads((Path(__file__).parent / "data" / "linear_car_branch_case.json").read_text())
     mean, cov, action, target = (np.asarray(case[k], float) for k in ("mean", "cov", "action", "target"))
