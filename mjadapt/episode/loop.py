@@ -53,8 +53,8 @@ def run_method(context: Context, spec: MethodSpec, env, steps: int, *, certifier
     kind = getattr(context.task.adapter, "state_set", "calibrated")
     trace = TraceBuilder(spec, context.policy.tau_opt, len(context.task.episode.action_names),
                          method.rate_weight, kind if context.surrogates is not None else None)
-    episode = _Episode(context, method, env, kind, [trace, *observers])
-    diverged = episode.start(certifier)
+    episode = _Episode(context, method, env, kind, certifier, [trace, *observers])
+    diverged = episode.start()
     t_start = time.perf_counter()
     desc = progress if isinstance(progress, str) else spec.text  # run.execute passes "method i/N ..."
     bar = tqdm(range(steps), desc=desc, disable=not progress or diverged is not None, leave=False,
@@ -71,17 +71,19 @@ def run_method(context: Context, spec: MethodSpec, env, steps: int, *, certifier
 class _Episode:
     """What one method's episode carries from step to step: s_t, its state set, a_{t-1}."""
 
-    def __init__(self, context: Context, method: Method, env, kind: str, observers: list[Observer]):
+    def __init__(self, context: Context, method: Method, env, kind: str, certifier,
+                 observers: list[Observer]):
         self.context, self.method, self.env, self.observers = context, method, env, observers
         self.task, self.name = context.task, method.spec.text
         self.tau = context.policy.tau_opt
         self.sur = context.surrogates
         self.kind = kind
         self.other = "paper" if kind == "calibrated" else "calibrated"
+        self.certs = StepCertifier(context, method.spec, certifier)
         self.state_set = None            # Algorithm 1's (mean, Sigma) for the current state
         self.prev_action = None
 
-    def start(self, certifier) -> Divergence | None:
+    def start(self) -> Divergence | None:
         """Reset the environment and record s_0 (with a state set around it)."""
         obs = self.env.reset().observation
         s = self.s = np.asarray(obs["state"], dtype=np.float64)
@@ -91,7 +93,6 @@ class _Episode:
             self.state_set = (s.copy(), cov0[0])
         self._emit(StepRecord(self.name, 0, s, obs, self.tau[0], float(np.linalg.norm(self.tau[0] - s)),
                               state_set=self.state_set, rho=self.rho_state))
-        self.certs = StepCertifier(self.context, self.method.spec, certifier)
         return _non_finite("state", s, 0)
 
     def step(self, k: int) -> Divergence | None:
