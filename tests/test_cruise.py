@@ -290,6 +290,7 @@ def test_one_step_objective_sees_the_gap_far_less_than_the_acceleration(task):
     from mjadapt import surrogates as sur_mod
     from mjadapt.adapters import Context
     from mjadapt.episode import run_method
+    from mjadapt.methods import parse_spec
 
     pi = policy_mod.load_or_train(task, progress=False)
     sur = sur_mod.load_or_train(task, "deploy", pi, progress=False)
@@ -302,7 +303,7 @@ def test_one_step_objective_sees_the_gap_far_less_than_the_acceleration(task):
     assert sens[names.index("a_ego")] > 100 * sens[names.index("d_rel")]
 
     ctx = Context(task=task, policy=pi, surrogates=sur, seed=0)
-    tr = run_method(ctx, "lifted-sdp+cmp", make_env(task, "deployment", seed=0, steps=700), 700)
+    tr = run_method(ctx, parse_spec("lifted-sdp+cmp"), make_env(task, "deployment", seed=0, steps=700), 700)
     rms = np.sqrt(np.mean((net.forward(tr.states[:-1], tr.actions) - tr.states[1:]) ** 2, axis=0))
     print("one-step rms error along lifted-sdp+cmp:", {k: round(float(v), 4) for k, v in zip(names, rms)},
           "smallest gap", round(float(tr.extras["gap"].min()), 2))

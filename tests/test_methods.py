@@ -13,7 +13,8 @@ import pytest
 from mjadapt.adapters import OPTIMISERS, Context, StepInput, optimiser_class
 from mjadapt.adapters.base import Objective, compare_with_policy, residual_norm
 from mjadapt.adapters.planners import cross_entropy, mppi
-from mjadapt.episode import Trace, distance_to_polyline, metrics, run_method
+from mjadapt.episode import Trace, metrics, run_method
+from mjadapt.geometry import distance_to_polyline
 from mjadapt.methods import ALIASES, Method, default_roster, parse_spec
 from mjadapt.schema import TaskError
 from mjadapt.tasks import load_task

@@ -279,10 +279,10 @@ def _strict_json(text: str) -> dict:
 def test_a_nan_state_mid_episode_ends_every_method_as_diverged(tmp_path, monkeypatch):
     """Every spec of the default roster (each optimiser, +cmp, @H) in one run: diverged at k = 2."""
     from mjadapt import run as run_mod
-    from mjadapt.adapters import available_methods
+    from mjadapt.methods import default_roster
 
     task = tasks.load_task("linear-car")
-    methods = available_methods(task)
+    methods = default_roster(task)
     real = run_mod.make_env
     monkeypatch.setattr(run_mod, "make_env", lambda *a, **kw: NanStateAt(real(*a, **kw), 2))
     out = tmp_path / "run"

@@ -164,7 +164,7 @@ def test_export_with_embedder(tmp_cache):
     deep, _ = sur_mod.fit_deep(task, data, progress=False, epochs=1)
     sigma, _ = sur_mod.fit_sigma(task, data, progress=False, epochs=1)
     bundle = sur_mod.Surrogates(task.id, "deploy", "", mu, deep, sigma, report={})
-    from mjadapt.sdp.certificate import ellipsoid_form, sample_ellipsoid, sample_surface
+    from mjadapt.sdp.ellipsoids import ellipsoid_form, sample_ellipsoid, sample_surface
     rho, rho4 = 6.25, 7.78
     for scale in (1e-4, 1e-2, 1.0):   # tiny sets (closed loop) to sets where tanh bends a lot
         mean, cov = np.array([1.0, 0.5, 0.1]), scale * np.diag([1.0, 4.0, 1.0])

@@ -11,12 +11,12 @@ metrics.py   metrics / truth_metrics / smoothness of a Trace (docs/design.md §2
 from mjadapt.episode.certify import TIGHTNESS_SAMPLES, HorizonReach, StepCertifier, certify_step
 from mjadapt.episode.display import RecordingObserver
 from mjadapt.episode.loop import run_method
-from mjadapt.episode.metrics import (SATURATION_TOLERANCE, STEP_STATS, distance_to_polyline, error_scale,
+from mjadapt.episode.metrics import (SATURATION_TOLERANCE, STEP_STATS, error_scale,
                                      metrics, smoothness, truth_metrics)
 from mjadapt.episode.records import CERT_OK, EpisodeEnd, Event, Observer, StepRecord, Trace
 from mjadapt.episode.trace import TraceBuilder
 
 __all__ = ["run_method", "Trace", "StepRecord", "Event", "EpisodeEnd", "Observer", "TraceBuilder",
            "RecordingObserver", "metrics", "truth_metrics", "smoothness", "error_scale",
-           "distance_to_polyline", "CERT_OK", "TIGHTNESS_SAMPLES", "STEP_STATS", "SATURATION_TOLERANCE",
+           "CERT_OK", "TIGHTNESS_SAMPLES", "STEP_STATS", "SATURATION_TOLERANCE",
            "HorizonReach", "StepCertifier", "certify_step"]

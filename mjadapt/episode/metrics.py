@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from mjadapt.episode.records import CERT_OK, Trace
+from mjadapt.geometry import distance_to_polyline
 from mjadapt.scenarios import scenario_module
 
 #: Per-step numbers an optimiser may put in its decision info; metrics report their median.
@@ -153,16 +154,3 @@ def smoothness(task, actions: np.ndarray, states: np.ndarray, tau_opt: np.ndarra
         pts = np.asarray(states, float)[1:, list(idx)]
         out["path_error_mean"] = float(distance_to_polyline(pts, np.asarray(tau_opt)[:, list(idx)]).mean())
     return out
-
-
-# TODO(#29 merge): the same as recording.path_distance; one copy goes to mjadapt/geometry.py.
-def distance_to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """Euclidean distance of each point (N, d) to the polyline through ``vertices`` (K, d)."""
-    if len(vertices) == 1:
-        return np.linalg.norm(points - vertices[0], axis=1)
-    a, b = vertices[:-1], vertices[1:]
-    ab = b - a
-    den = np.maximum((ab ** 2).sum(1), 1e-300)
-    t = np.clip(((points[:, None, :] - a[None]) * ab[None]).sum(2) / den[None], 0.0, 1.0)
-    nearest = a[None] + t[..., None] * ab[None]
-    return np.linalg.norm(points[:, None, :] - nearest, axis=2).min(1)
