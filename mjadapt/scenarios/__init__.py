@@ -9,49 +9,12 @@ scenario needs no edit of mjadapt.
 
 from __future__ import annotations
 
-import importlib
-import weakref
-from types import ModuleType
 from typing import Any
 
-from mjadapt.cache import one_line
-from mjadapt.schema import TaskError
+from mjadapt.scenarios.registry import ENVIRONMENTS, REQUIRED, SCENARIOS, scenario_module
 
-#: Built-in scenario ids and their modules.
-SCENARIOS = {"car": "mjadapt.scenarios.car", "linear-car": "mjadapt.scenarios.linear_car",
-             "cruise": "mjadapt.scenarios.cruise"}
-#: What every scenario module defines: the state layout, the three parameter tables of a
-#: task file, the analytic training model and its cost, the MuJoCo model and its dm_control task.
-REQUIRED = ("STATE_NAMES", "TrainingParams", "DeploymentParams", "ObjectiveParams", "TrainingModel",
-            "policy_cost", "make_physics", "DeploymentTask")
-ENVIRONMENTS = ("deployment", "training")
-_KNOWN = f"known: {', '.join(SCENARIOS)}; or the dotted path of a scenario module"
-#: Modules already checked for REQUIRED (the environments look their scenario up every step).
-_COMPLETE: weakref.WeakSet[ModuleType] = weakref.WeakSet()
-
-
-def scenario_module(name: str) -> ModuleType:
-    """The module of scenario ``name`` (a built-in id or a module path); one-line TaskError
-    if it does not import or lacks a :data:`REQUIRED` name."""
-    path = SCENARIOS.get(name) if isinstance(name, str) else None
-    if path is None:
-        if not isinstance(name, str) or not all(part.isidentifier() for part in name.split(".")):
-            raise TaskError(f"unknown scenario ({_KNOWN})")
-        path = name
-    try:
-        module = importlib.import_module(path)
-    except (ImportError, SyntaxError) as err:
-        if isinstance(err, ModuleNotFoundError) and (err.name == path or path.startswith(f"{err.name}.")):
-            raise TaskError(f"unknown scenario ({_KNOWN}; no module {err.name!r} is importable)") from None
-        raise TaskError(f"scenario module {path!r} does not import: "
-                        f"{err.__class__.__name__}: {one_line(err)}") from None
-    if module not in _COMPLETE:
-        missing = [n for n in REQUIRED if not hasattr(module, n)]
-        if missing:
-            raise TaskError(f"scenario module {path!r} lacks {', '.join(missing)} "
-                            f"(a scenario module defines {', '.join(REQUIRED)})")
-        _COMPLETE.add(module)
-    return module
+__all__ = ["ENVIRONMENTS", "REQUIRED", "SCENARIOS", "scenario_module", "training_model", "policy_observation",
+           "policy_input_size", "make_training_env", "make_deployment_env", "make_env"]
 
 
 def training_model(task: Any):

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import math
 from typing import Any
 
 import dm_env
@@ -35,6 +36,8 @@ import torch
 from dm_control import mujoco as dm_mujoco
 from dm_control.rl import control
 from dm_env import specs
+
+from mjadapt.scenarios.registry import scenario_module
 
 ENV_SEED_OFFSET = 1_000_003  # tau_opt uses the policy's reference seed; runs draw other noise
 
@@ -85,8 +88,6 @@ def zoh_matrices(lag: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
     The paper's linear car and each ACC car are this system (a first-order
     acceleration lag followed by two integrators)."""
-    import math
-
     e = math.exp(-dt / lag)
     a13 = lag * (dt - lag * (1 - e))
     a23 = lag * (1 - e)
@@ -103,8 +104,6 @@ def stage_cost(task: Any, state: np.ndarray, action: np.ndarray, next_state: np.
     one-step rollout (s_t, a_t, s_t+1): the running cost of that step. Terms on action
     changes (rates) are not per-transition and are left out.
     """
-    from mjadapt.scenarios import scenario_module
-
     module = scenario_module(task.scenario)
     own = getattr(module, "stage_cost", None)
     if own is not None:
