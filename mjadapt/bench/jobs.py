@@ -15,7 +15,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable
 
-from mjadapt.methods import sort_key
+from mjadapt.methods import default_roster, parse_spec, sort_key
+from mjadapt.methods import resolve as resolve_specs
 from mjadapt.policy import policy_key
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.surrogates import surrogate_key
@@ -117,8 +118,6 @@ class Job:
 
 
 def method_cost_ms(spec: str) -> float:
-    from mjadapt.methods import parse_spec
-
     try:
         s = parse_spec(spec)
     except TaskError:
@@ -183,8 +182,6 @@ class Plan:
 
 def resolve(methods: list[str] | None, task=None) -> tuple[list[str], dict[str, str]]:
     """Requested method specs (must all work), or the task's default roster (those that import)."""
-    from mjadapt.methods import default_roster, parse_spec, resolve as resolve_specs
-
     if methods:
         return [s.text for s in resolve_specs(list(methods), task)], {}
     ok, skipped = [], {}
@@ -300,8 +297,6 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
 
 def map_method_list(methods: Iterable[str] | None) -> tuple[list[str], list[str]]:
     """``none`` plus the map methods that resolve here, and those that do not."""
-    from mjadapt.methods import resolve as resolve_specs
-
     ok, missing = ["none"], []
     for m in methods if methods is not None else MAP_METHODS:
         try:
