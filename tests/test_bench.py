@@ -48,6 +48,7 @@ def _expected_methods() -> set[str]:
     return set(methods)
 
 
+@pytest.mark.slow
 def test_quick_bench_writes_everything(quick):
     out, status = quick
     assert status["failures"] == {}
@@ -158,6 +159,7 @@ def test_resume_skips_finished_runs(quick):
     assert "0 run(s) executed, 3 reused" in (out / "README.md").read_text()
 
 
+@pytest.mark.slow
 def test_broken_runs_are_rerun(quick):
     out, _ = quick
     runs = out / "runs"

@@ -33,6 +33,7 @@ def _status(out):
     return json.loads((out / "bench_status.json").read_text())
 
 
+@pytest.mark.slow
 def test_ray_backend_matches_local_and_resumes_across_backends(tmp_path, monkeypatch):
     from mjadapt.bench import report
 

@@ -281,6 +281,7 @@ def test_the_lead_is_observed_like_a_radar_tracker(task):
 
 
 # -- why the one-step adapters close the gap (README, cruise) ---------------------------------
+@pytest.mark.slow
 def test_one_step_objective_sees_the_gap_far_less_than_the_acceleration(task):
     """μ_NN's one-step response to the action, along τ_opt: the ego's lagged acceleration
     moves ≥ 100× more than the gap, so a one-step residual cannot see the gap it closes. And

@@ -185,6 +185,7 @@ def test_paper_sdp_plus_cmp_is_algorithm_1_step_by_step(monkeypatch):
     assert row["action_rate_weight"] is None          # Theorem 1 cannot take the rate term
 
 
+@pytest.mark.slow
 def test_run_rows_carry_components_decisions_and_smoothness(tmp_path):
     from mjadapt.run import execute
 

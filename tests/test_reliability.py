@@ -276,6 +276,7 @@ def _strict_json(text: str) -> dict:
     return json.loads(text, parse_constant=reject)
 
 
+@pytest.mark.slow
 def test_a_nan_state_mid_episode_ends_every_method_as_diverged(tmp_path, monkeypatch):
     """Every spec of the default roster (each optimiser, +cmp, @H) in one run: diverged at k = 2."""
     from mjadapt import run as run_mod

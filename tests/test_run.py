@@ -64,6 +64,7 @@ def test_recording_has_series_ellipsoids_reference_and_one_blueprint(car_run):
     assert values[1:].max() == pytest.approx(none["tracking_error_max"])
 
 
+@pytest.mark.slow
 def test_same_seed_same_metrics(tmp_path):
     """Methods without a wall-time cap are bit-for-bit repeatable (PSO is, unless its cap binds)."""
     kw = dict(methods=["none", "grid", "lifted-sdp"], seed=3, steps=20, record=False, progress=False)
@@ -74,6 +75,7 @@ def test_same_seed_same_metrics(tmp_path):
             assert ra[key] == rb[key], (ra["method"], key)
 
 
+@pytest.mark.slow
 def test_a_methods_certificates_do_not_depend_on_the_methods_run_before_it(tmp_path):
     """Each method gets its own certifier: a shared one kept the earlier methods' whitening
     frame and programs, and moved a later method's worst cruise certificate by 100x."""
@@ -86,6 +88,7 @@ def test_a_methods_certificates_do_not_depend_on_the_methods_run_before_it(tmp_p
     assert alone["runs"][0]["certified_steps"] == 20
 
 
+@pytest.mark.slow
 def test_solver_failure_falls_back_to_pi_star_and_the_episode_goes_on(tmp_path, monkeypatch):
     from mjadapt.sdp import theorem1
     from mjadapt.sdp.solve import SdpResult

@@ -89,6 +89,7 @@ def test_lp_dual_bound_is_valid_from_any_dual_point():
 
 @pytest.mark.parametrize("hidden", [(8,), (6, 6), (5, 5, 5)])
 @pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.slow
 def test_certificate_contains_sampled_residuals(hidden, seed):
     rng, net, mean, cov, action, target = _case(seed, hidden, sigma=[0.2, 0.05, 0.01][seed])
     cert = ReachCertifier(net)
@@ -104,6 +105,7 @@ def test_certificate_contains_sampled_residuals(hidden, seed):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_branching_on_neuron_phases_is_sound_and_never_looser(seed, monkeypatch):
     """A state set wide enough that neurons straddle 0: the certificate that splits the
     set by their phases still holds every sampled residual, and is no larger than the
@@ -127,6 +129,7 @@ def test_branching_on_neuron_phases_is_sound_and_never_looser(seed, monkeypatch)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.slow
 def test_loose_certificate_retried_with_interval_bounds_is_sound_and_never_looser(seed, monkeypatch):
     """Where the LP-bound certificate is loose against the sampled image, the certifier
     also solves with the interval/symbolic bounds and keeps the smaller: the result still
@@ -194,6 +197,7 @@ def test_a_pieces_own_ellipsoid_holds_the_piece_and_shrinks_slivers(seed):
     assert abs(np.linalg.det(R)) < 0.2                 # the sliver's ellipsoid, not the ball
 
 
+@pytest.mark.slow
 def test_a_one_layer_nets_loose_certificate_goes_to_the_pieces(monkeypatch):
     """The LP bounds change nothing for one hidden layer, but a loose certificate there
     must still reach the linear pieces (a stalled branched program left 2.8× on cruise)."""

@@ -221,6 +221,7 @@ def test_cache_key_depends_on_variant(task):
     assert k != sur_mod.surrogate_key(changed, "deploy")
 
 
+@pytest.mark.slow
 def test_cache_roundtrip_and_rebuild(task, policy, sur):
     key = sur_mod.surrogate_key(task, "deploy")
     path = cache.artifact_path("surrogates", task.id, "deploy", key)

@@ -117,6 +117,7 @@ def test_unknown_task_and_variant_name_the_culprit():
         load_task("linear-car").variant("nope")
 
 
+@pytest.mark.slow
 def test_cli_errors_are_one_line_without_traceback():
     for args in (["describe", "nope"], ["describe", "car", "--variant", "nope"],
                  ["run", "car", "--method", "nope", "--no-record"]):
@@ -126,6 +127,7 @@ def test_cli_errors_are_one_line_without_traceback():
         assert len(proc.stderr.strip().splitlines()) == 1 and "nope" in proc.stderr
 
 
+@pytest.mark.slow
 def test_cli_list_and_describe():
     out = subprocess.run([sys.executable, "-m", "mjadapt.cli", "list"], capture_output=True, text=True,
                          check=True).stdout

@@ -119,6 +119,7 @@ def _context(task_id: str, samples: int = 256):
     return task, Context(task=task, policy=pi, surrogates=sur, seed=0)
 
 
+@pytest.mark.slow
 def test_a_certificate_failure_is_counted_not_dropped():
     from mjadapt.scenarios import make_env
 
@@ -133,6 +134,7 @@ def test_a_certificate_failure_is_counted_not_dropped():
 
 
 @pytest.mark.parametrize("task_id, steps", [("car", 20), ("linear-car", 20), ("cruise", 20)])
+@pytest.mark.slow
 def test_true_state_set_through_the_full_pipeline_stays_in_the_certificate(task_id, steps):
     """Samples of the TRUE state set E(mu, rho Sigma) (surface and interior), pushed through
     the embedder and mu_NN in torch, never leave the certified Omega; the certificate is

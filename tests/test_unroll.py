@@ -106,6 +106,7 @@ def test_union_pattern_reuse_is_sound_and_compiles_less():
 
 
 @pytest.mark.parametrize("m", [1, 2])
+@pytest.mark.slow
 def test_direct_lifted_program_equals_the_cvxpy_program(m):
     """The program assembled straight into Clarabel has the cvxpy program's optimum and action
     (same bounds, pattern and objective incl. an action form), on an unrolled net and a box."""
@@ -163,6 +164,7 @@ def test_pieces_of_the_box_give_a_valid_tighter_bound():
         np.testing.assert_allclose(split.extra["objective_at_action"], f_a, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_direct_program_on_real_car_states_matches_cvxpy():
     """The car's 10-step hold program (shipped surrogate, held-out car states, the adapter's box):
     the direct Clarabel program has the cvxpy construction's optimum; the pieces' bound is

@@ -4,6 +4,8 @@ run the CLI from another directory. tasks/ and mjcf/ must travel inside the whee
 
 from __future__ import annotations
 
+import pytest
+
 import os
 import shutil
 import subprocess
@@ -22,6 +24,7 @@ def _run(cmd, cwd, env, timeout=300):
     return out.stdout
 
 
+@pytest.mark.slow
 def test_wheel_installs_and_runs_from_anywhere(tmp_path):
     src = tmp_path / "src"  # a clean copy: no caches, runs or build folders of the checkout
     src.mkdir()
