@@ -20,9 +20,9 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 
 # Light modules only (no torch, MuJoCo, cvxpy or rerun): `--help` and bad arguments answer
 # before those load. The commands import the heavy modules they need when they run.
-from mjadapt import __version__  # noqa: E402
+from mjadapt import __version__, envvars, outputs  # noqa: E402
 from mjadapt.schema import TaskError, check_name  # noqa: E402
-from mjadapt.tasks import MAX_SEED, MAX_STEPS, is_task_path, load_task, task_ids  # noqa: E402
+from mjadapt.tasks import MAX_SEED, MAX_STEPS, check_model, is_task_path, load_task, task_files  # noqa: E402
 
 SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
 
@@ -40,7 +40,10 @@ class _Lazy(str):
 
 
 def _task_list() -> str:
-    return ", ".join(task_ids()) or "none found"
+    try:
+        return ", ".join(p.stem for p in task_files()) or "none found"
+    except TaskError as err:   # help text must not fail on a bad $MJADAPT_TASK_PATH
+        return f"unknown: {err}"
 
 
 def method_names() -> list[str]:
@@ -78,15 +81,23 @@ def _resolve_variant(args) -> str | None:
 # --------------------------------------------------------------------------- commands
 
 def _cmd_list(args) -> None:
-    for tid in task_ids():
-        task = load_task(tid)
-        print(tid)
+    """Every task that loads; a broken task file is named on stderr and the rest still listed."""
+    for path in task_files():
+        try:
+            task = load_task(path)
+        except TaskError as err:
+            print(f"mjadapt: warning: {err}", file=sys.stderr)
+            continue
+        print(task.id)
         for name in task.variant_names:
             print(f"  {name}")
 
 
 def _cmd_describe(args) -> None:
-    print(json.dumps(load_task(args.task).describe(_resolve_variant(args)), indent=2))
+    task = load_task(args.task)
+    variant = _resolve_variant(args)
+    check_model(task)
+    print(json.dumps(task.describe(variant), indent=2))
 
 
 def metrics_table(runs: list[dict]) -> str:
@@ -170,13 +181,15 @@ def _cmd_inspect(args) -> None:
     print(json.dumps(info, indent=2, default=str) if args.json else recording.summary_text(info, args.file))
 
 
-def _check_out(flag: str, value: str | None) -> None:
-    """``--out`` must be a folder we can create and write, checked before any model loads."""
+def _check_out(flag: str, value: str | None, kind: str) -> None:
+    """``--out`` must be a folder we can create and write, and new, empty or a mjadapt ``kind``
+    folder (:func:`mjadapt.outputs.check_folder`), checked before any model loads."""
     if value is None:
         return
     path = Path(value)
     if path.exists() and not path.is_dir():
         raise TaskError(f"{flag} {value}: exists and is not a folder")
+    outputs.check_folder(path, kind, flag)
     created = []
     try:  # create the missing folders, then remove those we made: the only honest writability test
         for parent in reversed([path, *path.parents]):
@@ -213,7 +226,7 @@ def validate_cli_args(args) -> None:
         value = getattr(args, attr, None)
         if value is not None and not low <= value <= high:
             raise TaskError(f"--{attr} {value}: must be in [{low}, {high}]")
-    _check_out("--out", getattr(args, "out", None))
+    _check_out("--out", getattr(args, "out", None), getattr(args, "command", "run"))
 
 
 def _os_error_line(err: OSError) -> str:
@@ -230,9 +243,18 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 
 # --------------------------------------------------------------------------- parser
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``mjadapt: error: ...``, exit 2); ``--help`` stays full."""
+
+    def error(self, message: str):
+        sub = self.prog.split(" ", 1)[1] if " " in self.prog else None
+        hint = f"see `mjadapt {sub} --help`" if sub else "see `mjadapt --help`"
+        self.exit(2, f"mjadapt: error: {' '.join(message.split())} ({hint})\n")
+
+
 def parser() -> argparse.ArgumentParser:
     fmt = argparse.HelpFormatter
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="mjadapt", formatter_class=fmt,
         description="MuJoCo benchmark for adapting a trained policy pi* to a shifted deployment "
                     "(Hashemi et al., CDC 2023).",
@@ -329,6 +351,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
         warnings.formatwarning = _one_line_warning
+        try:
+            envvars.check()
+        except TaskError as err:
+            print(f"mjadapt: error: {err}", file=sys.stderr)
+            return 2
         user_errors: tuple[type[BaseException], ...] = (TaskError,)
         try:
             from mjadapt.recording import RecordingError  # lazy (rerun), after parsing: --help is quick

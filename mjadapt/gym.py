@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mjadapt.scenarios import make_env
+from mjadapt.schema import NAME_PATTERN, TaskError
 from mjadapt.tasks import load_task, task_files
 
 NAMESPACE = "mjadapt"
@@ -36,11 +37,18 @@ def env_id(task_id: str, variant: str | None) -> str:
 def registered_ids() -> dict[str, dict]:
     """Every id with the keyword arguments of :class:`MjadaptEnv` (from the task files only)."""
     ids: dict[str, dict] = {}
-    for path in task_files():
+    try:
+        files = task_files()
+    except TaskError:   # a bad $MJADAPT_TASK_PATH: reported when a command runs, never on import
+        return ids
+    for path in files:
         try:
-            variants = list(tomllib.loads(path.read_text()).get("variants", {}))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            variants = tomllib.loads(path.read_text()).get("variants", {})
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
             continue  # a broken task file is reported when it is used, not on import
+        if not isinstance(variants, dict) or not NAME_PATTERN.fullmatch(path.stem):
+            continue
+        variants = [v for v in variants if isinstance(v, str) and NAME_PATTERN.fullmatch(v)]
         ids[env_id(path.stem, None)] = {"task": str(path), "env": "training"}
         for v in variants:
             ids[env_id(path.stem, v)] = {"task": str(path), "env": "deployment", "variant": v}

@@ -18,6 +18,7 @@ episode loop. Metrics and recordings name a method by its resolved spec
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from dataclasses import dataclass, field
@@ -218,14 +219,23 @@ def resolve(specs: Iterable[str | MethodSpec] | None, task=None) -> list[MethodS
     """The one parse of a run's methods: requested specs (or the task's default roster),
     repeats dropped, in the order given except that an optimiser another one takes its
     budget from runs first (paper-sdp before pso-p95: the runner measures it and passes
-    the budget). A bad spec, or one whose optimiser does not import, is a TaskError."""
+    the budget). A bad spec, or one whose optimiser does not import, is a TaskError.
+    With a task, a horizon beyond its episode is capped at it (no target lies further ahead):
+    ``grid@1000000`` on a 500-step task resolves to, and is named, ``grid@500``."""
     try:
-        parsed = [parse_spec(s) for s in (specs or default_roster(task))]
+        parsed = [_capped(parse_spec(s), task) for s in (specs or default_roster(task))]
         unique = list({p.text: p for p in parsed}.values())
         sources = {optimiser_class(p.optimiser).budget_from for p in unique} - {None}
     except ImportError as err:
         raise TaskError(f"methods {specs!r}: not available in this build ({err})") from None
     return sorted(unique, key=lambda p: p.optimiser not in sources)
+
+
+def _capped(spec: MethodSpec, task) -> MethodSpec:
+    """``spec`` with its horizon capped at the task's episode length."""
+    if task is None or spec.horizon <= task.episode.steps:
+        return spec
+    return dataclasses.replace(spec, horizon=task.episode.steps)
 
 
 __all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "resolve",

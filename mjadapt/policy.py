@@ -207,21 +207,20 @@ def _to_arrays(net: PolicyNet) -> dict[str, np.ndarray]:
 
 
 def _from_arrays(task, arrays: dict[str, np.ndarray]) -> tuple[PolicyNet, np.ndarray, np.ndarray]:
-    """pi*'s net, tau_opt and tau_actions from an artifact; ValueError (one line) if unusable."""
+    """pi*'s net, tau_opt and tau_actions from an artifact; ValueError (one line) if unusable:
+    every array must have the dtype and shape of the task's architecture (never cast)."""
     T, n, m = task.episode.steps, len(task.episode.state_names), len(task.episode.action_names)
-    for name, shape in (("tau_opt", (T + 1, n)), ("tau_actions", (T, m))):
-        if name not in arrays:
-            raise ValueError(f"missing {name}")
-        if arrays[name].shape != shape:
-            raise ValueError(f"{name} has shape {arrays[name].shape}, expected {shape}")
+    net = _make_net(task)
+    expected = {"tau_opt": np.zeros((T + 1, n)), "tau_actions": np.zeros((T, m)),
+                **{f"policy/{k}": v for k, v in net.state_dict().items()}}
+    cache.check_arrays(arrays, expected)
     bad = cache.all_finite(arrays)
     if bad is not None:
         raise ValueError(f"non-finite values in {bad}")
-    net = _make_net(task)
     state = {k[len("policy/"):]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("policy/")}
     try:
         net.load_state_dict(state, strict=True)
-    except RuntimeError as err:  # missing/unexpected keys or wrong shapes
+    except RuntimeError as err:  # unexpected keys
         raise ValueError(str(err).replace("\n", " ").replace("\t", "")) from None
     return net, arrays["tau_opt"], arrays["tau_actions"]
 
@@ -234,20 +233,36 @@ def _check_trained(task, net: PolicyNet, tau: np.ndarray, tau_a: np.ndarray) -> 
                             f"learning_rate or check the [training] and [objective] tables")
 
 
+def _cached(task, found) -> Policy | None:
+    """The Policy of a cache hit, or None (with a one-line warning) if its content is unusable."""
+    if found is None:
+        return None
+    arrays, meta = found
+    try:
+        net, tau, tau_a = _from_arrays(task, arrays)
+    except ValueError as err:   # unusable content under a valid header: rebuild
+        warnings.warn(f"pi* {task.id}: unusable cache ({cache.one_line(err)}); rebuilding", stacklevel=3)
+        return None
+    return Policy(net, policy_observation(task, task.training), tau, tau_a, {**meta, "cached": True})
+
+
 def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
-    """pi* and tau_opt from the cache (or shipped artifact); trained if missing or stale."""
+    """pi* and tau_opt from the cache (or shipped artifact); trained if missing or stale.
+
+    Training holds the artifact's lock (:func:`mjadapt.cache.claim`): a second process that
+    needs the same pi* meanwhile waits and loads the first one's result."""
     key = policy_key(task)
-    found = None if force else cache.load_any("policy", task.id, "training", key)
-    if found is not None:
-        arrays, meta = found
-        try:
-            net, tau, tau_a = _from_arrays(task, arrays)
-            return Policy(net, policy_observation(task, task.training), tau, tau_a, {**meta, "cached": True})
-        except ValueError as err:   # unusable content under a valid header: rebuild
-            warnings.warn(f"pi* {task.id}: unusable cache ({cache.one_line(err)}); rebuilding", stacklevel=2)
-    net, report = train_policy(task, progress=progress)
-    tau, tau_a = optimal_trajectory(task, net)
-    _check_trained(task, net, tau, tau_a)
-    cache.save(cache.artifact_path("policy", task.id, "training", key), key,
-               {**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a}, report)
+    path = cache.artifact_path("policy", task.id, "training", key)
+    seen = cache.stamp(path)
+    pi = None if force else _cached(task, cache.load_any("policy", task.id, "training", key))
+    if pi is not None:
+        return pi
+    with cache.claim(path, since=seen) as written_meanwhile:
+        pi = _cached(task, cache.load(path, key)) if written_meanwhile else None
+        if pi is not None:
+            return pi
+        net, report = train_policy(task, progress=progress)
+        tau, tau_a = optimal_trajectory(task, net)
+        _check_trained(task, net, tau, tau_a)
+        cache.save(path, key, {**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a}, report)
     return Policy(net, policy_observation(task, task.training), tau, tau_a, {**report, "cached": False})

@@ -23,24 +23,30 @@ different states and refuses a task that reads the state in ``apply_action``
 """
 from __future__ import annotations
 
-import os
-
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from mjadapt import envvars
 from mjadapt.scenarios.base import DeploymentTask
 
 FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
-# 2 cores on the reference machine; more threads than cores only adds switching. A scheduler
-# running several jobs per machine sets MJADAPT_ROLLOUT_THREADS=1.
-DEFAULT_THREADS = int(os.environ.get("MJADAPT_ROLLOUT_THREADS", max(1, min(2, os.cpu_count() or 1))))
+
+
+class StateDependentControls(ValueError):
+    """The task's controls read the MuJoCo state: they cannot be precomputed for a rollout."""
 
 
 class Rollout:
-    """Batched noise-free rollouts of one deployment env (build once per env, reuse per step)."""
+    """Batched noise-free rollouts of one deployment env (build once per env, reuse per step).
 
-    def __init__(self, env, threads: int = DEFAULT_THREADS):
+    threads: default ``MJADAPT_ROLLOUT_THREADS`` (:func:`mjadapt.envvars.rollout_threads`: the
+    cores, at most 2; a scheduler running several jobs per machine sets 1), read here, not
+    on import, and an EnvVarError if invalid.
+    """
+
+    def __init__(self, env, threads: int | None = None):
+        threads = envvars.rollout_threads() if threads is None else threads
         self.env = env
         physics = env.physics
         self.model = physics.model.ptr
@@ -54,8 +60,8 @@ class Rollout:
         self.replay = type(task).update is not DeploymentTask.update  # per-step task state
         if self._controls_read_state(task):
             self.close()
-            raise ValueError(f"{type(task).__name__}.apply_action reads the MuJoCo state: "
-                             "its controls cannot be precomputed for mujoco.rollout")
+            raise StateDependentControls(f"{type(task).__name__}.apply_action reads the MuJoCo state: "
+                                         "its controls cannot be precomputed for mujoco.rollout")
 
     def close(self) -> None:
         pool, self.pool = getattr(self, "pool", None), None

@@ -11,11 +11,12 @@ parse orders such a source before it.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
-from mjadapt import cache
+from mjadapt import cache, envvars, outputs
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
 from mjadapt.adapters import Context, optimiser_class
@@ -25,8 +26,13 @@ from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.scenarios.scene import scene_of
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.sdp.certificate import ReachCertifier
-from mjadapt.tasks import MAX_SEED, Task, load_task
+from mjadapt.tasks import MAX_SEED, Task, check_model, load_task
 from mjadapt.threads import pinned
+
+#: The two files of a finished run, and where an unfinished rerun puts its own instead
+#: of replacing a finished result.
+FINAL = ("metrics.json", "recording.rrd")
+PARTIAL = ("metrics.partial.json", "recording.partial.rrd")
 
 
 def default_out(task_id: str, variant: str, env: str, seed: int) -> Path:
@@ -61,7 +67,10 @@ def execute(task: Task | str | Path, variant: str | None = None, env: str = "dep
     variant: a declared variant or a derived one (``deploy+speed=5.4``, see
     :meth:`mjadapt.tasks.Task.derive`). Interrupted (Ctrl-C), it still writes
     metrics.json for the methods that finished, with ``"complete": false``, and
-    closes the recording marked incomplete, then re-raises.
+    closes the recording marked incomplete, then re-raises. Into a folder that already
+    holds a finished run, an unfinished rerun writes ``metrics.partial.json`` and
+    ``recording.partial.rrd`` instead: a finished result is replaced only by a finished one.
+    ``out`` must be new, empty or a run folder of mjadapt (:mod:`mjadapt.outputs`).
 
     params: explicit deployment parameters (e.g. ``task.sweep_variant(p, v).deployment``)
     replacing the variant's in the MuJoCo environment; the variant still names the
@@ -70,6 +79,7 @@ def execute(task: Task | str | Path, variant: str | None = None, env: str = "dep
     surrogate_variant: a variant name or :class:`mjadapt.tasks.Variant` whose surrogates
     the adapters use instead of the variant's (e.g. retrained at a shift-map point).
     """
+    envvars.check()
     with pinned():
         return _execute(task if isinstance(task, Task) else load_task(task), variant, env, methods,
                         seed, steps, out, record, progress, params, on_trace, surrogate_variant)
@@ -94,6 +104,12 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
                         f"use --env deployment (the training env runs only 'none')")
     if params is not None and env != "deployment":
         raise TaskError("explicit deployment params need env='deployment'")
+    if env == "deployment":
+        check_model(task)
+    for spec in specs:   # what only the optimiser can judge (e.g. the size of its programs)
+        optimiser_class(spec.optimiser).check(task, spec.horizon)
+    out = Path(out) if out else default_out(task.id, v.name, env, seed)
+    outputs.check_folder(out, "run")
 
     pi = policy_mod.load_or_train(task, progress=progress)
     sur = None
@@ -106,12 +122,9 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
         return make_env(task, env, v.name, seed=seed, steps=steps)
 
     context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
-    out = Path(out) if out else default_out(task.id, v.name, env, seed)
-    out.mkdir(parents=True, exist_ok=True)
-    cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
-    for stale in ("metrics.json", "recording.rrd"):  # an earlier run's files never sit beside ours
-        (out / stale).unlink(missing_ok=True)
-
+    folder = outputs.claim(out, "run")   # made, marked and locked only now that everything loaded
+    cache.remove_stale_temporaries(out, FINAL + PARTIAL)
+    replaces_finished = _finished(out / FINAL[0])
     recorder = None
     if record:
         from mjadapt.recording import Recorder  # lazy: rerun is heavy, only a recording run needs it
@@ -152,13 +165,33 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
         if recorder is not None:
             recorder.log_metrics(cache.finite_or_null(result))
     finally:
-        # finished methods are never lost: on an interrupt or error this writes what is done
+        # finished methods are never lost: on an interrupt or error this writes what is done,
+        # beside (not over) a finished result of an earlier run
+        names = FINAL if complete or not replaces_finished else PARTIAL
         if recorder is not None:
             if not complete:
                 recorder.log_metrics(cache.finite_or_null(result))
-            recorder.close(complete=complete)
-        cache.atomic_write_json(out / "metrics.json", result)
+            recorder.close(complete=complete, path=out / names[1])
+        cache.atomic_write_json(out / names[0], result)
+        stale = PARTIAL if names == FINAL else ()
+        if names == FINAL and recorder is None:   # an earlier run's recording never sits beside ours
+            stale += (FINAL[1],)
+        for name in stale:
+            (out / name).unlink(missing_ok=True)
+        if names == PARTIAL:
+            print(f"mjadapt: {out}: this run did not finish; the finished result of the earlier run "
+                  f"there is kept ({', '.join(FINAL)}), this run's finished methods are in "
+                  f"{', '.join(PARTIAL)}", file=sys.stderr)
+        folder.release()
     return out, result
+
+
+def _finished(metrics_file: Path) -> bool:
+    """Does ``metrics_file`` hold a finished run (``"complete": true``)?"""
+    try:
+        return json.loads(Path(metrics_file).read_text()).get("complete") is True
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return False
 
 
 def _estimate(elapsed: float, done: int, total: int) -> str:

@@ -11,10 +11,10 @@ import shutil
 import time
 from pathlib import Path
 
-from mjadapt import cache
+from mjadapt import cache, envvars, outputs
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
-from mjadapt.tasks import load_task
+from mjadapt.tasks import check_model, load_task
 from mjadapt.threads import pinned
 
 
@@ -22,6 +22,7 @@ def train(task_id: str, variant: str | None = None, out: Path | None = None, for
           progress: bool = True, ship: bool = False) -> tuple[Path, dict]:
     """Train (or load) pi* and the variant's surrogates; writes ``train_report.json`` into
     ``out`` (default ``./runs/train-<task>-<variant>``). ``variant`` may be derived (``--set``)."""
+    envvars.check()
     with pinned():
         return _train(task_id, variant, out, force, progress, ship)
 
@@ -29,14 +30,17 @@ def train(task_id: str, variant: str | None = None, out: Path | None = None, for
 def _train(task_id, variant, out, force, progress, ship) -> tuple[Path, dict]:
     task = load_task(task_id)
     v = task.variant(variant)
+    check_model(task)
+    out = Path(out) if out else Path.cwd() / "runs" / f"train-{task.id}-{v.name}"
+    outputs.check_folder(out, "train")
     t0 = time.perf_counter()
     pi = policy_mod.load_or_train(task, progress=progress, force=force)
     sur = sur_mod.load_or_train(task, v.name, pi, progress=progress, force=force)
     report = sur_mod.train_report(task, v.name, pi, sur)
     report["task"], report["variant"] = task.id, v.name
     report["wall_s"] = time.perf_counter() - t0
-    out = Path(out) if out else Path.cwd() / "runs" / f"train-{task.id}-{v.name}"
-    cache.atomic_write_json(out / "train_report.json", report)
+    with outputs.claim(out, "train"):
+        cache.atomic_write_json(out / "train_report.json", report)
     if ship:
         ship_artifacts(task, v.name)
     return out, report

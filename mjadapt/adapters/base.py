@@ -167,6 +167,11 @@ class Optimiser(abc.ABC):
         self.context = context
         self.horizon = horizon
 
+    @classmethod
+    def check(cls, task, horizon: int) -> None:
+        """At the door, before anything loads or trains: a one-line TaskError if this optimiser
+        cannot run at ``horizon`` on ``task`` (default: it can)."""
+
     def reset(self) -> None:
         """Start of an episode (state kept between steps is cleared here)."""
 

@@ -34,6 +34,7 @@ from mjadapt.adapters.paper_sdp import sdp_decision
 from mjadapt.schema import TaskError
 from mjadapt.sdp.lifted import LiftedSDP, solve_pieces
 from mjadapt.sdp.unroll import HorizonNets
+from mjadapt.surrogates.nets import relu_hidden_sizes
 
 
 def merged_anchor(terms: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndarray | None]:
@@ -45,9 +46,25 @@ def merged_anchor(terms: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndar
     return total, sum(w * c for w, c in terms) / total
 
 
+#: The largest unrolled net (ReLU neurons: H x those of mu_NN) lifted-sdp@H takes: its box's
+#: symbolic bounds alone cost ~1 s a step at ~3600 (car, H = 200: 4.4 s a decision), and
+#: beyond it a run would spend minutes a step before the pieces are refused as too large.
+MAX_UNROLLED_NEURONS = 4096
+
+
 class LiftedSdpAdapter(Optimiser):
     id = "lifted-sdp"
     max_horizon = None
+
+    @classmethod
+    def check(cls, task, horizon: int) -> None:
+        if horizon == 1 and not cls.sequence:
+            return
+        per_step = sum(relu_hidden_sizes(task))
+        if horizon * per_step > MAX_UNROLLED_NEURONS:
+            raise TaskError(f"method {cls.id}@{horizon}: mu_NN unrolled {horizon} times has "
+                            f"{horizon * per_step} ReLU neurons (> {MAX_UNROLLED_NEURONS}); the lifted "
+                            f"relaxation takes H <= {MAX_UNROLLED_NEURONS // per_step} for this task")
 
     def __init__(self, context, horizon: int = 1):
         super().__init__(context, horizon)
@@ -87,6 +104,11 @@ class LiftedSdpSeqAdapter(LiftedSdpAdapter):
 #: neurons (at most MAX_PIECES pieces; sdp.lifted.solve_pieces): on the car's 10-step net
 #: the whole box leaves 16-37 unstable, a 30 x 30 moment matrix takes ~200 ms.
 SPLIT_UNSTABLE, MAX_PIECES = 8, 16
+#: After this many consecutive steps whose box was refused as too large (> 30 unstable
+#: neurons in a piece), the rest of the episode falls back at once (counted as
+#: "solver: too_large"): each refusal costs seconds of bound computations, and the
+#: horizon shrinks by one a step only near the episode's end.
+GIVE_UP_AFTER = 3
 
 
 class HorizonLiftedSDP:
@@ -98,6 +120,7 @@ class HorizonLiftedSDP:
         self.half = np.minimum(context.task.adapter.horizon_box * (high - low), (high - low) / 2)
         self.nets = HorizonNets(context.surrogates, low, high)
         self.programs: dict[int, LiftedSDP] = {}
+        self.refused_in_a_row = 0    # one instance per episode (a Method per run_method)
 
     def program(self, h: int) -> LiftedSDP:
         if h not in self.programs:
@@ -112,6 +135,9 @@ class HorizonLiftedSDP:
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         ctx, sur = self.context, self.context.surrogates
         h, m = objective.horizon, len(ctx.low)
+        if self.refused_in_a_row >= GIVE_UP_AFTER:
+            return Decision(step.policy_action, fallback=True, reason="solver: too_large", solver_ms=0.0,
+                            info={"given_up": True})
         reps = 1 if self.form == "hold" else h
         prog = self.program(h)
         c = np.tile(self.nets.centre(np.asarray(step.policy_action, float), self.half), reps)
@@ -125,6 +151,7 @@ class HorizonLiftedSDP:
         Qt, qt = d[:, None] * Q * d[None, :], d * (q - Q @ c)
         state = np.concatenate([sur.embed(step.state[None])[0], c])
         res = solve_pieces(prog, state, target, (Qt, qt), SPLIT_UNSTABLE, MAX_PIECES)
+        self.refused_in_a_row = self.refused_in_a_row + 1 if res.status == "too_large" else 0
         decision = sdp_decision(ctx, step, _first(res, c, d, m))
         if res.ok and res.action is not None:
             at = np.asarray(res.action, float)

@@ -15,7 +15,7 @@ import numpy as np
 
 from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
 from mjadapt.adapters.search import grid_search
-from mjadapt.rollout import Rollout
+from mjadapt.rollout import Rollout, StateDependentControls
 
 
 class SimOracleAdapter(Optimiser):
@@ -49,7 +49,7 @@ class SimOracleAdapter(Optimiser):
                 self._ro.close()
             try:
                 self._ro = Rollout(env)
-            except ValueError:  # controls read the MuJoCo state: step the env instead
+            except StateDependentControls:  # step the env instead
                 self._ro = None
             self._ro_env = env
         return self._ro

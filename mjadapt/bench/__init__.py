@@ -44,7 +44,7 @@ from typing import Iterable
 
 from tqdm.auto import tqdm
 
-from mjadapt import cache
+from mjadapt import cache, envvars, outputs
 from mjadapt.bench import backends, work
 from mjadapt.bench.backends import BACKENDS, make_backend
 from mjadapt.bench.jobs import MAP_METHODS, ORACLES, SWEEP_METHODS, Job, Plan, config_key, is_finished, order, plan
@@ -80,15 +80,25 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     cluster; default a local Ray instance of ``jobs`` CPUs).
     """
     t_start = time.perf_counter()
+    envvars.check()
     backends.check(backend, address)
     out = Path(out)
+    outputs.check_folder(out, "bench")
+    # the whole plan is validated (tasks, models, methods) before anything is made or deleted
+    p = plan(tasks, methods, seeds, quick, variants, steps, sweep, sweep_methods, record_first_seed,
+             maps, map_methods, map_seeds, retrain)
+    with outputs.claim(out, "bench"):
+        return _run_plan(out, p, quick, jobs, progress, scaling, fresh, backend, address, t_start)
+
+
+def _run_plan(out: Path, p: Plan, quick: bool, jobs, progress: bool, scaling, fresh: bool, backend: str,
+              address, t_start: float) -> Path:
+    """The planned runs into ``out`` (claimed), then the scaling table and the report."""
     runs_dir = out / "runs"
     if fresh:
         shutil.rmtree(runs_dir, ignore_errors=True)
         (out / "scaling.json").unlink(missing_ok=True)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    p = plan(tasks, methods, seeds, quick, variants, steps, sweep, sweep_methods, record_first_seed,
-             maps, map_methods, map_seeds, retrain)
     for m, why in p.skipped_methods.items():
         print(f"mjadapt bench: method {m!r} skipped: it does not import ({why})", file=sys.stderr)
     pending = order([j for j in p.jobs if not is_finished(runs_dir / j.name, j.key)], runs_dir)
@@ -145,7 +155,7 @@ def _scaling_cached(path: Path, key: str) -> bool:
     try:
         data = json.loads(Path(path).read_text())
         return data.get("key") == key and isinstance(data.get("rows"), list)
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError, RecursionError):
         return False
 
 

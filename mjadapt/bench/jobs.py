@@ -15,12 +15,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Iterable
 
+from mjadapt.adapters import optimiser_class
 from mjadapt.methods import default_roster, parse_spec, sort_key
 from mjadapt.methods import resolve as resolve_specs
 from mjadapt.policy import policy_key
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.surrogates import surrogate_key
-from mjadapt.tasks import DEFAULT_VARIANT, BenchSpec, load_task, task_ids
+from mjadapt.tasks import DEFAULT_VARIANT, BenchSpec, check_model, load_task, task_ids
 
 BENCH_VERSION = 1
 #: Seeds of a full bench where neither --seeds nor the task's ``[bench] seeds`` says (the
@@ -112,7 +113,7 @@ class Job:
         if runs_dir is not None:
             try:
                 return float(json.loads((Path(runs_dir) / self.name / CONFIG_FILE).read_text())["wall_s"])
-            except (OSError, ValueError, KeyError, TypeError):
+            except (OSError, ValueError, KeyError, TypeError, RecursionError):
                 pass
         return self.steps * sum(method_cost_ms(m) for m in self.methods) / 1000.0
 
@@ -162,7 +163,7 @@ def is_finished(folder: Path, key: str) -> bool:
                 return False
         metrics = json.loads((folder / "metrics.json").read_text())
         return sorted(r["method"] for r in metrics["runs"]) == sorted(conf["config"]["methods"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
         return False
 
 
@@ -222,8 +223,12 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
     task_list = [load_task(t) for t in (tasks or task_ids())]
     rosters, skipped = {}, {}
     for task in task_list:   # the default roster depends on the task (its lookahead H)
+        check_model(task)
         rosters[task.id], why = resolve(methods, task)
         skipped.update(why)
+        for m in rosters[task.id]:
+            s = parse_spec(m)
+            optimiser_class(s.optimiser).check(task, s.horizon)
     mlist = list(dict.fromkeys(m for r in rosters.values() for m in r))
     if seeds is None and not quick:   # the full default: the tasks' own (explicit seeds apply to maps too)
         seeds = {**{t.id: t.bench.seeds for t in task_list}, "*": DEFAULT_SEEDS}

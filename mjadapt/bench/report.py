@@ -109,7 +109,7 @@ def _finished_runs_info(runs_dir: Path, jobs: Iterable[Job]) -> tuple[float, int
             total += float(conf["wall_s"])
             conc = max(conc, int(conf.get("concurrency", 1)))
             gits.setdefault(str(conf.get("git") or "unknown"), None)
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
             pass
     return total, conc, list(gits)
 
@@ -221,8 +221,9 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
             if best_at:
                 L += ["**Reading.** Best method per value: "
                       + ", ".join(f"{v:g}: `{m}`" for v, m in best_at.items()) + ".", ""]
-                for m in methods:
-                    pts = sorted((r["value"], r["tracking_error_mean"]) for r in rows if r["method"] == m)
+                for m in methods:   # diverged or missing points (no error) are left out
+                    pts = sorted((r["value"], r["tracking_error_mean"]) for r in rows
+                                 if r["method"] == m and r.get("tracking_error_mean") is not None)
                     if len(pts) > 1:
                         lo, hi = min(pts, key=lambda t: t[1]), max(pts, key=lambda t: t[1])
                         L.append(f"* `{m}`: error {fmt(lo[1])} at {param} = {lo[0]:g} to {fmt(hi[1])} "

@@ -251,8 +251,9 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
             out.append("Collisions in some seed: " + ", ".join(
                 f"`{m}`" + (f" (t = {when[m]:g} s)" if m in when else "") for m in hit) + ".")
         else:
+            gaps = [a["min_gap_m"] for a in agg if a["min_gap_m"] is not None]
             out.append(f"No method collided in this horizon ({steps} steps = {steps * task.episode.dt:g} s); "
-                       f"smallest gap {fmt(min(a['min_gap_m'] for a in agg if a['min_gap_m'] is not None))} m.")
+                       f"smallest gap {fmt(min(gaps) if gaps else None)} m.")
         paper_t = task.bench.paper_collision_s
         if paper_t is not None and steps * task.episode.dt < paper_t:
             out.append(f"The horizon ({steps * task.episode.dt:g} s) ends before the paper's collision "

@@ -223,14 +223,18 @@ class Recorder:
         """The run was interrupted: the recording will say ``complete: false``."""
         self._complete = False
 
-    def close(self, complete: bool | None = None) -> None:
-        """Send buffered data, finalise the file and move it onto ``path``. Idempotent.
+    def close(self, complete: bool | None = None, path: Path | None = None) -> None:
+        """Send buffered data, finalise the file and move it onto ``path`` (default: the
+        recorder's own; the runner names another when an unfinished rerun must not replace a
+        finished recording). Idempotent.
 
         complete: None (default) means complete if ``log_metrics`` was called and
         ``mark_incomplete`` was not; False marks the recording incomplete.
         """
         if self._closed:
             return
+        if path is not None:
+            self.path = Path(path)
         if complete is False:
             self._complete = False
         elif complete is True and self._complete is None:

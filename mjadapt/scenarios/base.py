@@ -114,6 +114,18 @@ def stage_cost(task: Any, state: np.ndarray, action: np.ndarray, next_state: np.
         return float(module.policy_cost(task, states, actions, None)[0])
 
 
+def require_activation(model: Any, names: tuple[str, ...]) -> None:
+    """ValueError unless each named actuator of the compiled MjModel has an activation
+    (``dyntype="filter"``): the scenarios read a first-order lag's state from it."""
+    import mujoco  # dm_control has loaded it already
+
+    lags = (int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
+    for name in names:
+        if int(model.actuator_dyntype[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)]) not in lags:
+            raise ValueError(f'actuator {name!r} must have dyntype="filter" (its activation is the lagged '
+                             f'acceleration)')
+
+
 def clip_action(task: Any, action: np.ndarray) -> np.ndarray:
     low = np.asarray(task.episode.action_low)
     high = np.asarray(task.episode.action_high)

@@ -53,6 +53,21 @@ ACTION_NAMES = ("steering",)      # car2 adds "speed" (see the module doc)
 SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")
 STEER_JOINTS = ("steer_left", "steer_right")
 TYRES = ("rear_left_tyre", "rear_right_tyre", "front_left_tyre", "front_right_tyre")
+#: Every name of the MJCF the car reads or rewrites (checked at the door: mjadapt.tasks.mjcf_check).
+REQUIRED_MODEL_NAMES = {
+    "body": ("chassis", "rear_left", "rear_right", "front_left_knuckle", "front_right_knuckle"),
+    "joint": ("root",) + SPIN_JOINTS + STEER_JOINTS,
+    "geom": ("body", "ground") + TYRES + tuple(t.replace("_tyre", "_rim") for t in TYRES),
+    "site": ("rear_axle",),
+    "actuator": STEER_JOINTS + ("drive",),
+}
+
+
+def check_model(model) -> None:
+    """The chassis rides on a free joint (its qpos is position and quaternion)."""
+    root = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "root")
+    if int(model.jnt_type[root]) != int(mujoco.mjtJoint.mjJNT_FREE):
+        raise ValueError("joint 'root' must be a free joint (the chassis pose)")
 
 
 @dataclass(frozen=True)

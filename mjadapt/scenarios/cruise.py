@@ -43,7 +43,7 @@ both environments.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -61,6 +61,14 @@ EGO_X0 = 10.0  # m; the lead starts at EGO_X0 + d_rel (50 m for the paper's d_re
 FULL_NAMES = ("x_lead", "v_lead", "a_lead", "x_ego", "v_ego", "a_ego", "int_v_err", "u_lead")
 #: Half length and half width (m) of both cars' boxes (mjcf/cruise.xml lead_body, ego_body).
 CAR_HALF = (2.2, 0.9)
+#: Every name of the MJCF the two cars read or rewrite (checked at the door: mjadapt.tasks.mjcf_check).
+REQUIRED_MODEL_NAMES = {"body": ("lead", "ego"), "joint": ("lead_slide", "ego_slide"),
+                        "actuator": ("lead_throttle", "ego_throttle")}
+
+
+def check_model(model) -> None:
+    """Each throttle is a first-order lag: an actuator with an activation (read as a_lead, a_ego)."""
+    base.require_activation(model, REQUIRED_MODEL_NAMES["actuator"])
 
 
 def _check_common(p) -> None:
@@ -105,8 +113,8 @@ class DeploymentParams:
 
     mjcf: str
     v_set: float = 34.5
-    lead_lag: float = 0.45
-    ego_lag: float = 0.55
+    lead_lag: float = field(default=0.45, metadata={"time_constant": True})   # s (mjadapt.tasks.physics)
+    ego_lag: float = field(default=0.55, metadata={"time_constant": True})
     lead_mass: float = 1500.0
     ego_mass: float = 1500.0
     noise_std: float = 0.01

@@ -11,7 +11,7 @@ matrices are the zero-order hold of this system with lag 0.4 s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -28,6 +28,13 @@ PAPER_A_TRAIN = (1.0, 0.1, 0.0047, 0.0, 1.0, 0.0906, 0.0, 0.0, 0.8187)
 PAPER_B_TRAIN = (0.003, 0.0094, 0.1813)
 #: Half length and half width (m) of the cart's box (mjcf/linear-car.xml chassis).
 CART_HALF = (1.0, 0.5)
+#: Every name of the MJCF the cart reads or rewrites (checked at the door: mjadapt.tasks.mjcf_check).
+REQUIRED_MODEL_NAMES = {"body": ("car",), "joint": ("slide",), "geom": ("chassis",), "actuator": ("throttle",)}
+
+
+def check_model(model) -> None:
+    """The throttle is a first-order lag: an actuator with an activation."""
+    base.require_activation(model, REQUIRED_MODEL_NAMES["actuator"])
 
 
 @dataclass(frozen=True)
@@ -47,7 +54,7 @@ class TrainingParams:
 @dataclass(frozen=True)
 class DeploymentParams:
     mjcf: str
-    lag: float = 0.4
+    lag: float = field(default=0.4, metadata={"time_constant": True})   # s (mjadapt.tasks.physics)
     mass: float = 1000.0
     noise_std: float = math.exp(-4.0)
     physics_timestep: float = 0.001

@@ -298,15 +298,20 @@ class LiftedSDP:
 
 
 def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarray,
-               max_unstable: int, max_pieces: int) -> list[tuple[np.ndarray, np.ndarray, int]]:
+               max_unstable: int, max_pieces: int,
+               give_up_above: int | None = None) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """(low, high, unstable neurons) of a partition of the action box [low, high]: the piece whose interval bounds leave the
     most neurons unstable is bisected along its widest side while it has more than
-    max_unstable of them, up to max_pieces pieces (observed state)."""
+    max_unstable of them, up to max_pieces pieces (observed state). give_up_above: stop
+    early once more pieces exceed it than splits are left (each would need one more): the
+    final partition would still hold such a piece (the caller refuses it either way)."""
     def count(lo, hi):
         return int((stability(symbolic_bounds(net, np.r_[state, lo], np.r_[state, hi])) == UNSTABLE).sum())
 
     out = [(count(low, high), low, high)]
     while len(out) < max_pieces:
+        if give_up_above is not None and sum(n > give_up_above for n, *_ in out) > max_pieces - len(out):
+            break
         i = max(range(len(out)), key=lambda j: out[j][0])
         n, lo, hi = out[i]
         if n <= max_unstable:
@@ -335,7 +340,7 @@ def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int 
     Q, q = (np.asarray(x, float) for x in action_form)
     state, target = np.asarray(state, float).reshape(-1), np.asarray(target, float).reshape(-1)
     best, best_value, bound, solver_ms, first, failed = None, np.inf, np.inf, 0.0, None, False
-    parts = box_pieces(prog.net, state, prog.low, prog.high, max_unstable, max_pieces)
+    parts = box_pieces(prog.net, state, prog.low, prog.high, max_unstable, max_pieces, refuse_above)
     worst = max(n for *_, n in parts)
     if worst > refuse_above:
         return SdpResult(None, None, "too_large", False, 0.0, 0.0,

@@ -12,14 +12,17 @@ consecutive steps, and whole rollouts of pi* as deployed (the calibration data).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from dm_control.rl.control import PhysicsError
 from tqdm.auto import tqdm
 
-from mjadapt.policy import Policy
+from mjadapt.cache import one_line
+from mjadapt.policy import Policy, TrainingError
 from mjadapt.scenarios import make_deployment_env
 from mjadapt.tasks import Variant
 
@@ -129,8 +132,28 @@ def _covariance_sample(env, action: np.ndarray, seeds: np.ndarray) -> np.ndarray
 
 def collect(task, variant: str | Variant | None, policy: Policy, seed: int = 0,
             progress: bool = True) -> Dataset:
-    """Transitions and covariance samples from the variant's MuJoCo deployment env, driven by pi*."""
+    """Transitions and covariance samples from the variant's MuJoCo deployment env, driven by pi*.
+
+    MuJoCo diverging on the way (dm_control's PhysicsError: the variant's parameters are not
+    physically feasible together) is a one-line TrainingError naming the variant's settings."""
     v = resolve_variant(task, variant)
+    try:
+        return _collect(task, v, policy, seed, progress)
+    except PhysicsError as err:
+        raise TrainingError(f"surrogates {task.id}/{v.name}: MuJoCo diverged while collecting data "
+                            f"({one_line(err)}) with {_settings(task, v)}; choose feasible values") from None
+
+
+def _settings(task, v: Variant) -> str:
+    """The variant's deployment values that differ from the task file's ``[deployment]`` table."""
+    changed = {f.name: getattr(v.deployment, f.name) for f in dataclasses.fields(v.deployment)
+               if getattr(v.deployment, f.name) != getattr(task.deployment, f.name)}
+    if not changed:
+        return "the task file's [deployment] values"
+    return "[deployment] " + ", ".join(f"{k} = {val!r}" for k, val in changed.items())
+
+
+def _collect(task, v: Variant, policy: Policy, seed: int, progress: bool) -> Dataset:
     spec, ep = task.surrogate, task.episode
     T, n, m = ep.steps, len(ep.state_names), len(ep.action_names)
     low, high = action_bounds(task)

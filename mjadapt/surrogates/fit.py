@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import time
 
 import numpy as np
@@ -28,6 +27,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from mjadapt import threads
 from mjadapt.surrogates.data import Dataset
 from mjadapt.surrogates.nets import DeepNet, MuNet, SigmaNet, to_tensor
 
@@ -35,21 +35,33 @@ DEEP_EPOCH_SAMPLES = 8192     # one deep epoch = one pass over at most this many
 DEEP_MAX_LR = 1e-3            # the deep tanh net is trained with min(learning_rate, this)
 SIGMA_VAR_FLOOR_REL = 1e-4    # variance floor (all directions), relative to the largest mean variance
 MU_LBFGS_ITERS = 1500         # full-batch L-BFGS iterations after Adam for mu_NN (stops early)
-# torch threads while training. Measured on the 2-core box while other jobs ran: 2 threads
-# made a training step ~10x slower than 1 (oversubscription), and the nets here are small.
-THREADS = int(os.environ.get("MJADAPT_TORCH_THREADS", "1"))
+# torch threads while training: mjadapt.threads.count() (MJADAPT_TORCH_THREADS, default 1).
+# Measured on the 2-core box while other jobs ran: 2 threads made a training step ~10x
+# slower than 1 (oversubscription), and the nets here are small.
 
 
 @contextlib.contextmanager
 def _torch_session(seed: int):
     old = torch.get_num_threads()
-    torch.set_num_threads(THREADS)
+    torch.set_num_threads(threads.count())
     try:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             yield
     finally:
         torch.set_num_threads(old)
+
+
+def lstsq(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """The least-squares solution of X b = Y, the same bits on every call (LAPACK ?gelsd, SVD).
+
+    Not torch's default driver ?gelsy: ATen hands it an uninitialised pivot array (JPVT is
+    an input of ?gelsy: nonzero entries fix columns first), so its column order, and the
+    last bits of the solution, changed from call to call and between processes (measured:
+    300 identical calls in one process gave 6 different results; L-BFGS then amplified
+    the 1e-16 to 1e-11..1e-6 in the weights). ?gelsd is rank-revealing like ?gelsy.
+    """
+    return torch.linalg.lstsq(X, Y, driver="gelsd").solution
 
 
 def _batch_size(n_samples: int, lo: int = 64, hi: int = 1024, per_epoch: int = 40) -> int:
@@ -145,7 +157,7 @@ def fit_mu(task, data: Dataset, seed: int = 0, progress: bool = True, skip: bool
             if skip:
                 X = model.normalised_input(model.embed(S), A)
                 X1 = torch.cat([X, torch.ones(len(X), 1, dtype=torch.float64)], 1)
-                beta = torch.linalg.lstsq(X1, Y).solution
+                beta = lstsq(X1, Y)
                 model.skip.weight.copy_(beta[:-1].T)
                 model.out.bias.copy_(beta[-1])
                 model.out.weight.mul_(0.1)
@@ -190,7 +202,7 @@ def fit_deep(task, data: Dataset, seed: int = 0, progress: bool = True,
             X64 = model.features(to_tensor(s_np), to_tensor(a_np))
             Y64 = (to_tensor(d) - model.d_mean) / model.d_std
             X1 = torch.cat([X64, torch.ones(len(X64), 1, dtype=torch.float64)], 1)
-            model.linear.copy_(torch.linalg.lstsq(X1, Y64).solution)
+            model.linear.copy_(lstsq(X1, Y64))
         X = X64.float()
         Y = (Y64 - model.linear_part(X64)).float()
         gen = torch.Generator().manual_seed(seed + 1)

@@ -206,6 +206,15 @@ def architecture(task, n: int, m: int, skip: bool) -> dict:
             "sigma_hidden": list(sp.sigma_hidden)}
 
 
+def relu_hidden_sizes(task) -> list[int]:
+    """mu_NN's hidden layer sizes as the SDPs see it, from the task's [surrogate] spec alone: the
+    ReluNet export carries 2n pass-through units of the linear skip in every layer, n the
+    (embedded) state dimension (store.train's ``exported_sizes``)."""
+    sp = task.surrogate
+    n = sp.embed_dim or len(task.episode.state_names)
+    return [h + 2 * n for h in sp.mu_hidden]
+
+
 def build_models(arch: dict) -> tuple[MuNet, DeepNet, SigmaNet]:
     """Untrained nets of an ``architecture`` (weights to be loaded or fitted)."""
     n, m = arch["n"], arch["m"]

@@ -71,22 +71,43 @@ def train(task, data: Dataset, variant: str, key: str = "", seed: int = 0, progr
     return sur
 
 
+def _cached(task, v, key: str, found) -> Surrogates | None:
+    """The Surrogates of a cache hit, or None (with a one-line warning) if its content is unusable."""
+    if found is None:
+        return None
+    arrays, meta = found
+    try:
+        return _from_arrays(task, v.name, key, arrays, meta)
+    except Exception as err:   # unreadable content under a valid header: rebuild
+        warnings.warn(f"surrogates {task.id}/{v.name}: unusable cache ({cache.one_line(err)}); rebuilding",
+                      stacklevel=3)
+        return None
+
+
 def load_or_train(task, variant: str | Variant | None, policy: Policy, progress: bool = True,
                   force: bool = False, seed: int = 0) -> Surrogates:
     """The variant's surrogates from the cache (or shipped artifact); rebuilt if missing or stale.
 
     ``policy`` is the task's pi* (``mjadapt.policy.load_or_train``): it drives the data
-    collection when the surrogates are rebuilt."""
+    collection when the surrogates are rebuilt. Training holds the artifact's lock
+    (:func:`mjadapt.cache.claim`): a concurrent process needing the same surrogates waits
+    and loads this one's result instead of training them again."""
     v = resolve_variant(task, variant)
     key = surrogate_key(task, v, seed)
-    found = None if force else cache.load_any(KIND, task.id, v.name, key)
-    if found is not None:
-        arrays, meta = found
-        try:
-            return _from_arrays(task, v.name, key, arrays, meta)
-        except Exception as err:   # unreadable content under a valid header: rebuild
-            warnings.warn(f"surrogates {task.id}/{v.name}: unusable cache ({cache.one_line(err)}); rebuilding",
-                          stacklevel=2)
+    path = cache.artifact_path(KIND, task.id, v.name, key)
+    seen = cache.stamp(path)
+    sur = None if force else _cached(task, v, key, cache.load_any(KIND, task.id, v.name, key))
+    if sur is not None:
+        return sur
+    with cache.claim(path, since=seen) as written_meanwhile:
+        sur = _cached(task, v, key, cache.load(path, key)) if written_meanwhile else None
+        if sur is not None:
+            return sur
+        sur = _train_and_save(task, v, key, policy, seed, progress, path)
+    return sur
+
+
+def _train_and_save(task, v, key: str, policy: Policy, seed: int, progress: bool, path) -> Surrogates:
     t0 = time.perf_counter()
     data = collect(task, v, policy, seed=seed, progress=progress)
     sur = train(task, data, v.name, key, seed=seed, progress=progress)
@@ -97,7 +118,7 @@ def load_or_train(task, variant: str | Variant | None, policy: Policy, progress:
                             f"lower [surrogate] learning_rate or check the [deployment] table")
     meta = {"report": {k: val for k, val in sur.report.items() if k != "cached"},
             "arch": sur.report["arch"]}
-    cache.save(cache.artifact_path(KIND, task.id, v.name, key), key, _to_arrays(sur), meta)
+    cache.save(path, key, _to_arrays(sur), meta)
     if progress:
         ev = sur.report["evaluation"]
         print(f"surrogates {task.id}/{v.name}: mu_NN rmse {ev['mu']['heldout_rmse']:.3g} "
@@ -106,8 +127,29 @@ def load_or_train(task, variant: str | Variant | None, policy: Policy, progress:
     return sur
 
 
+#: The held-out arrays of an artifact: name -> (dtype kind, shape in terms of N, K, n, m).
+HELDOUT_LAYOUT = {"states": ("f", ("N", "n")), "actions": ("f", ("N", "m")), "next_states": ("f", ("N", "n")),
+                  "kind": ("i", ("N",)), "cov_states": ("f", ("K", "n")), "cov_actions": ("f", ("K", "m")),
+                  "covs": ("f", ("K", "n", "n")), "cov_means": ("f", ("K", "n")),
+                  "cov_train_mean": ("f", ("n", "n"))}
+
+
+def _check_heldout(heldout: dict, n: int, m: int) -> None:
+    """The held-out data (calibration, evaluation) in the layout :func:`train` writes."""
+    missing = [name for name in HELDOUT_LAYOUT if name not in heldout]
+    if missing:
+        raise ValueError(f"missing heldout/{missing[0]}")
+    dims = {"n": n, "m": m, "N": len(np.atleast_1d(heldout["states"])),
+            "K": len(np.atleast_1d(heldout["cov_states"]))}
+    for name, (kind, shape) in HELDOUT_LAYOUT.items():
+        a, want = np.asarray(heldout[name]), tuple(dims[d] for d in shape)
+        if a.dtype.kind != kind or a.shape != want:
+            raise ValueError(f"heldout/{name} is {a.dtype} {list(a.shape)}, expected {kind!r} {list(want)}")
+
+
 def _from_arrays(task, variant: str, key: str, arrays: dict, meta: dict) -> Surrogates:
-    """Surrogates from a cached artifact; ValueError if its content is unusable."""
+    """Surrogates from a cached artifact; ValueError if its content is unusable (non-finite, or an
+    array whose dtype or shape is not the architecture's: never cast)."""
     bad = cache.all_finite({k: v for k, v in arrays.items() if not k.startswith("heldout/")})
     if bad is not None:
         raise ValueError(f"non-finite values in {bad}")
@@ -116,11 +158,13 @@ def _from_arrays(task, variant: str, key: str, arrays: dict, meta: dict) -> Surr
         raise ValueError("architecture differs from the task's surrogate spec")
     models = build_models(arch)
     for prefix, model in zip(("mu", "deep", "sigma"), models):
+        cache.check_arrays(arrays, {f"{prefix}/{k}": t for k, t in model.state_dict().items()})
         state = {k[len(prefix) + 1:]: torch.as_tensor(v) for k, v in arrays.items()
                  if k.startswith(prefix + "/")}
         model.load_state_dict(state, strict=True)
         model.eval()
     heldout = {k[len("heldout/"):]: v for k, v in arrays.items() if k.startswith("heldout/")}
+    _check_heldout(heldout, arch["n"], arch["m"])
     sur = Surrogates(task.id, variant, key, *models, report={**meta["report"], "cached": True},
                      heldout=heldout)
     p = task.adapter.probability

@@ -17,8 +17,9 @@ from typing import Any
 
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, build, check_name
-from mjadapt.tasks.files import TASK_PATH_VAR, is_task_path, resolve_mjcf, task_ids, task_path
+from mjadapt.tasks.files import TASK_PATH_VAR, find_task_file, is_task_path, resolve_mjcf, task_ids
 from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task
+from mjadapt.tasks.physics import check_physics
 from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
 
 
@@ -31,10 +32,9 @@ def load_task(task_id: str | Path) -> Task:
             raise TaskError(f"{spec}: no such task file")
         return load_task_file(path)
     check_name("task", spec)
-    for folder in task_path():
-        path = folder / f"{spec}.toml"
-        if path.is_file():
-            return load_task_file(path)
+    path = find_task_file(spec)
+    if path is not None:
+        return load_task_file(path)
     raise TaskError(f"unknown task {spec!r} (known: {', '.join(task_ids())}; "
                     f"or give a task file's path, or add its folder to ${TASK_PATH_VAR})")
 
@@ -49,6 +49,8 @@ def load_task_file(path: Path) -> Task:
         raise TaskError(f"{name}: cannot read: {err}") from None
     except tomllib.TOMLDecodeError as err:
         raise TaskError(f"{name}: not valid TOML: {err}") from None
+    except RecursionError:   # arrays or inline tables nested thousands deep
+        raise TaskError(f"{name}: not valid TOML: nested too deeply") from None
 
     known = {"id", "scenario", "title", "episode", "training", "deployment", "objective",
              "policy", "surrogate", "adapter", "bench", "variants", "sweep"}
@@ -66,6 +68,8 @@ def load_task_file(path: Path) -> Task:
             raise TaskError(f"{name}: {err}") from None
     if task_id != path.stem:
         raise TaskError(f"{name}: id = {task_id!r}: must equal the file name {path.stem!r}")
+    if not isinstance(data.get("title", ""), str):
+        raise TaskError(f"{name}: title = {data['title']!r}: expected a string")
     try:
         scenario = scenario_module(data["scenario"])
     except TaskError as err:
@@ -76,11 +80,15 @@ def load_task_file(path: Path) -> Task:
         raise TaskError(f"{name}: [episode] state_names = {list(episode.state_names)!r}: "
                         f"scenario {data['scenario']!r} observes {list(scenario.STATE_NAMES)!r}")
     training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
-    deployment = build(scenario.DeploymentParams, data["deployment"], f"{name}: [deployment]")
+
+    def deployment_params(table: dict, where: str):
+        """Deployment parameters, each in its range and feasible at the control step."""
+        params = build(scenario.DeploymentParams, table, where)
+        check_physics(episode, params, where)
+        return params
+
+    deployment = deployment_params(data["deployment"], f"{name}: [deployment]")
     resolve_mjcf(path, deployment.mjcf)
-    if getattr(deployment, "physics_timestep", 0) > episode.dt:
-        raise TaskError(f"{name}: [deployment] physics_timestep = {deployment.physics_timestep!r}: "
-                        f"must be <= the control step [episode] dt = {episode.dt!r}")
     objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
     policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
@@ -102,7 +110,7 @@ def load_task_file(path: Path) -> Task:
             raise TaskError(f"{where} = {overrides!r}: expected a table")
         if "mjcf" in overrides:
             raise TaskError(f"{where} mjcf: a variant changes parameters, not the model file")
-        merged = build(scenario.DeploymentParams, {**deployment_table, **overrides}, where)
+        merged = deployment_params({**deployment_table, **overrides}, where)
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
@@ -122,9 +130,9 @@ def load_task_file(path: Path) -> Task:
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
             raise TaskError(f"{where} = {values!r}: expected a list of at least two numbers")
         for v in values:
-            build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} value")
+            deployment_params({**deployment_table, param: v}, f"{where} value")
         sweep.append((param, tuple(float(v) for v in values)))
-    maps = _shift_maps(name, raw_maps, dict(sweep), scenario, deployment_table)
+    maps = _shift_maps(name, raw_maps, dict(sweep), deployment_params, deployment_table)
 
     return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
@@ -140,7 +148,8 @@ def _check_table_name(file: str, table: str, kind: str, value: str) -> None:
         raise TaskError(f"{file}: [{table}]: {err}") from None
 
 
-def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: dict) -> tuple[ShiftMap, ...]:
+def _shift_maps(name: str, raw: Any, sweep: dict, deployment_params,
+                deployment_table: dict) -> tuple[ShiftMap, ...]:
     """``[sweep.maps.NAME] x = "p", y = "q"`` (values: the [sweep] lists of p and q, or
     ``x_values`` / ``y_values``), checked like the one-parameter sweep."""
     if not isinstance(raw, dict):
@@ -165,7 +174,7 @@ def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: di
                     isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
                 raise TaskError(f"{where} {axis}_values = {values!r}: expected a list of at least two numbers")
             for v in values:
-                build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} {axis}_values")
+                deployment_params({**deployment_table, param: v}, f"{where} {axis}_values")
             axes.append((param, tuple(sorted(float(v) for v in values))))
         if axes[0][0] == axes[1][0]:
             raise TaskError(f"{where}: x and y name the same parameter {axes[0][0]!r}")

@@ -15,6 +15,7 @@ from typing import Any
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, as_dict, build
 from mjadapt.tasks.files import resolve_mjcf
+from mjadapt.tasks.physics import check_physics
 from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
 
 DEFAULT_VARIANT = "deploy"
@@ -99,11 +100,12 @@ class Task:
                                 f"(they define a variant); edit a copy of the task file for [{table}]")
             if field_name == "mjcf":
                 raise TaskError(f"--set {item!r}: a variant changes parameters, not the model file")
-            overrides[field_name] = _parse_value(raw.strip())
+            overrides[field_name] = _parse_value(raw.strip(), item)
         where = f"{self.path.name}: --set deployment"
         try:
             params = build(scenario_module(self.scenario).DeploymentParams,
                            {**as_dict(base.deployment), **overrides}, where)
+            check_physics(self.episode, params, where)
         except TaskError as err:  # "--set deployment speed = .." -> "--set deployment.speed = .."
             raise TaskError(str(err).replace(f"{where} ", f"{where}.", 1)) from None
         pairs = []
@@ -170,12 +172,15 @@ OVERRIDE_SEP = "+"
 _SAFE_VALUE = re.compile(r"[A-Za-z0-9._-]+")
 
 
-def _parse_value(raw: str) -> Any:
+def _parse_value(raw: str, item: str = "") -> Any:
     """A ``--set`` value as TOML reads it (``5.4``, ``true``, ``[1, 2]``, ``"x"``); else the string."""
     try:
         return tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         return raw
+    except RecursionError:   # [[[[...]]]] thousands deep
+        short = item if len(item) <= 40 else item[:37] + "..."
+        raise TaskError(f"--set {short!r}: value nested too deeply") from None
 
 
 def _canonical(value: Any) -> str:
