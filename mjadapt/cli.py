@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import sys
 import time
@@ -351,6 +352,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
         warnings.formatwarning = _one_line_warning
+        # dm_control logs every unstable MuJoCo step through absl before raising PhysicsError;
+        # the error (a diverged episode, a one-line data-collection error) says it once
+        logging.getLogger("absl").setLevel(logging.ERROR)
         try:
             envvars.check()
         except TaskError as err:

@@ -4,8 +4,8 @@ may write into, and never losing a finished result.
 A folder is writable for a command if it is new or empty, or if it is a mjadapt output
 folder of that kind: it holds the marker file :data:`MARKER` (written first into every
 folder a command writes), or, for folders made before the marker existed, recognisable
-contents (a run's ``metrics.json``, a bench's ``bench_status.json``, a
-``train_report.json``). Anything else is refused with one line before anything loads:
+contents (a run's ``metrics.json`` or the temporaries of a killed run, a bench's
+``bench_status.json``, a ``train_report.json``). Anything else is refused with one line before anything loads:
 mjadapt never overwrites or deletes a file it did not write. The marker also carries
 the folder's lock: two commands writing into one folder at once are
 refused, not interleaved (:func:`claim`).
@@ -52,7 +52,8 @@ def folder_kind(folder: Path) -> str | None:
     if marker.is_file() and not marker.is_symlink():
         kind = _json_object(marker).get("kind")
         return kind if kind in KINDS else None
-    if {"task", "runs", "complete"} <= set(_json_object(folder / "metrics.json")):
+    if {"task", "runs", "complete"} <= set(_json_object(folder / "metrics.json")) or any(
+            next(folder.glob(f".{name}.*.tmp"), None) for name in WRITES["run"][:4]):   # a killed run's
         return "run"
     if {"runs_total", "runs_executed"} <= set(_json_object(folder / "bench_status.json")):
         return "bench"

@@ -33,10 +33,20 @@ NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_.+=@-]{0,99}")
 MAX_MAGNITUDE = 1e9   # beyond this a physical parameter is a typo, and float models overflow
 
 
+def show(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters: an error line echoes what it rejects, but
+    a value of thousands of characters (or nested thousands deep) must not become the line."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return "<nested too deeply>"
+    return text if len(text) <= limit else text[: limit - 5] + "...." + text[-1]
+
+
 def check_name(kind: str, name: Any) -> str:
     """``name`` if it is a valid task/variant/method name, else a one-line TaskError."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or ".." in name:
-        raise TaskError(f"{kind} {name!r}: not a valid name (lower-case letters, digits and "
+        raise TaskError(f"{kind} {show(name)}: not a valid name (lower-case letters, digits and "
                         f"_ . + = @ -, starting with a letter or digit, no '/' or '..')")
     return name
 
@@ -61,35 +71,35 @@ def _coerce(value: Any, tp: Any, where: str, allow_inf: bool = False) -> Any:
                 errors.append(err)
         if len(errors) == 1:  # `float | None`: the float's own message says more
             raise errors[0]
-        raise TaskError(f"{where} = {value!r}: expected {tp}")
+        raise TaskError(f"{where} = {show(value)}: expected {tp}")
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
-            raise TaskError(f"{where} = {value!r}: expected a list")
+            raise TaskError(f"{where} = {show(value)}: expected a list")
         inner = args[0]
         return tuple(_coerce(v, inner, f"{where}[{i}]", allow_inf) for i, v in enumerate(value))
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise TaskError(f"{where} = {value!r}: expected a number")
+            raise TaskError(f"{where} = {show(value)}: expected a number")
         x = float(value)
         if math.isnan(x) or (math.isinf(x) and not allow_inf):
-            raise TaskError(f"{where} = {value!r}: must be a finite number")
+            raise TaskError(f"{where} = {show(value)}: must be a finite number")
         if math.isfinite(x) and abs(x) > MAX_MAGNITUDE:
-            raise TaskError(f"{where} = {value!r}: magnitude must be <= {MAX_MAGNITUDE:g}")
+            raise TaskError(f"{where} = {show(value)}: magnitude must be <= {MAX_MAGNITUDE:g}")
         return x
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise TaskError(f"{where} = {value!r}: expected an integer")
+            raise TaskError(f"{where} = {show(value)}: expected an integer")
         if abs(value) > 2 ** 32 - 1:
-            raise TaskError(f"{where} = {value!r}: magnitude must be < 2**32")
+            raise TaskError(f"{where} = {show(value)}: magnitude must be < 2**32")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise TaskError(f"{where} = {value!r}: expected true or false")
+            raise TaskError(f"{where} = {show(value)}: expected true or false")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise TaskError(f"{where} = {value!r}: expected a string")
+            raise TaskError(f"{where} = {show(value)}: expected a string")
         return value
     raise TaskError(f"{where}: unsupported schema type {_type_name(tp)}")
 
@@ -97,19 +107,19 @@ def _coerce(value: Any, tp: Any, where: str, allow_inf: bool = False) -> Any:
 def build(cls: type, table: Any, where: str) -> Any:
     """Validate ``table`` against dataclass ``cls``; ``where`` prefixes errors."""
     if not isinstance(table, dict):
-        raise TaskError(f"{where} = {table!r}: expected a table")
+        raise TaskError(f"{where} = {show(table)}: expected a table")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in table:
         if key not in fields:
-            raise TaskError(f"{where}: unknown key {key!r} (known: {', '.join(fields)})")
+            raise TaskError(f"{where}: unknown key {show(key)} (known: {', '.join(fields)})")
     values = {}
     for name, f in fields.items():
         if name in table:
             values[name] = _coerce(table[name], hints[name], f"{where} {name}",
                                    bool(f.metadata.get("allow_inf")))
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise TaskError(f"{where}: missing field {name!r}")
+            raise TaskError(f"{where}: missing field {show(name)}")
     obj = cls(**values)
     check = getattr(obj, "check", None)
     if check is not None:
@@ -123,7 +133,7 @@ def build(cls: type, table: Any, where: str) -> Any:
 def require(condition: bool, field: str, value: Any, why: str) -> None:
     """Raise the ``field = value: why`` error used by ``check()`` methods."""
     if not condition:
-        raise ValueError(f"{field} = {value!r}: {why}")
+        raise ValueError(f"{field} = {show(value)}: {why}")
 
 
 def require_layers(field: str, sizes: tuple[int, ...], max_width: int = 4096, max_layers: int = 16) -> None:

@@ -96,13 +96,15 @@ def test_interrupt_keeps_finished_methods_and_marks_the_recording(tmp_path, monk
     monkeypatch.setattr(run_mod, "run_method", interrupted_second)
     out = tmp_path / "run"
     out.mkdir()
-    (out / "metrics.json").write_text('{"stale": true}')
+    # an earlier unfinished run of mjadapt there (no finished result to keep): replaced
+    (out / "metrics.json").write_text('{"task": "linear-car", "runs": [], "complete": false, "stale": true}')
     monkeypatch.chdir(tmp_path)
     code = cli.main(["run", "linear-car", "--method", "none", "--method", "grid", "--steps", "5",
                      "--out", str(out), "--quiet"])
     assert code == 130
     result = json.loads((out / "metrics.json").read_text())
     assert result["complete"] is False and [r["method"] for r in result["runs"]] == ["none"]
+    assert "stale" not in result
     from mjadapt.recording import inspect_recording
 
     info = inspect_recording(out / "recording.rrd")

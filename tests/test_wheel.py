@@ -1,6 +1,7 @@
-"""The package as a user gets it: build the wheel, install it into a fresh virtual
-environment (system site-packages for torch & co., the wheel itself without deps) and
-run the CLI from another directory. tasks/ and mjcf/ must travel inside the wheel."""
+"""The package as a user gets it: build the wheel, install it (without deps) into a folder
+of its own and run the CLI from another directory with that folder first on PYTHONPATH,
+under this interpreter (``sys.executable``, which has torch & co. however it was installed:
+system, virtual environment, conda). tasks/ and mjcf/ must travel inside the wheel."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import os
 import shutil
 import subprocess
 import sys
-import venv
 import zipfile
 from pathlib import Path
 
@@ -45,26 +45,31 @@ def test_wheel_installs_and_runs_from_anywhere(tmp_path):
     for shipped in ("mjadapt/_data/tasks/car.toml", "mjadapt/_data/mjcf/car.xml", "mjadapt/gym.py"):
         assert shipped in names, f"{shipped} missing from {wheel.name}"
 
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(tmp_path / "venv")
-    py = tmp_path / "venv" / "bin" / "python"
-    _run([py, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q", str(wheel)], tmp_path, env)
-    bin_dir = tmp_path / "venv" / "bin"
+    # not a venv "with system site-packages": from inside a venv those are the base
+    # interpreter's, without this environment's torch and MuJoCo
+    target = tmp_path / "site"
+    _run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q", "--target",
+          str(target), str(wheel)], tmp_path, env)
+    env["PYTHONPATH"] = str(target)
+    py = sys.executable
     # the editable install of the checkout must not shadow the wheel
     where = _run([py, "-c", "import mjadapt.paths as p; print(p.__file__); print(p.ROOT)"], tmp_path, env)
-    assert str(tmp_path / "venv") in where.splitlines()[0], where
+    assert str(target) in where.splitlines()[0], where
     assert where.splitlines()[1].endswith(os.path.join("mjadapt", "_data")), where
+    entry = next(target.glob("mjadapt-*.dist-info")) / "entry_points.txt"
+    assert "mjadapt = mjadapt.cli:main" in entry.read_text()
+    cli = [py, "-m", "mjadapt.cli"]
 
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    listing = _run([bin_dir / "mjadapt", "list"], elsewhere, env)
+    listing = _run([*cli, "list"], elsewhere, env)
     assert {"car", "linear-car", "cruise"} <= {line for line in listing.splitlines() if not line.startswith(" ")}
-    _run([bin_dir / "mjadapt", "run", "linear-car", "--method", "none", "--steps", "5", "--no-record"],
-         elsewhere, env)
+    _run([*cli, "run", "linear-car", "--method", "none", "--steps", "5", "--no-record"], elsewhere, env)
     runs = list((elsewhere / "runs").glob("linear-car-deploy-deployment-s0-*/metrics.json"))
     assert len(runs) == 1, "run writes under ./runs of the working directory"
 
     # a user task file by path, its MJCF resolved from the built-in mjcf/ folder
     user = elsewhere / "my-car.toml"
     user.write_text((REPO / "tasks" / "linear-car.toml").read_text().replace('id = "linear-car"', 'id = "my-car"'))
-    desc = _run([bin_dir / "mjadapt", "describe", str(user), "--set", "deployment.lag=0.3"], elsewhere, env)
+    desc = _run([*cli, "describe", str(user), "--set", "deployment.lag=0.3"], elsewhere, env)
     assert '"variant": "deploy+lag=0.3"' in desc

@@ -127,11 +127,12 @@ def _train_and_save(task, v, key: str, policy: Policy, seed: int, progress: bool
     return sur
 
 
-#: The held-out arrays of an artifact: name -> (dtype kind, shape in terms of N, K, n, m).
-HELDOUT_LAYOUT = {"states": ("f", ("N", "n")), "actions": ("f", ("N", "m")), "next_states": ("f", ("N", "n")),
-                  "kind": ("i", ("N",)), "cov_states": ("f", ("K", "n")), "cov_actions": ("f", ("K", "m")),
-                  "covs": ("f", ("K", "n", "n")), "cov_means": ("f", ("K", "n")),
-                  "cov_train_mean": ("f", ("n", "n"))}
+#: The held-out arrays of an artifact: name -> (dtype, shape in terms of N, K, n, m).
+HELDOUT_LAYOUT = {"states": ("float64", ("N", "n")), "actions": ("float64", ("N", "m")),
+                  "next_states": ("float64", ("N", "n")), "kind": ("int64", ("N",)),
+                  "cov_states": ("float64", ("K", "n")), "cov_actions": ("float64", ("K", "m")),
+                  "covs": ("float64", ("K", "n", "n")), "cov_means": ("float64", ("K", "n")),
+                  "cov_train_mean": ("float64", ("n", "n"))}
 
 
 def _check_heldout(heldout: dict, n: int, m: int) -> None:
@@ -141,10 +142,10 @@ def _check_heldout(heldout: dict, n: int, m: int) -> None:
         raise ValueError(f"missing heldout/{missing[0]}")
     dims = {"n": n, "m": m, "N": len(np.atleast_1d(heldout["states"])),
             "K": len(np.atleast_1d(heldout["cov_states"]))}
-    for name, (kind, shape) in HELDOUT_LAYOUT.items():
+    for name, (dtype, shape) in HELDOUT_LAYOUT.items():
         a, want = np.asarray(heldout[name]), tuple(dims[d] for d in shape)
-        if a.dtype.kind != kind or a.shape != want:
-            raise ValueError(f"heldout/{name} is {a.dtype} {list(a.shape)}, expected {kind!r} {list(want)}")
+        if a.dtype != np.dtype(dtype) or a.shape != want:
+            raise ValueError(f"heldout/{name} is {a.dtype} {list(a.shape)}, expected {dtype} {list(want)}")
 
 
 def _from_arrays(task, variant: str, key: str, arrays: dict, meta: dict) -> Surrogates:

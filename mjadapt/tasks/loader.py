@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mjadapt.scenarios import scenario_module
-from mjadapt.schema import TaskError, build, check_name
+from mjadapt.schema import TaskError, build, check_name, show
 from mjadapt.tasks.files import TASK_PATH_VAR, find_task_file, is_task_path, resolve_mjcf, task_ids
 from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task
 from mjadapt.tasks.physics import check_physics
@@ -35,7 +35,7 @@ def load_task(task_id: str | Path) -> Task:
     path = find_task_file(spec)
     if path is not None:
         return load_task_file(path)
-    raise TaskError(f"unknown task {spec!r} (known: {', '.join(task_ids())}; "
+    raise TaskError(f"unknown task {show(spec)} (known: {', '.join(task_ids())}; "
                     f"or give a task file's path, or add its folder to ${TASK_PATH_VAR})")
 
 
@@ -56,10 +56,10 @@ def load_task_file(path: Path) -> Task:
              "policy", "surrogate", "adapter", "bench", "variants", "sweep"}
     for key in data:
         if key not in known:
-            raise TaskError(f"{name}: unknown key {key!r} (known: {', '.join(sorted(known))})")
+            raise TaskError(f"{name}: unknown key {show(key)} (known: {', '.join(sorted(known))})")
     for key in ("id", "scenario", "episode", "training", "deployment", "surrogate"):
         if key not in data:
-            raise TaskError(f"{name}: missing field {key!r}")
+            raise TaskError(f"{name}: missing field {show(key)}")
     task_id = data["id"]
     if isinstance(task_id, str):
         try:
@@ -67,18 +67,18 @@ def load_task_file(path: Path) -> Task:
         except TaskError as err:
             raise TaskError(f"{name}: {err}") from None
     if task_id != path.stem:
-        raise TaskError(f"{name}: id = {task_id!r}: must equal the file name {path.stem!r}")
+        raise TaskError(f"{name}: id = {show(task_id)}: must equal the file name {show(path.stem)}")
     if not isinstance(data.get("title", ""), str):
-        raise TaskError(f"{name}: title = {data['title']!r}: expected a string")
+        raise TaskError(f"{name}: title = {show(data['title'])}: expected a string")
     try:
         scenario = scenario_module(data["scenario"])
     except TaskError as err:
-        raise TaskError(f"{name}: scenario = {data['scenario']!r}: {err}") from None
+        raise TaskError(f"{name}: scenario = {show(data['scenario'])}: {err}") from None
 
     episode = build(EpisodeSpec, data["episode"], f"{name}: [episode]")
     if tuple(episode.state_names) != tuple(scenario.STATE_NAMES):
-        raise TaskError(f"{name}: [episode] state_names = {list(episode.state_names)!r}: "
-                        f"scenario {data['scenario']!r} observes {list(scenario.STATE_NAMES)!r}")
+        raise TaskError(f"{name}: [episode] state_names = {show(list(episode.state_names))}: "
+                        f"scenario {show(data['scenario'])} observes {show(list(scenario.STATE_NAMES))}")
     training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
 
     def deployment_params(table: dict, where: str):
@@ -97,17 +97,17 @@ def load_task_file(path: Path) -> Task:
 
     raw_variants = data.get("variants", {})
     if not isinstance(raw_variants, dict):
-        raise TaskError(f"{name}: variants = {raw_variants!r}: expected tables [variants.NAME]")
+        raise TaskError(f"{name}: variants = {show(raw_variants)}: expected tables [variants.NAME]")
     for required in (DEFAULT_VARIANT, "nominal"):
         if required not in raw_variants:
-            raise TaskError(f"{name}: [variants]: missing variant {required!r}")
+            raise TaskError(f"{name}: [variants]: missing variant {show(required)}")
     deployment_table = dict(data["deployment"])
     variants = []
     for vname, overrides in raw_variants.items():
         where = f"{name}: [variants.{vname}]"
         _check_table_name(name, "variants", "variant", vname)
         if not isinstance(overrides, dict):
-            raise TaskError(f"{where} = {overrides!r}: expected a table")
+            raise TaskError(f"{where} = {show(overrides)}: expected a table")
         if "mjcf" in overrides:
             raise TaskError(f"{where} mjcf: a variant changes parameters, not the model file")
         merged = deployment_params({**deployment_table, **overrides}, where)
@@ -128,7 +128,7 @@ def load_task_file(path: Path) -> Task:
             raise TaskError(f"{where}: not a numeric deployment parameter (known: {', '.join(sorted(numeric))})")
         if not isinstance(values, list) or len(values) < 2 or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            raise TaskError(f"{where} = {values!r}: expected a list of at least two numbers")
+            raise TaskError(f"{where} = {show(values)}: expected a list of at least two numbers")
         for v in values:
             deployment_params({**deployment_table, param: v}, f"{where} value")
         sweep.append((param, tuple(float(v) for v in values)))
@@ -153,30 +153,30 @@ def _shift_maps(name: str, raw: Any, sweep: dict, deployment_params,
     """``[sweep.maps.NAME] x = "p", y = "q"`` (values: the [sweep] lists of p and q, or
     ``x_values`` / ``y_values``), checked like the one-parameter sweep."""
     if not isinstance(raw, dict):
-        raise TaskError(f"{name}: [sweep] maps = {raw!r}: expected tables [sweep.maps.NAME]")
+        raise TaskError(f"{name}: [sweep] maps = {show(raw)}: expected tables [sweep.maps.NAME]")
     out = []
     for mname, spec in raw.items():
         where = f"{name}: [sweep.maps.{mname}]"
         _check_table_name(name, "sweep.maps", "map", mname)
         if not isinstance(spec, dict):
-            raise TaskError(f"{where} = {spec!r}: expected a table with x and y")
+            raise TaskError(f"{where} = {show(spec)}: expected a table with x and y")
         unknown = set(spec) - {"x", "y", "x_values", "y_values"}
         if unknown:
-            raise TaskError(f"{where}: unknown key {sorted(unknown)[0]!r} (known: x, x_values, y, y_values)")
+            raise TaskError(f"{where}: unknown key {show(sorted(unknown)[0])} (known: x, x_values, y, y_values)")
         axes = []
         for axis in ("x", "y"):
             param = spec.get(axis)
             if param not in sweep:
-                raise TaskError(f"{where} {axis} = {param!r}: must name a swept parameter "
+                raise TaskError(f"{where} {axis} = {show(param)}: must name a swept parameter "
                                 f"(known: {', '.join(sweep)})")
             values = spec.get(f"{axis}_values", list(sweep[param]))
             if not isinstance(values, list) or len(values) < 2 or not all(
                     isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-                raise TaskError(f"{where} {axis}_values = {values!r}: expected a list of at least two numbers")
+                raise TaskError(f"{where} {axis}_values = {show(values)}: expected a list of at least two numbers")
             for v in values:
                 deployment_params({**deployment_table, param: v}, f"{where} {axis}_values")
             axes.append((param, tuple(sorted(float(v) for v in values))))
         if axes[0][0] == axes[1][0]:
-            raise TaskError(f"{where}: x and y name the same parameter {axes[0][0]!r}")
+            raise TaskError(f"{where}: x and y name the same parameter {show(axes[0][0])}")
         out.append(ShiftMap(mname, axes[0][0], axes[1][0], axes[0][1], axes[1][1]))
     return tuple(out)

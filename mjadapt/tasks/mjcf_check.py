@@ -5,15 +5,16 @@ file it names inside the model's folder (:func:`mjadapt.paths.contained`, symlin
 followed), compiles it with MuJoCo and looks up every name the scenario needs: its
 module's ``REQUIRED_MODEL_NAMES`` table (``{"body": (...), "joint": (...), ...}``,
 keys MuJoCo object types) and optionally its ``check_model(model)`` hook (ValueError:
-what else the scenario reads, e.g. an actuator's activation). Every problem is one
-:class:`~mjadapt.schema.TaskError` line naming the file and the missing name. The
-``run``, ``train`` and ``describe`` paths call it; ``mjadapt list`` does not (it stays
-fast and loads no MuJoCo). Results are cached per file version.
+what else the scenario reads, e.g. an actuator's activation); then the scenario builds
+its deployment model from it (``make_physics``, as every run does), whose lag actuators
+must span a few physics steps. Every problem is one :class:`~mjadapt.schema.TaskError`
+line naming the file and what is missing. The ``run``, ``train``, ``describe`` and
+``bench`` paths call it; ``mjadapt list`` does not (it stays fast and loads no MuJoCo).
+Results are cached per file version.
 """
 
 from __future__ import annotations
 
-import functools
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from mjadapt import paths
 from mjadapt.cache import one_line
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError
+from mjadapt.tasks.physics import MIN_TIME_CONSTANT_STEPS, substeps
 
 #: <compiler> attributes that name folders the file attributes are relative to.
 DIR_ATTRIBUTES = ("meshdir", "texturedir", "assetdir")
@@ -28,18 +30,23 @@ MAX_INCLUDE_DEPTH = 16
 
 
 def check_model(task) -> Path:
-    """The task's model file, parsed, contained, compiled and holding every name its
-    scenario needs; a one-line TaskError otherwise."""
+    """The task's model file, parsed, contained, compiled, holding every name its scenario
+    needs, and built by the scenario into its deployment model; a one-line TaskError otherwise."""
     path = task.mjcf_path(task.deployment.mjcf)
     st = path.stat()
-    _check(str(path), st.st_mtime_ns, st.st_size, task.scenario)
+    key = (str(path), st.st_mtime_ns, st.st_size, task.scenario, task.episode.dt, task.deployment)
+    if key not in _CHECKED:
+        _check(path, task)
+        _CHECKED[key] = None
     return path
 
 
-@functools.lru_cache(maxsize=64)
-def _check(path: str, mtime_ns: int, size: int, scenario: str) -> None:
-    model_file = Path(path)
-    where = f"{model_file.name}"
+#: Model files (by version, scenario and deployment) that passed :func:`check_model`.
+_CHECKED: dict[tuple, None] = {}
+
+
+def _check(model_file: Path, task) -> None:
+    where, scenario = model_file.name, task.scenario
     _check_files(model_file, model_file.parent, where, depth=0)
     import mujoco  # lazy: the task loader stays light (`mjadapt list` loads no MuJoCo)
 
@@ -60,6 +67,27 @@ def _check(path: str, mtime_ns: int, size: int, scenario: str) -> None:
             hook(model)
         except ValueError as err:
             raise TaskError(f"{where}: {one_line(err)} (scenario {scenario!r})") from None
+    try:   # the scenario's own build of the deployment model, as every run makes it
+        built = module.make_physics(task, task.deployment).model
+    except Exception as err:  # noqa: BLE001 - whatever the scenario's builder trips on, one line
+        raise TaskError(f"{where}: scenario {scenario!r} cannot build its deployment model from it: "
+                        f"{err.__class__.__name__}: {one_line(err)}") from None
+    _check_lags(built, task, where)
+
+
+def _check_lags(model, task, where: str) -> None:
+    """Every first-order lag actuator of the built model spans a few physics steps (derived
+    from the model itself, whatever the scenario declares: mjadapt.tasks.physics)."""
+    import mujoco
+
+    step = task.episode.dt / substeps(task.episode.dt, float(model.opt.timestep))
+    lags = (int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
+    for i in range(model.nu):
+        tau = float(model.actuator_dynprm[i][0])
+        if int(model.actuator_dyntype[i]) in lags and tau < MIN_TIME_CONSTANT_STEPS * step:
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
+            raise TaskError(f"{where}: actuator {name!r} has time constant {tau:g} s, below "
+                            f"{MIN_TIME_CONSTANT_STEPS} physics steps ({MIN_TIME_CONSTANT_STEPS * step:g} s)")
 
 
 def _check_files(model_file: Path, anchor: Path, where: str, depth: int) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from mjadapt.scenarios import scenario_module
-from mjadapt.schema import TaskError, as_dict, build
+from mjadapt.schema import TaskError, as_dict, build, show
 from mjadapt.tasks.files import resolve_mjcf
 from mjadapt.tasks.physics import check_physics
 from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
@@ -71,7 +71,7 @@ class Task:
         base, *pairs = name.split(OVERRIDE_SEP)
         overrides = dict(self.variants).get(base)
         if overrides is None:
-            raise TaskError(f"unknown variant {base!r} of task {self.id!r} "
+            raise TaskError(f"unknown variant {show(base)} of task {show(self.id)} "
                             f"(known: {', '.join(self.variant_names)})")
         v = Variant(base, dataclasses.replace(self.deployment, **overrides))
         if pairs:
@@ -79,7 +79,7 @@ class Task:
             for pair in pairs:
                 key, eq, value = pair.partition("=")
                 if not eq:
-                    raise TaskError(f"variant {name!r}: {pair!r} is not key=value")
+                    raise TaskError(f"variant {show(name)}: {show(pair)} is not key=value")
                 sets.append(f"deployment.{key}={value}")
             v = self.derive(base, sets)
         return v
@@ -94,12 +94,12 @@ class Task:
             key, eq, raw = item.partition("=")
             table, dot, field_name = key.strip().partition(".")
             if not eq or not dot or not field_name:
-                raise TaskError(f"--set {item!r}: expected TABLE.KEY=VALUE, e.g. deployment.speed=5.4")
+                raise TaskError(f"--set {show(item)}: expected TABLE.KEY=VALUE, e.g. deployment.speed=5.4")
             if table != "deployment":
-                raise TaskError(f"--set {item!r}: only deployment parameters can be set "
+                raise TaskError(f"--set {show(item)}: only deployment parameters can be set "
                                 f"(they define a variant); edit a copy of the task file for [{table}]")
             if field_name == "mjcf":
-                raise TaskError(f"--set {item!r}: a variant changes parameters, not the model file")
+                raise TaskError(f"--set {show(item)}: a variant changes parameters, not the model file")
             overrides[field_name] = _parse_value(raw.strip(), item)
         where = f"{self.path.name}: --set deployment"
         try:
@@ -112,7 +112,7 @@ class Task:
         for key in sorted(overrides):
             text = _canonical(getattr(params, key))
             if not _SAFE_VALUE.fullmatch(text):
-                raise TaskError(f"--set deployment.{key}={overrides[key]!r}: values of a variant "
+                raise TaskError(f"--set deployment.{key}={show(overrides[key])}: values of a variant "
                                 f"name may use only letters, digits and . _ -")
             pairs.append(f"{key}={text}")
         name = OVERRIDE_SEP.join([base.name, *pairs]) if pairs else base.name
@@ -179,8 +179,7 @@ def _parse_value(raw: str, item: str = "") -> Any:
     except tomllib.TOMLDecodeError:
         return raw
     except RecursionError:   # [[[[...]]]] thousands deep
-        short = item if len(item) <= 40 else item[:37] + "..."
-        raise TaskError(f"--set {short!r}: value nested too deeply") from None
+        raise TaskError(f"--set {show(item)}: value nested too deeply") from None
 
 
 def _canonical(value: Any) -> str:
