@@ -1,4 +1,4 @@
-"""Speed paths that must not change results: numpy forwards of the small nets, the direct
+"""Fast paths must give the slow paths' results: numpy forwards of the small nets, the direct
 Clarabel path, batched mujoco.rollout oracles. Each is checked against the slow path."""
 
 from __future__ import annotations
