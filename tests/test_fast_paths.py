@@ -128,7 +128,8 @@ def programs():
     a = np.array([0.2])
     target = net.forward(mean[None], a[None])[0] + 0.01
     low, high = -np.ones(1), np.ones(1)
-    cert, paper = ReachCertifier(net), PaperSDP(net, low, high, flat_reg=1e-4)
+    # the cvxpy-compiled programs (direct=False): the reference paths these tests check
+    cert, paper = ReachCertifier(net, direct=False), PaperSDP(net, low, high, flat_reg=1e-4, direct=False)
     lifted_set, lifted = LiftedSDP(net, low, high, state_mode="set"), LiftedSDP(net, low, high)
     out = []
     for obj, call in [(cert, lambda: cert.certify(mean, cov, rho, a, target)),

@@ -95,7 +95,6 @@ def test_certificate_contains_sampled_residuals(hidden, seed):
     cert = ReachCertifier(net)
     res = cert.certify(mean, cov, RHO, action, target)
     assert res.ok, res.reason
-    assert cert.problem.is_dpp()
     assert coverage(net, mean, cov, RHO, action, target, res.omega, 3000, rng, centre=res.centre) == 1.0
     # not vacuous: some sampled residual uses a fair part of the certified set
     s = sample_ellipsoid(mean, cov, RHO, 3000, rng)
@@ -248,7 +247,6 @@ def test_paper_sdp_feasible_and_collapses_to_zero(seed):
     sdp = PaperSDP(net, [-1.0], [1.0], delta=1e-4)
     res = sdp.solve(mean, cov, RHO, target)
     assert res.ok, res.reason
-    assert sdp.problem.is_dpp()
     U, V, tau2 = res.extra["U"], res.extra["V"], res.extra["tau2"]
     zero = np.zeros(1)
     assert -zero @ U @ zero + 2 * zero @ V + tau2 >= 0  # a = 0 satisfies the relaxed action QC
@@ -303,7 +301,7 @@ def test_lifted_sdp_set_mode_and_trust_region():
 def test_fast_path_equals_cvxpy_solve():
     """Compiled.run (cone program + Clarabel) gives what problem.solve gives."""
     _, net, mean, cov, action, target = _case(1, sigma=0.03)
-    cert = ReachCertifier(net)
+    cert = ReachCertifier(net, direct=False)
     fast = cert.certify(mean, cov, RHO, action, target)
     assert cert.last.compiled.fast
     cert.last.compiled.fast = False

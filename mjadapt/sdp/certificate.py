@@ -58,12 +58,12 @@ import numpy as np
 
 from .bounds import COV_EPS_LADDER, ellipsoid_bounds, psd_sqrt, regularised_cov, residual_scale
 from .ellipsoids import cov_factor, ellipsoid_form, min_volume_ellipsoid, sample_ellipsoid, sample_surface
-from .lemma2 import CERT_FAMILIES, LemmaProgram
+from .lemma2 import CERT_FAMILIES, DirectLemma, LemmaProgram
 from .network import ReluNet
 from .pieces import certify_pieces, phase_pieces
 from .relaxation import lp_bounds
 from .quadratic import UNSTABLE, Lift, stability, state_qc, state_scale
-from .solve import ProgramCache, finite, guarded, over_cov_ladder
+from .solve import Outcome, ProgramCache, finite, guarded, over_cov_ladder
 
 FLAT_FLOOR = 1e-3  # relative eigenvalue floor of the regulariser's shape (see linearised_image)
 # Relative eigenvalue floors of the frame: the state set's (keeps A invertible) and the
@@ -162,7 +162,9 @@ class ReachCertifier:
     whiten: solve in the whitened frame (module doc); False keeps physical units.
     solver_opts: passed to Clarabel (e.g. {"max_iter": 1} to force a failure).
     branch: neurons to branch on (0: the single relaxed program); lp_bounds: tighten the
-    bounds by the LP relaxation (module doc).
+    bounds by the LP relaxation (module doc). direct: the programs assembled straight into
+    Clarabel per call (lemma2.DirectLemma, the default: nothing compiles in an episode);
+    False: cvxpy programs compiled per frame and stability pattern (the reference).
     """
 
     CENTRES = ("nominal", "origin")
@@ -170,12 +172,14 @@ class ReachCertifier:
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
                  max_programs: int = 256, centre: str = "nominal", whiten: bool = True,
-                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True):
+                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True, direct: bool = True):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
         self.branch, self.lp_bounds = branch, lp_bounds
-        self._factory = lambda nn, pat, sc, **kw: LemmaProgram(nn, pat, sc, families, flat_reg, **kw)
+        self.direct = direct
+        program = DirectLemma if direct else LemmaProgram
+        self._factory = lambda nn, pat, sc, **kw: program(nn, pat, sc, families, flat_reg, **kw)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
         self.programs = ProgramCache(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), max_programs)
@@ -185,7 +189,7 @@ class ReachCertifier:
 
     @property
     def problem(self) -> cp.Problem | None:
-        return self.last.problem if self.last is not None else None
+        return getattr(self.last, "problem", None)
 
     def certify(self, state_mean, state_cov, rho, action, target) -> CertResult:
         """Never raises: failures come back as ok=False with a reason."""
@@ -267,7 +271,8 @@ class ReachCertifier:
             spent += _ms(other)
             best = other if _smaller(other, best) else best
         if not best.ok or _looser(best.omega, image, RETRY_LOOSER):   # still loose: exact pieces
-            found = certify_pieces(net, tight, mean, cov, rho, action, target, self.solver_opts)
+            found = certify_pieces(net, tight, mean, cov, rho, action, target, self.solver_opts,
+                                   direct=self.direct)
             if found is not None:
                 omega, centre, eta, n_pieces, ms = found
                 exact = CertResult(omega, "pieces", True, 0.0, ms, "", eta, centre=centre,
@@ -343,7 +348,6 @@ class ReachCertifier:
         hi_all = np.concatenate([b[1] for b in bounds])
         sbin, sc = state_scale(cov, rho)
         prog = self.last = programs.get(codes, sbin, sc, **({"free_centre": True} if free else {}))
-        prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
         centre = np.zeros_like(target)
         if self.centre == "nominal":  # certify r − c, c = target − μ_NN(μ_s, a)
             centre = target - net.forward(mean[None], action[None])[0]
@@ -351,22 +355,26 @@ class ReachCertifier:
         shape = linearised_image(net, mean, cov, rho, action)
         scale = (float(np.sqrt(np.linalg.eigvalsh(shape)[-1])) if self.centre == "nominal"
                  else residual_scale(net, bounds, aim))
-        prog.shape_t.value = psd_sqrt(shape / scale ** 2) if free else shape / scale ** 2
-        checks = []
-        for piece in prog.pieces:
-            c_all, d0 = piece.lift.all_offsets(mean, action, net=net)
-            unstable = piece.pattern == UNSTABLE
-            piece.relu.update(c_all[unstable], lo_all[unstable], hi_all[unstable])
-            piece.update_phases(c_all, lo_all, hi_all)
-            piece.out.update(d0 - aim, scale)
-            checks.append((piece, hi_all[unstable], d0 - aim))
+        shape_t = psd_sqrt(shape / scale ** 2) if free else shape / scale ** 2
         # A stalled solve's point is kept for the branched programs: the check below makes
         # any point sound (Ω/(1+η)), and the smallest certificate wins anyway.
         salvage = len(prog.pieces) > 1
-        out = prog.compiled.run(self.solver_opts, salvage=salvage)
+        Qs = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
+        data = []
+        for piece in prog.pieces:
+            c_all, d0 = piece.lift.all_offsets(mean, action, net=net)
+            data.append((c_all, lo_all, hi_all, d0 - aim))
+        if self.direct:
+            sol, om_t, shift = prog.run(Qs, shape_t, scale, data, self.solver_opts, salvage)
+            out = Outcome(sol.status, sol.ok, sol.solver_ms, "" if sol.ok else f"solver status {sol.status}",
+                          salvaged=om_t is not None and not sol.ok)
+            violation = lambda: prog.violation(rho, cov, scale)
+        else:
+            out, om_t, shift = self._run_cvxpy(prog, Qs, shape_t, scale, data, salvage)
+            violation = lambda: max(piece.violation(rho, cov, lo_hi[2][piece.pattern == UNSTABLE], lo_hi[3])
+                                    for piece, lo_hi in zip(prog.pieces, data))
         if not (out.ok or out.salvaged):
             return CertResult(None, out.status, False, 0.0, out.solver_ms, out.reason)
-        om_t = prog.omega_t.value
         if not finite(om_t):
             return CertResult(None, out.status, False, 0.0, out.solver_ms, "non-finite Omega")
         om_t = 0.5 * (om_t + om_t.T)
@@ -374,17 +382,29 @@ class ReachCertifier:
         if eig[0] <= 0:
             return CertResult(None, out.status, False, 0.0, out.solver_ms,
                               f"Omega not positive definite (min eig {eig[0]:.3g})")
-        eta = max(piece.violation(rho, cov, hi, d) for piece, hi, d in checks)
+        eta = violation()
         if not np.isfinite(eta) or eta > (1.0 if salvage else 1e-3):
             return CertResult(None, out.status, False, 0.0, out.solver_ms,
                               f"certificate LMI violated (eta={eta:.3g})")
-        omega = prog.pieces[0].out.omega(om_t)
+        omega = om_t / scale ** 2
         if free:   # om_t = σΩ^½ and b̃ = shift: Ω = om_t²/σ², c = c₀ + σ om_t⁻¹ b̃
             omega = om_t @ om_t / scale ** 2
-            centre = centre + scale * np.linalg.solve(om_t, prog.shift.value)
+            centre = centre + scale * np.linalg.solve(om_t, shift)
         return CertResult(0.5 * (omega + omega.T) / (1.0 + eta),
                           out.status if out.ok else "stalled_verified", True, 0.0,
                           out.solver_ms, "", eta, centre=centre, pieces=len(prog.pieces))
+
+    def _run_cvxpy(self, prog, Qs, shape_t, scale, data, salvage):
+        """The compiled cvxpy program (direct=False): parameters set, solved; (Outcome, Ω̃, shift)."""
+        prog.Qs.value, prog.shape_t.value = Qs, shape_t
+        for piece, (c_all, lo_all, hi_all, d) in zip(prog.pieces, data):
+            unstable = piece.pattern == UNSTABLE
+            piece.relu.update(c_all[unstable], lo_all[unstable], hi_all[unstable])
+            piece.update_phases(c_all, lo_all, hi_all)
+            piece.out.update(d, scale)
+        out = prog.compiled.run(self.solver_opts, salvage=salvage)
+        shift = prog.shift.value if prog.shift is not None else None
+        return out, prog.omega_t.value, shift
 
 
 def _sampled_image(net: ReluNet, mean, cov, rho, action, target):

@@ -22,7 +22,8 @@ from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale, symbolic_bounds
 from .network import ReluNet
-from .quadratic import UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, unstable_bounds
+from .quadratic import (UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_outer,
+                        unstable_bounds)
 from .solve import (OK_STATUSES, Compiled, ProgramCache, SdpResult, Stopwatch, finite, guarded,
                     over_cov_ladder, variable)
 
@@ -64,12 +65,6 @@ class _LiftedProgram:
         self.compiled = Compiled(self.problem)
 
 
-def _sym(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Batched sym(u vᵀ) = (u vᵀ + v uᵀ)/2 for rows u, v (k, N) -> (k, N, N)."""
-    o = u[:, :, None] * v[:, None, :]
-    return 0.5 * (o + o.transpose(0, 2, 1))
-
-
 class _DirectProgram:
     """The observed-state program of `_LiftedProgram`, assembled straight into Clarabel's
     (q, A, b) for one step: no cvxpy, so a new stability pattern costs nothing to "compile".
@@ -95,25 +90,16 @@ class _DirectProgram:
         m = len(low)
         ii, jj = np.repeat(np.arange(m), m), np.tile(np.arange(m), m)
         # pa ≥ ℓ, pa ≤ u and the lifted box products, as in _box_products
-        self.box = np.concatenate([_sym(v, np.repeat(e, m, 0)), _sym(u, np.repeat(e, m, 0)),
-                                   _sym(v[ii], v[jj]), _sym(u[ii], u[jj]), _sym(v[ii], u[jj])])
+        self.box = np.concatenate([sym_outer(v, np.repeat(e, m, 0)), sym_outer(u, np.repeat(e, m, 0)),
+                                   sym_outer(v[ii], v[jj]), sym_outer(u[ii], u[jj]), sym_outer(v[ii], u[jj])])
 
     def svec(self, M: np.ndarray) -> np.ndarray:
         return M[..., self.iu, self.ju] * self.w
 
     def relu_forms(self, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(equality forms, inequality forms) of the ReLU families at the coefficient rows."""
-        lift, rows = self.lift, iter(coef)
-        e = np.broadcast_to(lift.e, (lift.H, lift.N))
-        eq, ineq = [], []
-        for f in self.relu.families:
-            M = np.zeros((lift.H, lift.N, lift.N))
-            for R, S, _ in f.quad:
-                M += next(rows)[:, None, None] * _sym(R, S)
-            for T, _ in f.lin:
-                M += next(rows)[:, None, None] * _sym(T, e)
-            if f.const:
-                M[:, lift.last, lift.last] += next(rows)
+        lift, eq, ineq = self.lift, [], []
+        for f, M in self.relu.forms(coef):
             (eq if f.equality else ineq).append(M)
         empty = np.zeros((0, lift.N, lift.N))
         return (np.concatenate(eq) if eq else empty), (np.concatenate(ineq) if ineq else empty)

@@ -30,8 +30,9 @@ import cvxpy as cp
 import numpy as np
 
 from .bounds import psd_sqrt, regularised_cov
+from .direct import ConeProgram, settings, sym_basis, sym_value
 from .network import ReluNet
-from .quadratic import BRANCHED, UNSTABLE, stability
+from .quadratic import BRANCHED, UNSTABLE, stability, sym_outer
 from .relaxation import piece_feasible
 
 MAX_PIECES = 64          # pieces of one program (36 at cruise's worst step)
@@ -156,9 +157,13 @@ def _soc_term(lin, W):
     return 0.5 * (P + P.T)
 
 
-def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_opts=None):
+def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_opts=None,
+                   direct: bool = True):
     """(Ω, centre, η, pieces, solver_ms) of {(r − c)ᵀΩ(r − c) ≤ 1} over every linear piece,
-    or None when the pieces are too many or the solve gives no usable point."""
+    or None when the pieces are too many or the solve gives no usable point.
+
+    direct: the program assembled straight into Clarabel (no compilation); False: through
+    cvxpy (the reference)."""
     codes = linear_pieces(net, bounds, mean, cov, rho, action)
     if not codes:
         return None
@@ -170,8 +175,7 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
     E[n, n] = 1.0
     D = np.eye(n + 1)
     D[n, n] = -1.0                      # vᵀDv = zᵀz − 1: the piece's own ellipsoid
-    A, b = cp.Variable((k, k), PSD=True), cp.Variable(k)
-    pieces, constraints = [], []
+    pieces = []
     for code in codes:
         Fo, o, H, e = _affine(net, code, L, mean, action)
         c, R = _piece_frame(H, e)
@@ -182,44 +186,28 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
         upp = _unit_rows(np.hstack([-H, (np.linalg.norm(H, axis=1) + HALFSPACE_PAD)[:, None]]) @ T)
         ball = T.T @ -D @ T                  # vᵀ(·)v = 1 − uᵀu, in z
         ball = ball / np.abs(ball).max()
-        Q = _products(lin, upp)
-        lam, lam_u = cp.Variable(nonneg=True), cp.Variable(nonneg=True)
-        nu = cp.Variable(len(Q), nonneg=True) if len(Q) else None
-        M = E + lam * D - lam_u * ball
-        if nu is not None:
-            M = M - cp.reshape(Q.T @ nu, (n + 1, n + 1), order="C")
-        q = t = None
-        if len(lin):
-            q, t = cp.Variable((len(lin), n)), cp.Variable(len(lin), nonneg=True)
-            constraints.append(cp.norm(q, 2, axis=1) <= t)
-            M = M - _soc_term(lin, cp.hstack([-q, cp.reshape(t, (len(lin), 1), order="C")]))
-        Y = cp.hstack([A @ F, cp.reshape(A @ g + b, (k, 1), order="C")])
-        constraints.append(cp.bmat([[M, Y.T], [Y, np.eye(k)]]) >> 0)
-        pieces.append((F, g, ball, Q, lam, lam_u, nu, lin, q, t))
-    problem = cp.Problem(cp.Maximize(cp.log_det(A)), constraints)
+        pieces.append((F, g, ball, _products(lin, upp).reshape(-1, n + 1, n + 1), lin))
     t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            problem.solve(solver=cp.CLARABEL, **{**SOLVER_OPTS, **(solver_opts or {})})
-    except Exception:   # solver errors: the caller keeps its certificate
-        return None
+    found = (_solve_direct if direct else _solve_cvxpy)(pieces, E, D, n, k, {**SOLVER_OPTS, **(solver_opts or {})})
     solver_ms = 1e3 * (time.perf_counter() - t0)
-    if A.value is None or b.value is None or not np.all(np.isfinite(A.value)):
+    if found is None:
         return None
-    Av, bv = 0.5 * (A.value + A.value.T), b.value
+    Av, bv, mults = found
+    if not (np.all(np.isfinite(Av)) and np.all(np.isfinite(bv))):
+        return None
+    Av = 0.5 * (Av + Av.T)
     if np.linalg.eigvalsh(Av)[0] <= 0:
         return None
     lam_min = np.inf
     # the LMIs again, in numpy, with the multipliers clipped into their cones
-    for F, g, ball, Q, lam, lam_u, nu, lin, q, t in pieces:
-        M = E + max(float(lam.value), 0.0) * D - max(float(lam_u.value), 0.0) * ball
-        if nu is not None:
-            M = M - (Q.T @ np.clip(nu.value, 0.0, None)).reshape(n + 1, n + 1)
-        if q is not None:
-            tv = np.clip(t.value, 0.0, None)
-            qn = np.linalg.norm(q.value, axis=1)
-            qv = q.value * np.minimum(1.0, tv / np.maximum(qn, 1e-300))[:, None]
+    for (F, g, ball, Q, lin), (lam, lam_u, nu, q, t) in zip(pieces, mults):
+        M = E + max(float(lam), 0.0) * D - max(float(lam_u), 0.0) * ball
+        if len(Q):
+            M = M - np.einsum("j,jab->ab", np.clip(nu, 0.0, None), Q)
+        if len(lin):
+            tv = np.clip(t, 0.0, None)
+            qn = np.linalg.norm(q, axis=1)
+            qv = q * np.minimum(1.0, tv / np.maximum(qn, 1e-300))[:, None]
             M = M - _soc_term(lin, np.hstack([-qv, tv[:, None]]))
         Y = np.hstack([Av @ F, (Av @ g + bv)[:, None]])
         lam_min = min(lam_min, float(np.linalg.eigvalsh(M - Y.T @ Y)[0]))
@@ -229,3 +217,88 @@ def certify_pieces(net: ReluNet, bounds, mean, cov, rho, action, target, solver_
     omega = Av @ Av / (1.0 + eta)
     centre = (target - nominal) - np.linalg.solve(Av, bv)
     return 0.5 * (omega + omega.T), centre, eta, len(codes), solver_ms
+
+
+def _solve_direct(pieces, E, D, n, k, opts):
+    """The pieces' program in Clarabel's form (sdp.direct); (A, b, per-piece multipliers) or None.
+
+    Per piece the LMI [[M, Yᵀ], [Y, I]] ⪰ 0 is M₀ + Σ x_j M_j with the x_j: λ, λ_u, ν, the
+    entries of q and t, and the shared A (its entries) and b."""
+    prog = ConeProgram()
+    nA = k * (k + 1) // 2
+    A, b = prog.var(nA), prog.var(k)
+    BA = sym_basis(k)
+    S = n + 1 + k
+    top = lambda X: np.pad(X, ((0, 0), (0, k), (0, k)))        # an (n+1)-block into the LMI
+    const = top((E)[None])[0]
+    const[n + 1:, n + 1:] = np.eye(k)
+    handles = []
+    for F, g, ball, Q, lin in pieces:
+        lam, lam_u, nu = prog.var(1), prog.var(1), prog.var(len(Q))
+        r = len(lin)
+        q, t = prog.var(r * n), prog.var(r)
+        terms = [(lam, top(D[None])), (lam_u, top(-ball[None]))]
+        if len(Q):
+            terms.append((nu, top(-Q)))
+        if r:
+            eye = np.eye(n + 1)
+            # −soc_term(lin, [−q, t]): q_{i,c} enters as +sym(lin_i e_cᵀ), t_i as −sym(lin_i e_nᵀ)
+            Mq = np.stack([sym_outer(lin[i:i + 1], eye[c:c + 1])[0] for i in range(r) for c in range(n)])
+            Mt = -sym_outer(lin, np.repeat(eye[n:n + 1], r, 0))
+            terms += [(q, top(Mq)), (t, top(Mt))]
+        Ya = np.zeros((nA, S, S))        # Y = [A F, A g + b] in the lower-left block
+        Ya[:, n + 1:, :n] = np.einsum("pab,bi->pai", BA, F)
+        Ya[:, n + 1:, n] = np.einsum("pab,b->pa", BA, g)
+        Yb = np.zeros((k, S, S))
+        Yb[np.arange(k), n + 1 + np.arange(k), n] = 1.0
+        for X in (Ya, Yb):
+            X[:, :n + 1, n + 1:] = X[:, n + 1:, :n + 1].transpose(0, 2, 1)
+        prog.lmi(terms + [(A, Ya), (b, Yb)], const)
+        signed = np.concatenate([lam, lam_u, nu, t])
+        prog.linear("nonneg", [(signed, np.eye(len(signed)))], 0.0, len(signed))
+        for i in range(r):                # ‖q_i‖ ≤ t_i
+            rows = np.zeros((n, n + 1))
+            rows[:, 1:] = np.eye(n)
+            prog.soc([(t[i:i + 1], np.eye(n + 1)[:1]), (q[i * n:(i + 1) * n], rows)], np.zeros(n + 1), n + 1)
+        handles.append((lam, lam_u, nu, q, t, r))
+    prog.log_det(A, k)
+    opts = {key: v for key, v in opts.items() if key != "accept_unknown"}   # any point is checked
+    sol = prog.solve(settings(**opts))
+    x = sol.x
+    if not np.all(np.isfinite(x)):
+        return None
+    mults = [(x[lam][0], x[lam_u][0], x[nu], x[q].reshape(r, n), x[t]) for lam, lam_u, nu, q, t, r in handles]
+    return sym_value(x[A], k), x[b], mults
+
+
+def _solve_cvxpy(pieces, E, D, n, k, opts):
+    """The same program through cvxpy (the reference of _solve_direct)."""
+    A, b = cp.Variable((k, k), PSD=True), cp.Variable(k)
+    constraints, handles = [], []
+    for F, g, ball, Q, lin in pieces:
+        lam, lam_u = cp.Variable(nonneg=True), cp.Variable(nonneg=True)
+        nu = cp.Variable(len(Q), nonneg=True) if len(Q) else None
+        M = E + lam * D - lam_u * ball
+        if nu is not None:
+            M = M - cp.reshape(Q.reshape(len(Q), -1).T @ nu, (n + 1, n + 1), order="C")
+        q = t = None
+        if len(lin):
+            q, t = cp.Variable((len(lin), n)), cp.Variable(len(lin), nonneg=True)
+            constraints.append(cp.norm(q, 2, axis=1) <= t)
+            M = M - _soc_term(lin, cp.hstack([-q, cp.reshape(t, (len(lin), 1), order="C")]))
+        Y = cp.hstack([A @ F, cp.reshape(A @ g + b, (k, 1), order="C")])
+        constraints.append(cp.bmat([[M, Y.T], [Y, np.eye(k)]]) >> 0)
+        handles.append((lam, lam_u, nu, q, t, len(lin)))
+    problem = cp.Problem(cp.Maximize(cp.log_det(A)), constraints)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            problem.solve(solver=cp.CLARABEL, **opts)
+    except Exception:   # solver errors: the caller keeps its certificate
+        return None
+    if A.value is None or b.value is None:
+        return None
+    val = lambda v, shape: np.zeros(shape) if v is None else np.asarray(v.value, float).reshape(shape)
+    mults = [(float(lam.value), float(lam_u.value), val(nu, (0,)) if nu is None else np.asarray(nu.value, float),
+              val(q, (r, n)), val(t, (r,))) for lam, lam_u, nu, q, t, r in handles]
+    return A.value, b.value, mults

@@ -262,6 +262,24 @@ class ReluQC:
         norm = 1.0 / np.maximum(hi - lo, 1e-12) ** 2
         return np.stack([coef[k] * norm for k in self.slots])
 
+    def forms(self, coef: np.ndarray) -> list[tuple["Family", np.ndarray]]:
+        """Per family, the (H, N, N) symmetric matrices M_i with q_i(z) = zᵀM_i z at the
+        coefficient rows ``coef``: the lifted programs impose ⟨M_i, P⟩ (= or ≥) 0, the
+        S-procedure ones subtract Σ μ_i M_i (the same matrices as `matrix`, symmetrised)."""
+        lift, rows = self.lift, iter(coef)
+        e = np.broadcast_to(lift.e, (lift.H, lift.N))
+        out = []
+        for f in self.families:
+            M = np.zeros((lift.H, lift.N, lift.N))
+            for R, S, _ in f.quad:
+                M += next(rows)[:, None, None] * sym_outer(R, S)
+            for T, _ in f.lin:
+                M += next(rows)[:, None, None] * sym_outer(T, e)
+            if f.const:
+                M[:, lift.last, lift.last] += next(rows)
+            out.append((f, M))
+        return out
+
     def multipliers(self) -> list[cp.Variable]:
         """One multiplier vector per family (signs: `sign_constraints`)."""
         return [cp.Variable(self.lift.H, name=f"mu_{f.name}") for f in self.families]
@@ -292,6 +310,12 @@ class ReluQC:
             v = f.lifted(P, p, ps)
             out.append(v == 0 if f.equality else v >= 0)
         return out
+
+
+def sym_outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Batched sym(u vᵀ) = (u vᵀ + v uᵀ)/2 for rows u, v (k, N) -> (k, N, N)."""
+    o = u[:, :, None] * v[:, None, :]
+    return 0.5 * (o + o.transpose(0, 2, 1))
 
 
 def unstable_bounds(bounds: list[tuple[np.ndarray, np.ndarray]], pattern: np.ndarray):

@@ -24,6 +24,7 @@ import numpy as np
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
 from .lemma2 import CERT_FAMILIES
 from .network import ReluNet
+from .direct import ConeProgram, SolverCache, settings, sym_basis, sym_value
 from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed, unstable_bounds
 from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
 
@@ -63,30 +64,113 @@ class _Theorem1Program:
         self.compiled = Compiled(self.problem)
 
 
+class _DirectTheorem1:
+    """The program of `_Theorem1Program` for one step, assembled straight into Clarabel
+    (sdp.direct): the same variables, constraints and objective, no cvxpy.
+
+    Variables: τ₁, τ₂, U (its entries), V, Ω̃ (its entries), one multiplier per unstable neuron
+    and ReLU family; the LMI is M₀ + Σ x_j M_j ⪰ 0 with the M_j written out below (direct
+    form below OutputForm.SCHUR_FROM unstable neurons, its Schur complement from there on).
+    """
+
+    def __init__(self, lift: Lift, families, low, high, delta, flat_reg: float):
+        self.lift, self.relu = lift, ReluQC(lift, families, parameters=False)
+        self.low, self.high, self.delta, self.flat_reg = low, high, delta, flat_reg
+
+    def build(self, Qs, coef, d, frame, mu=None) -> tuple[ConeProgram, dict]:
+        """frame: B⁻¹ (k×k) of the output's frame r = B r̃, Ω = B⁻ᵀΩ̃B⁻¹ (σ⁻¹I: the residual scale)."""
+        lift, m, k = self.lift, self.lift.net.n_action, self.lift.net.n_out
+        N, E_a = lift.N, lift.E_a
+        prog = ConeProgram()
+        v = {"tau1": prog.var(1), "tau2": prog.var(1), "U": prog.var(m * (m + 1) // 2), "V": prog.var(m),
+             "om": prog.var(k * (k + 1) // 2)}
+        forms = self.relu.forms(coef) if self.relu.families else []
+        mults = [(f, prog.var(lift.H), M) for f, M in forms]
+        ee = np.outer(lift.e, lift.e)
+        BU = sym_basis(m)
+        pad = np.zeros((len(BU), m + 1, m + 1))
+        pad[:, :m, :m] = BU
+        U_terms = np.einsum("ai,pab,bj->pij", E_a, pad, E_a)       # −E_aᵀ[[−U, ·], ·]E_a: +U
+        Vm = np.zeros((m, m + 1, m + 1))
+        Vm[np.arange(m), np.arange(m), m] = Vm[np.arange(m), m, np.arange(m)] = 1.0
+        V_terms = -np.einsum("ai,pab,bj->pij", E_a, Vm, E_a)
+        if mu is not None:   # convex–concave: + (2μᵀV − tr(μμᵀU)) eeᵀ
+            V_terms = V_terms + 2 * mu[:, None, None] * ee
+            U_terms = U_terms - np.einsum("ab,pab->p", np.outer(mu, mu), BU)[:, None, None] * ee
+        G_terms = [(v["tau1"], -sym_embed(Qs, lift.E_s)[None]), (v["tau2"], -ee[None]),
+                   (v["U"], U_terms), (v["V"], V_terms)] + [(c, -M) for _, c, M in mults]
+        C = lift.C0.copy()
+        C[:, lift.last] += d
+        C = frame @ C
+        Bom = sym_basis(k)
+        if lift.H < OutputForm.SCHUR_FROM:   # G − CᵀΩ̃C/σ² ⪰ 0
+            prog.lmi(G_terms + [(v["om"], -np.einsum("ai,pab,bj->pij", C, Bom, C))], ee)
+        else:                                # [[G, CᵀΩ̃/σ], [Ω̃C/σ, Ω̃]] ⪰ 0
+            big = lambda M: np.pad(M, ((0, 0), (0, k), (0, k)))
+            Om = np.zeros((len(Bom), N + k, N + k))
+            Om[:, :N, N:] = np.einsum("ai,pab->pib", C, Bom)
+            Om[:, N:, :N] = Om[:, :N, N:].transpose(0, 2, 1)
+            Om[:, N:, N:] = Bom
+            prog.lmi([(c, big(M)) for c, M in G_terms] + [(v["om"], Om)], big(ee[None])[0])
+        one = lambda x: np.ones((len(x), 1))
+        prog.linear("nonneg", [(v["tau1"], one(v["tau1"])), (v["tau2"], one(v["tau2"]))], 0.0, 2)
+        ineq = [(c, np.eye(lift.H)) for f, c, _ in mults if not f.equality]
+        for c, I in ineq:
+            prog.linear("nonneg", [(c, I)], 0.0, lift.H)
+        # Uℓ ≤ V ≤ Uu and tr(U)δ ≤ τ₂
+        Ul, Uh = np.einsum("pab,b->pa", BU, self.low), np.einsum("pab,b->pa", BU, self.high)
+        prog.linear("nonneg", [(v["V"], np.eye(m)), (v["U"], -Ul)], 0.0, m)
+        prog.linear("nonneg", [(v["V"], -np.eye(m)), (v["U"], Uh)], 0.0, m)
+        trU = np.einsum("paa->p", BU)[:, None]
+        prog.linear("nonneg", [(v["tau2"], np.ones((1, 1))), (v["U"], -self.delta * trU)], 0.0, 1)
+        if m == 1:                           # U ⪰ 0
+            prog.linear("nonneg", [(v["U"], np.ones((1, 1)))], 0.0, 1)
+        else:
+            prog.lmi([(v["U"], BU)], np.zeros((m, m)))
+        if self.flat_reg or not ROOT:
+            prog.log_det(v["om"], k)
+        else:
+            prog.root_det(v["om"], k)
+        if self.flat_reg:
+            prog.minimise(v["om"], self.flat_reg * np.einsum("paa->p", Bom))
+        return prog, v
+
+
 class PaperSDP:
-    """Theorem 1 per network and action box; compiled once per stability pattern.
+    """Theorem 1 per network and action box.
 
     delta: the paper's small lower bound on the action set's size (tr(U)δ ≤ τ₂).
     solver_opts go to Clarabel. flat_reg > 0 subtracts flat_reg·tr(Ω̃) from the
     objective (as ReachCertifier does) to keep flat reach sets bounded; the
     default 0 is the program as written, which is then unbounded (ok=False).
+    direct: each step's program assembled straight into Clarabel (`_DirectTheorem1`, the
+    default); False: the DPP cvxpy program compiled once per stability pattern (the
+    reference the direct one is tested against).
     """
 
     def __init__(self, net: ReluNet, low, high, delta: float = 1e-4,
                  solver_opts: dict | None = None, families: tuple[str, ...] = CERT_FAMILIES,
-                 convex_concave: bool = False, flat_reg: float = 0.0, max_programs: int = 256):
-        self.net, self.solver_opts = net, solver_opts
+                 convex_concave: bool = False, flat_reg: float = 0.0, max_programs: int = 256,
+                 direct: bool = True):
+        self.net, self.solver_opts, self.direct, self.convex_concave = net, solver_opts, direct, convex_concave
         self.low = np.atleast_1d(np.asarray(low, float))
         self.high = np.atleast_1d(np.asarray(high, float))
         self.programs = ProgramCache(
             lambda pat, sc: _Theorem1Program(net, pat, sc, self.low, self.high, delta, families,
                                             convex_concave, flat_reg),
             max_programs)
+        # direct programs: their layouts (Lift, families) per pattern; building one is no compilation
+        self.layouts = ProgramCache(
+            lambda pat, sc: _DirectTheorem1(Lift(net, pat, with_state=True, with_action=True, state_scale=sc),
+                                            families, self.low, self.high, delta, flat_reg),
+            max_programs)
+        self._settings = settings(**(solver_opts or {}))
+        self.solvers = SolverCache()
         self.last = None
 
     @property
     def problem(self) -> cp.Problem | None:
-        return self.last.problem if self.last is not None else None
+        return getattr(self.last, "problem", None)
 
     def solve(self, state_mean, state_cov, rho, target, linearise_at=None) -> SdpResult:
         """a^c = U⁻¹V and the certified Ω; never raises (ok=False with a reason).
@@ -108,20 +192,46 @@ class PaperSDP:
         bounds = preactivation_bounds(self.net, mean, cov, rho, self.low, self.high)
         pattern = stability(bounds)
         sbin, sc = state_scale(cov, rho)
+        mu = None if mu is None else np.atleast_1d(np.asarray(mu, float))
+        Qs = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
+        scale = residual_scale(self.net, bounds, target)
+        if self.direct:
+            if mu is not None and not self.convex_concave:
+                raise ValueError("linearise_at needs convex_concave=True")
+            frame = output_frame(self.net, mean, cov, rho, 0.5 * (self.low + self.high), target, scale)
+            return self._attempt_direct(self.layouts.get(pattern, sbin, sc), mean, bounds, pattern, Qs,
+                                        target, frame, mu)
         prog = self.last = self.programs.get(pattern, sbin, sc)
         c, d0 = prog.lift.offsets(mean)
         prog.relu.update(c, *unstable_bounds(bounds, pattern))
-        prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
-        prog.out.update(d0 - target, residual_scale(self.net, bounds, target))
+        prog.Qs.value = Qs
+        prog.out.update(d0 - target, scale)
         if mu is not None:
-            mu = np.atleast_1d(np.asarray(mu, float))
             prog.mu.value, prog.mumu.value = mu, np.outer(mu, mu)
         out = prog.compiled.run(self.solver_opts)
-        fail = lambda why: SdpResult(None, None, out.status, False, 0.0, out.solver_ms, why)
         if not out.ok:
-            return fail(out.reason)
-        U, V, om_t = prog.U.value, prog.V.value, prog.omega_t.value
-        tau2 = float(prog.tau2.value)
+            return SdpResult(None, None, out.status, False, 0.0, out.solver_ms, out.reason)
+        return self._result(prog.U.value, prog.V.value, prog.omega_t.value, prog.tau1.value, prog.tau2.value,
+                            np.eye(self.net.n_out) / scale, out.status, out.solver_ms)
+
+    def _attempt_direct(self, layout, mean, bounds, pattern, Qs, target, frame, mu) -> SdpResult:
+        self.last = layout
+        lift, m, k = layout.lift, self.net.n_action, self.net.n_out
+        c, d0 = lift.offsets(mean)
+        coef = layout.relu.coefficients(c, *unstable_bounds(bounds, pattern)) if layout.relu.families else None
+        prog, v = layout.build(Qs, coef, d0 - target, frame, mu)
+        sol = prog.solve(self._settings, self.solvers)
+        if not sol.ok:
+            return SdpResult(None, None, sol.status, False, 0.0, sol.solver_ms, f"solver status {sol.status}")
+        x = sol.x
+        return self._result(sym_value(x[v["U"]], m), x[v["V"]], sym_value(x[v["om"]], k), x[v["tau1"]][0],
+                            x[v["tau2"]][0], frame, sol.status, sol.solver_ms)
+
+    def _result(self, U, V, om_t, tau1, tau2, frame, status, solver_ms) -> SdpResult:
+        """a^c = U⁻¹V and Ω = B⁻ᵀΩ̃B⁻¹ (frame = B⁻¹) from the solver's values, or the failure
+        that prevents them."""
+        fail = lambda why: SdpResult(None, None, status, False, 0.0, solver_ms, why)
+        tau2 = float(tau2)
         if not finite(U, V, om_t, tau2):
             return fail("non-finite solution")
         U = 0.5 * (U + U.T)
@@ -130,14 +240,34 @@ class PaperSDP:
         action = np.linalg.solve(U, V)
         if not finite(action):
             return fail("non-finite action")
-        omega = prog.out.omega(0.5 * (om_t + om_t.T))
-        extra = {"U": U, "V": V, "tau1": float(prog.tau1.value), "tau2": tau2,
+        omega = frame.T @ (0.5 * (om_t + om_t.T)) @ frame
+        omega = 0.5 * (omega + omega.T)
+        extra = {"U": U, "V": V, "tau1": float(tau1), "tau2": tau2,
                  # the relaxed action set is {a : −aᵀUa + 2aᵀV + τ₂ ≥ 0}; at a = 0 it reads τ₂ ≥ 0
                  "zero_action_margin": tau2,
                  # Uℓ ≤ V ≤ Uu bounds U⁻¹V to the box only for diagonal U (always for m = 1)
                  "in_box": bool(np.all(action >= self.low - 1e-9) and np.all(action <= self.high + 1e-9)),
                  "log_det_omega": float(np.linalg.slogdet(omega)[1])}
-        return SdpResult(action, omega, out.status, True, 0.0, out.solver_ms, "", extra)
+        return SdpResult(action, omega, status, True, 0.0, solver_ms, "", extra)
+
+
+FRAME = "scale"
+ROOT = False
+
+
+def output_frame(net: ReluNet, mean, cov, rho, action, target, scale: float) -> np.ndarray:
+    """B⁻¹ of the residual's frame r = B r̃ the solver sees Ω̃ = BᵀΩB in (exact: log det Ω̃ and
+    log det Ω differ by a constant, so the maximiser is the same). "scale": B = σI."""
+    k = net.n_out
+    if FRAME == "scale":
+        return np.eye(k) / scale
+    from .certificate import jacobian
+    J = jacobian(net, mean, action)
+    d = target - net.forward(mean[None], action[None])[0]
+    S = rho * J @ cov @ J.T + np.outer(d, d)
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    w = np.maximum(w, 1e-6 * w[-1])
+    return (V / np.sqrt(w)).T
 
 
 def convex_concave_iterations(net: ReluNet, low, high, delta, state_mean, state_cov, rho,
