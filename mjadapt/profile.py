@@ -1,6 +1,7 @@
 """Where a run's time goes, per component and method, as a markdown table.
 
     python -m mjadapt.profile [TASK] [--method M]... [--steps N] [--record] [--out FILE.md]
+    python -m mjadapt.profile car --theorem1 [--steps N]   # paper-sdp+cmp against a naive Theorem 1
 
 Runs ``mjadapt run`` in-process with timers wrapped around the components of
 the per-step loop (program build, bounds, parameter update, cvxpy's
@@ -28,6 +29,7 @@ from mjadapt import surrogates as sm
 from mjadapt.adapters import sim_oracle
 from mjadapt.cache import atomic_write_text
 from mjadapt.sdp import solve
+from mjadapt.sdp.theorem1 import PaperSDP
 from mjadapt.sdp.timing import SDP_COMPONENTS, Timers, instrumented
 
 # (label, module, attribute path): wrapped for the duration of a profile (sdp.timing). Names
@@ -205,6 +207,90 @@ def ab_table(task_id: str, methods: list[str], steps: int, repeats: int = 2) -> 
     return "\n".join(out) + "\n"
 
 
+class _ProblemSolve:
+    """cvxpy's own parametrised solve, ``problem.solve`` on the DPP program (what a cvxpy user
+    writes): the naive reference's per-step path."""
+
+    def __init__(self, problem):
+        self.problem = problem
+
+    def run(self, opts, salvage: bool = False):
+        return solve.run(self.problem, opts)
+
+
+def naive_theorem1(net, low, high, delta: float, families=None) -> PaperSDP:
+    """Benchmark-only reference: Theorem 1 as a DPP-parameterised cvxpy program (the same
+    program as PaperSDP(direct=False), one per stability pattern, compiled on its first
+    solve) solved each step by cvxpy's ``problem.solve`` with Clarabel."""
+    kw = {} if families is None else {"families": families}
+    sdp = PaperSDP(net, low, high, delta=delta, direct=False, **kw)
+    build = sdp.programs.factory
+
+    def factory(pattern, scale):
+        prog = build(pattern, scale)
+        prog.compiled = _ProblemSolve(prog.problem)
+        return prog
+
+    sdp.programs.factory = factory
+    return sdp
+
+
+def theorem1_against_naive(task_id: str = "car", steps: int = 100, seed: int = 0,
+                           method: str = "paper-sdp+cmp") -> dict:
+    """``method``'s decision times in an episode beside the naive Theorem 1 (naive_theorem1)
+    on the same step's inputs, timed right after each decision in the same process (the
+    naive solve is outside the decision's timer). Medians and p95 in ms (wall, and process
+    CPU: robust on a shared machine), and their ratios."""
+    from mjadapt import methods as methods_mod
+    from mjadapt.sdp import theorem1 as t1
+
+    calls, naive = [], {}
+    times = {k: [] for k in ("decision", "theorem1", "naive", "decision_cpu", "naive_cpu")}
+    orig_solve, orig_act = t1.PaperSDP.solve, methods_mod.Method.act
+
+    def solve_hook(self, *args, **kwargs):
+        res = orig_solve(self, *args, **kwargs)
+        if not getattr(self, "_naive", False):
+            calls.append((self, args, kwargs, res))
+        return res
+
+    def act_hook(self, step):
+        calls.clear()
+        c0 = time.process_time()
+        d = orig_act(self, step)
+        cpu = 1e3 * (time.process_time() - c0)
+        if calls and d.solve_ms is not None:
+            sdp, args, kwargs, res = calls[-1]
+            ref = naive.get(id(sdp))
+            if ref is None:
+                ref = naive[id(sdp)] = naive_theorem1(sdp.net, sdp.low, sdp.high, sdp.delta, sdp.families)
+                ref._naive = True
+            t0, c0 = time.perf_counter(), time.process_time()
+            orig_solve(ref, *args, **kwargs)
+            times["naive"].append(1e3 * (time.perf_counter() - t0))
+            times["naive_cpu"].append(1e3 * (time.process_time() - c0))
+            times["decision"].append(d.solve_ms)
+            times["decision_cpu"].append(cpu)
+            times["theorem1"].append(res.solve_ms)
+        return d
+
+    t1.PaperSDP.solve, methods_mod.Method.act = solve_hook, act_hook
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            run_mod.execute(task_id, methods=[method], steps=steps, seed=seed, out=Path(tmp),
+                            record=False, progress=False)
+    finally:
+        t1.PaperSDP.solve, methods_mod.Method.act = orig_solve, orig_act
+    skip = min(5, len(times["naive"]) // 4)   # the first solves compile the naive programs
+    out = {k: {"median": float(np.median(v[skip:])), "p95": float(np.percentile(v[skip:], 95))}
+           for k, v in times.items() if len(v) > skip}
+    out["ratio_decision_over_naive"] = out["decision"]["median"] / out["naive"]["median"]
+    out["ratio_theorem1_over_naive"] = out["theorem1"]["median"] / out["naive"]["median"]
+    out["ratio_decision_over_naive_cpu"] = out["decision_cpu"]["median"] / out["naive_cpu"]["median"]
+    out["steps_timed"] = len(times["naive"]) - skip
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("task", nargs="?", default="car")
@@ -214,10 +300,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="write the markdown table here")
     ap.add_argument("--ab", type=int, default=0, metavar="R",
                     help="instead: before/after table, R interleaved repeats per method")
+    ap.add_argument("--theorem1", action="store_true",
+                    help="instead: paper-sdp+cmp's decision time against a naive cvxpy Theorem 1")
     args = ap.parse_args(argv)
     methods = args.method or ["paper-sdp", "lifted-sdp", "grid", "pso"]
     command = "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:])
-    if args.ab:
+    if args.theorem1:
+        r = theorem1_against_naive(args.task, args.steps, method=(args.method or ["paper-sdp+cmp"])[0])
+        rows = [f"| {k} | {v['median']:.2f} | {v['p95']:.2f} |" for k, v in r.items() if isinstance(v, dict)]
+        text = (f"`{command}` (load {os.getloadavg()[0]:.1f}, {r['steps_timed']} steps timed)\n\n"
+                "| ms | median | p95 |\n|---|---:|---:|\n" + "\n".join(rows) + "\n\n"
+                f"decision / naive Theorem 1: {r['ratio_decision_over_naive']:.3f}x; "
+                f"Theorem 1 alone / naive: {r['ratio_theorem1_over_naive']:.3f}x; "
+                f"decision / naive in process CPU time: {r['ratio_decision_over_naive_cpu']:.3f}x\n")
+    elif args.ab:
         text = (f"`{command}` ({args.steps} steps, load {os.getloadavg()[0]:.1f})\n\n"
                 + ab_table(args.task, methods, args.steps, args.ab))
     else:

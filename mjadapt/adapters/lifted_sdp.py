@@ -58,8 +58,11 @@ class LiftedSdpAdapter(Optimiser):
                                 f"(the unrolled program fixes the observed state)")
             self.horizon_program = HorizonLiftedSDP(context, "sequence" if self.sequence else "hold")
             return
+        # the observed state's program is assembled straight into Clarabel (no compilation per
+        # stability pattern), with the interval bounds the compiled program used
+        observed = spec.lifted_state == "observed"
         self.program = LiftedSDP(context.surrogates.relu_net, context.low, context.high,
-                                 state_mode=spec.lifted_state)
+                                 state_mode=spec.lifted_state, direct=observed, symbolic=False)
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         if self.horizon > 1 or self.sequence:

@@ -153,6 +153,7 @@ class PaperSDP:
                  convex_concave: bool = False, flat_reg: float = 0.0, max_programs: int = 256,
                  direct: bool = True):
         self.net, self.solver_opts, self.direct, self.convex_concave = net, solver_opts, direct, convex_concave
+        self.delta, self.families = delta, families
         self.low = np.atleast_1d(np.asarray(low, float))
         self.high = np.atleast_1d(np.asarray(high, float))
         self.programs = ProgramCache(
