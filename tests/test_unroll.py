@@ -150,8 +150,8 @@ def test_pieces_of_the_box_give_a_valid_tighter_bound():
         target = u.forward(s[None], rng.uniform(-1, 1, size=(1, 2)))[0] + 0.1 * rng.normal(size=4)
         parts = box_pieces(u, s, prog.low, prog.high, 2, 8)
         assert 1 < len(parts) <= 8
-        np.testing.assert_allclose(sum(np.prod(hi - lo) for lo, hi, _ in parts), 4.0)   # a partition
-        assert max(n for *_, n in parts) <= 2 or len(parts) == 8
+        np.testing.assert_allclose(sum(np.prod(hi - lo) for lo, hi, _, _ in parts), 4.0)   # a partition
+        assert max(n for _, _, n, _ in parts) <= 2 or len(parts) == 8
         whole = prog.solve(s, None, 1.0, target, action_form=(Q, q))
         split = solve_pieces(prog, s, target, (Q, q), max_unstable=2, max_pieces=8)
         assert whole.ok and split.ok and split.extra["pieces"] == len(parts)

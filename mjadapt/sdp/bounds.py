@@ -103,7 +103,10 @@ def symbolic_bounds(net: ReluNet, x_low: np.ndarray, x_high: np.ndarray
     """
     lo, hi = np.asarray(x_low, float), np.asarray(x_high, float)
     c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    return _symbolic(net, c, np.diag(r), 0, lo, hi)
+    # only the inputs that vary carry a column (an observed state has none): the same bounds
+    # bit for bit (zero columns add exact zeros), a fraction of the work
+    R = np.diag(r)[:, r > 0] if np.any(r > 0) else np.zeros((len(r), 1))
+    return _symbolic(net, c, R, 0, lo, hi)
 
 
 def psd_sqrt(S: np.ndarray) -> np.ndarray:
@@ -134,7 +137,8 @@ def _symbolic(net: ReluNet, c: np.ndarray, R: np.ndarray, n_ball: int, lo: np.nd
     """The recursion of `symbolic_bounds` for x0 = c + R t, t's first ``n_ball`` entries in
     the unit ball and the rest in [−1, 1]; [lo, hi] bounds x0 for the interval part."""
     def spread(A):   # max over t of A t
-        return np.linalg.norm(A[:, :n_ball], axis=1) + np.abs(A[:, n_ball:]).sum(1)
+        box = np.abs(A[:, n_ball:]).sum(1)
+        return np.linalg.norm(A[:, :n_ball], axis=1) + box if n_ball else box
 
     Al = Au = R                     # post-activation bounds: A t + b
     bl = bu = c

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 
-from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale, symbolic_bounds
+from .bounds import COV_EPS_LADDER, output_bounds, preactivation_bounds, residual_scale, symbolic_bounds
 from .network import ReluNet
 from .quadratic import (UNSTABLE, Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_outer,
                         unstable_bounds)
@@ -65,6 +65,20 @@ class _LiftedProgram:
         self.compiled = Compiled(self.problem)
 
 
+def moment_families(families: tuple[str, ...]) -> tuple[str, ...]:
+    """The ReLU families less those the others imply on a moment matrix (P ⪰ 0, P_11 = 1):
+    with λ (P_xx = P_xy) xtri reads (−l/(u − l))·(u p_x − P_xx) ≥ 0, which is xcut; and
+    xcut's u p_x ≥ P_xx ≥ p_x² gives η's p_x ≥ 0. The same feasible set, so the same
+    relaxation, with a quarter fewer constraint rows (interior-point time grows with their
+    square)."""
+    drop = set()
+    if "xcut" in families:
+        drop.add("eta")
+        if "lambda" in families:
+            drop.add("xtri")
+    return tuple(f for f in families if f not in drop)
+
+
 class _DirectProgram:
     """The observed-state program of `_LiftedProgram`, assembled straight into Clarabel's
     (q, A, b) for one step: no cvxpy, so a new stability pattern costs nothing to "compile".
@@ -76,9 +90,10 @@ class _DirectProgram:
     pattern changes almost every step.
     """
 
-    def __init__(self, net: ReluNet, pattern, low, high, families):
+    def __init__(self, net: ReluNet, pattern, low, high, families, implied: bool = False):
+        """implied: keep the families the others imply (`moment_families`)."""
         self.lift = lift = Lift(net, pattern, with_state=False, with_action=True)
-        self.relu = ReluQC(lift, families, parameters=False)
+        self.relu = ReluQC(lift, families if implied else moment_families(families), parameters=False)
         N = lift.N
         c, r = np.tril_indices(N)
         self.iu, self.ju = r, c  # (i ≤ j), column-major upper triangle
@@ -185,11 +200,13 @@ class LiftedSDP:
         return merged
 
     def solve(self, state_mean, state_cov=None, rho: float = 1.0, target=None,
-              anchor=None, trust_weight: float = 0.0, action_form=None) -> SdpResult:
+              anchor=None, trust_weight: float = 0.0, action_form=None, bounds=None) -> SdpResult:
         """Relaxed residual minimiser; never raises (ok=False with a reason).
 
         The action terms are trust_weight·‖a − anchor‖², or, given action_form = (Q, q),
-        aᵀQa − 2qᵀa (Q ⪰ 0: e.g. the action-rate penalty of a sequence).
+        aᵀQa − 2qᵀa (Q ⪰ 0: e.g. the action-rate penalty of a sequence). bounds: the
+        symbolic pre-activation bounds at this state and box when the caller has them
+        (direct, symbolic programs only; `box_pieces` computes them).
         """
         n, m = self.net.n_state, self.net.n_action
         w = float(trust_weight)
@@ -201,24 +218,26 @@ class LiftedSDP:
             lambda: self._solve(
                 np.asarray(state_mean, float).reshape(-1),
                 np.zeros((n, n)) if state_cov is None else np.atleast_2d(np.asarray(state_cov, float)),
-                float(rho), np.asarray(target, float).reshape(-1), Q.reshape(m, m), q.reshape(m), w),
+                float(rho), np.asarray(target, float).reshape(-1), Q.reshape(m, m), q.reshape(m), w, bounds),
             lambda why: SdpResult(None, None, "exception", False, 0.0, float("nan"), why))
 
-    def _solve(self, mean, cov, rho, target, Q, q, w) -> SdpResult:
+    def _solve(self, mean, cov, rho, target, Q, q, w, bounds=None) -> SdpResult:
         if not (finite(mean, cov, target, Q, q) and np.isfinite(rho) and rho > 0 and np.isfinite(w) and w >= 0):
             return SdpResult(None, None, "bad_input", False, 0.0, float("nan"), "non-finite input")
         if self.state_mode == "observed":
-            return self._attempt(mean, cov, rho, target, Q, q)
+            return self._attempt(mean, cov, rho, target, Q, q, bounds)
         return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, Q, q),
                                cov, COV_EPS_LADDER)
 
-    def _attempt(self, mean, cov, rho, target, Q, q) -> SdpResult:
+    def _attempt(self, mean, cov, rho, target, Q, q, bounds=None) -> SdpResult:
         observed = self.state_mode == "observed"
+        if self.direct and self.symbolic:   # tighter, and cheap for the observed state's small input box
+            if bounds is None:
+                bounds = symbolic_bounds(self.net, np.r_[mean, self.low], np.r_[mean, self.high])
+            return self._attempt_direct(mean, bounds, target, Q, q)
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
                                       rho, self.low, self.high)
         if self.direct:
-            if self.symbolic:   # tighter, and cheap for the observed state's small input box
-                bounds = symbolic_bounds(self.net, np.r_[mean, self.low], np.r_[mean, self.high])
             return self._attempt_direct(mean, bounds, target, Q, q)
         pattern = self._cover(stability(bounds))
         sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
@@ -247,8 +266,18 @@ class LiftedSDP:
         return res
 
     def _attempt_direct(self, mean, bounds, target, Q, q) -> SdpResult:
+        """Without the implied families first; a failed solve is retried with them (the
+        redundant rows sometimes steady the interior-point method)."""
+        res = self._attempt_direct_with(mean, bounds, target, Q, q, implied=False)
+        if res.ok:
+            return res
+        again = self._attempt_direct_with(mean, bounds, target, Q, q, implied=True)
+        again.solver_ms += res.solver_ms if np.isfinite(res.solver_ms) else 0.0
+        return again
+
+    def _attempt_direct_with(self, mean, bounds, target, Q, q, implied: bool) -> SdpResult:
         pattern = stability(bounds)
-        prog = self.last = _DirectProgram(self.net, pattern, self.low, self.high, self.families)
+        prog = self.last = _DirectProgram(self.net, pattern, self.low, self.high, self.families, implied)
         lift = prog.lift
         c, d0 = lift.offsets(mean)
         lo, hi = unstable_bounds(bounds, pattern)
@@ -284,25 +313,38 @@ class LiftedSDP:
 
 
 def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarray,
-               max_unstable: int, max_pieces: int) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """(low, high, unstable neurons) of a partition of the action box [low, high]: the piece whose interval bounds leave the
-    most neurons unstable is bisected along its widest side while it has more than
-    max_unstable of them, up to max_pieces pieces (observed state)."""
+               max_unstable: int, max_pieces: int) -> list[tuple[np.ndarray, np.ndarray, int, list]]:
+    """(low, high, unstable neurons, symbolic bounds) of a partition of the action box
+    [low, high]: the piece whose bounds leave the most neurons unstable is bisected along its
+    widest side while it has more than max_unstable of them, up to max_pieces pieces
+    (observed state). The bounds are each piece's own, for its program."""
     def count(lo, hi):
-        return int((stability(symbolic_bounds(net, np.r_[state, lo], np.r_[state, hi])) == UNSTABLE).sum())
+        b = symbolic_bounds(net, np.r_[state, lo], np.r_[state, hi])
+        return int((stability(b) == UNSTABLE).sum()), lo, hi, b
 
-    out = [(count(low, high), low, high)]
+    out = [count(low, high)]
     while len(out) < max_pieces:
         i = max(range(len(out)), key=lambda j: out[j][0])
-        n, lo, hi = out[i]
+        n, lo, hi, _ = out[i]
         if n <= max_unstable:
             break
         k = int(np.argmax(hi - lo))
         mid = 0.5 * (lo[k] + hi[k])
         hi1, lo2 = hi.copy(), lo.copy()
         hi1[k], lo2[k] = mid, mid
-        out[i:i + 1] = [(count(lo, hi1), lo, hi1), (count(lo2, hi), lo2, hi)]
-    return [(lo, hi, n) for n, lo, hi in out]
+        out[i:i + 1] = [count(lo, hi1), count(lo2, hi)]
+    return [(lo, hi, n, b) for n, lo, hi, b in out]
+
+
+def floor_on_piece(net: ReluNet, bounds, lo, hi, target, Q, q) -> float:
+    """A lower bound of ‖μ(a) − target‖² + aᵀQa − 2qᵀa over the piece [lo, hi], from the
+    output's interval (bounds.output_bounds) and the action terms' box minimum (aᵀQa by its
+    least eigenvalue times max ‖a‖²; 0 for Q ⪰ 0, and the linear term's box minimum)."""
+    olo, ohi = output_bounds(net, bounds)
+    miss = np.maximum(0.0, np.maximum(olo - target, target - ohi))
+    lam = float(np.linalg.eigvalsh(0.5 * (Q + Q.T))[0]) if Q.size else 0.0
+    quad = min(lam, 0.0) * float(np.sum(np.maximum(lo ** 2, hi ** 2)))
+    return float(miss @ miss) + quad + float(np.sum(np.minimum(-2 * q * lo, -2 * q * hi)))
 
 
 def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int = 8,
@@ -317,21 +359,35 @@ def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int 
     piece failed (no valid bound then). Direct (observed-state) programs only. A piece still
     above refuse_above unstable neurons is not solved (its moment matrix would take
     seconds and gigabytes): the result is then a failure, and the caller falls back.
+
+    Pruned, not changed: the pieces are solved in the order of a cheap lower bound of
+    their objective (`floor_on_piece`), and a piece whose floor is above the best objective
+    found so far is skipped. Its extracted action could not have won (its objective is at
+    least the floor), and the min over the solved pieces stays a valid bound of the whole
+    box (the piece holding the best action has a relaxation bound at most the best
+    objective, below the skipped pieces' floors), never looser than with every piece: the
+    same action, a bound as tight or tighter, fewer programs (``pieces_solved``).
     """
     Q, q = (np.asarray(x, float) for x in action_form)
     state, target = np.asarray(state, float).reshape(-1), np.asarray(target, float).reshape(-1)
     best, best_value, bound, solver_ms, first, failed = None, np.inf, np.inf, 0.0, None, False
     parts = box_pieces(prog.net, state, prog.low, prog.high, max_unstable, max_pieces)
-    worst = max(n for *_, n in parts)
+    worst = max(n for _, _, n, _ in parts)
     if worst > refuse_above:
         return SdpResult(None, None, "too_large", False, 0.0, 0.0,
                          f"{worst} unstable neurons in a piece of the box (> {refuse_above})",
                          {"pieces": len(parts)})
+    floors = [floor_on_piece(prog.net, b, lo, hi, target, Q, q) for lo, hi, _, b in parts]
+    solved = 0
     with Stopwatch() as sw:
-        for lo, hi, _ in parts:
+        for i in np.argsort(floors, kind="stable"):
+            lo, hi, _, b = parts[i]
+            if floors[i] > best_value:
+                continue
             piece = copy.copy(prog)
             piece.low, piece.high = lo, hi
-            res = piece.solve(state, None, 1.0, target, action_form=(Q, q))
+            res = piece.solve(state, None, 1.0, target, action_form=(Q, q), bounds=b)
+            solved += 1
             first = first or res
             solver_ms += res.solver_ms if np.isfinite(res.solver_ms) else 0.0
             if not res.ok or res.action is None:
@@ -345,6 +401,6 @@ def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int 
                 best, best_value = res, value
     out = best if best is not None else first
     out.extra = {**out.extra, "relaxed_objective": np.nan if failed else float(bound), "pieces": len(parts),
-                 "objective_at_action": best_value}
+                 "pieces_solved": solved, "objective_at_action": best_value}
     out.solver_ms, out.solve_ms = solver_ms, sw.ms
     return out
