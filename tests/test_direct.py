@@ -82,8 +82,8 @@ def test_lifted_direct_equals_the_compiled_program():
         assert abs(res[0].extra["relaxed_objective"] - res[1].extra["relaxed_objective"]) < 1e-6
 
 
-def test_log_det_and_root_det_have_cvxpys_maximiser():
-    """ConeProgram's log det (and its det^(1/k) twin) against cvxpy on max log det X, X ⪯ S."""
+def test_log_det_has_cvxpys_maximiser():
+    """ConeProgram's log det against cvxpy on max log det X, X ⪯ S, tr X ≤ 1.5."""
     rng = np.random.default_rng(0)
     k = 3
     G = rng.normal(size=(k, k))
@@ -91,15 +91,14 @@ def test_log_det_and_root_det_have_cvxpys_maximiser():
     X = cp.Variable((k, k), symmetric=True)
     cp.Problem(cp.Maximize(cp.log_det(X)), [S - X >> 0, cp.trace(X) <= 1.5]).solve(solver=cp.CLARABEL)
     B = direct.sym_basis(k)
-    for objective in ("log_det", "root_det"):
-        prog = direct.ConeProgram()
-        x = prog.var(len(B))
-        prog.lmi([(x, -B)], S)
-        prog.linear("nonneg", [(x, -np.einsum("paa->p", B)[:, None])], 1.5, 1)
-        getattr(prog, objective)(x, k)
-        sol = prog.solve(direct.settings())
-        assert sol.ok
-        np.testing.assert_allclose(direct.sym_value(sol.x[x], k), X.value, atol=1e-4)
+    prog = direct.ConeProgram()
+    x = prog.var(len(B))
+    prog.lmi([(x, -B)], S)
+    prog.linear("nonneg", [(x, -np.einsum("paa->p", B)[:, None])], 1.5, 1)
+    prog.log_det(x, k)
+    sol = prog.solve(direct.settings())
+    assert sol.ok
+    np.testing.assert_allclose(direct.sym_value(sol.x[x], k), X.value, atol=1e-4)
 
 
 def test_solver_cache_updates_in_place_and_matches_a_fresh_solve():

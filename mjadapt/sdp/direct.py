@@ -139,37 +139,6 @@ class ConeProgram:
                      np.array([0.0, 1.0, 0.0]))
         self.minimise(t, -np.ones(k))
 
-    def root_det(self, cols: np.ndarray, k: int) -> None:
-        """Maximise (det S)^(1/k), the same maximiser as log det S (log is increasing):
-        [[D, Z], [Zᵀ, S]] ⪰ 0 as in `log_det`, then t ≤ geometric mean of diag(Z) by a tree of
-        rotated second-order cones x² ≤ y·z (‖(2x, y − z)‖ ≤ y + z), leaves padded with t."""
-        nz = k * (k + 1) // 2
-        z, t = self.var(nz), self.var(1)
-        i, j, _ = svec_indices(k)
-        Bz = np.zeros((nz, 2 * k, 2 * k))
-        for p, (a, b) in enumerate(zip(i, j)):
-            Bz[p, a, k + b] = Bz[p, k + b, a] = 1.0
-            if a == b:
-                Bz[p, a, a] = 1.0
-        Bs = np.zeros((nz, 2 * k, 2 * k))
-        Bs[:, k:, k:] = sym_basis(k)
-        self.lmi([(z, Bz), (cols, Bs)], np.zeros((2 * k, 2 * k)))
-        level = list(z[np.flatnonzero(i == j)])
-        size = 1
-        while size < k:
-            size *= 2
-        level += [int(t[0])] * (size - k)
-        while len(level) > 1:
-            nxt = []
-            for y, w in zip(level[::2], level[1::2]):
-                x = int(self.var(1)[0]) if len(level) > 2 else int(t[0])
-                # (y + w, 2x, y − w) ∈ SOC
-                self.soc([(np.array([x]), np.array([[0.0, 2.0, 0.0]])), (np.array([y]), np.array([[1.0, 0.0, 1.0]])),
-                          (np.array([w]), np.array([[1.0, 0.0, -1.0]]))], np.zeros(3), 3)
-                nxt.append(x)
-            level = nxt
-        self.minimise(t, -np.ones(1))
-
     def data(self):
         """(P, q, A, b, cones, key): Clarabel's data; key names the sparsity pattern."""
         rows, cols, vals, b, cones, r0 = [], [], [], [], [], 0
@@ -231,6 +200,18 @@ def settings(**opts) -> clarabel.DefaultSettings:
             raise ValueError(f"unknown Clarabel setting {k!r}")
         setattr(s, k, v)
     return s
+
+
+# Settings under which Clarabel accepts data updates (SolverCache): for the small LMIs of the
+# car-sized programs, where chordal decomposition has nothing to split, measured 0.82x the
+# fresh solver's time on the car's Theorem 1 steps (profile --theorem1 inputs).
+REUSABLE = {"presolve_enable": False, "chordal_decomposition_enable": False}
+
+
+def reusable_settings(large: bool, **opts) -> clarabel.DefaultSettings:
+    """Settings of a program solved step after step: updatable unless ``large`` (an LMI
+    that chordal decomposition splits, e.g. the Schur form's arrow; OutputForm.lmi)."""
+    return settings(**({} if large else REUSABLE), **opts)
 
 
 class SolverCache:

@@ -14,7 +14,7 @@ import itertools
 import cvxpy as cp
 import numpy as np
 
-from .direct import ConeProgram, SolverCache, settings, sym_basis, sym_value
+from .direct import ConeProgram, SolverCache, reusable_settings, sym_basis, sym_value
 from .network import ReluNet
 from .quadratic import BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, sym_embed
 from .solve import Compiled, variable
@@ -241,7 +241,8 @@ class DirectLemma:
         prog.log_det(om, k)
         if self.reg:
             prog.minimise(om, self.reg * np.einsum("pab,ab->p", B, shape_t))
-        sol = prog.solve(settings(**(opts or {})), self.solvers)
+        large = self.free or any(piece.lift.H >= OutputForm.SCHUR_FROM for piece in self.pieces) or len(self.pieces) > 1
+        sol = prog.solve(reusable_settings(large, **(opts or {})), self.solvers)
         keep = sol.ok or (salvage and sol.stalled and np.all(np.isfinite(sol.x)))
         self.values = sol.x if keep else None
         if not keep:

@@ -24,7 +24,7 @@ import numpy as np
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
 from .lemma2 import CERT_FAMILIES
 from .network import ReluNet
-from .direct import ConeProgram, SolverCache, settings, sym_basis, sym_value
+from .direct import ConeProgram, SolverCache, reusable_settings, sym_basis, sym_value
 from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed, unstable_bounds
 from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
 
@@ -127,10 +127,7 @@ class _DirectTheorem1:
             prog.linear("nonneg", [(v["U"], np.ones((1, 1)))], 0.0, 1)
         else:
             prog.lmi([(v["U"], BU)], np.zeros((m, m)))
-        if self.flat_reg or not ROOT:
-            prog.log_det(v["om"], k)
-        else:
-            prog.root_det(v["om"], k)
+        prog.log_det(v["om"], k)
         if self.flat_reg:
             prog.minimise(v["om"], self.flat_reg * np.einsum("paa->p", Bom))
         return prog, v
@@ -165,7 +162,7 @@ class PaperSDP:
             lambda pat, sc: _DirectTheorem1(Lift(net, pat, with_state=True, with_action=True, state_scale=sc),
                                             families, self.low, self.high, delta, flat_reg),
             max_programs)
-        self._settings = settings(**(solver_opts or {}))
+        self._settings = {}   # per LMI size class (direct.reusable_settings)
         self.solvers = SolverCache()
         self.last = None
 
@@ -199,7 +196,7 @@ class PaperSDP:
         if self.direct:
             if mu is not None and not self.convex_concave:
                 raise ValueError("linearise_at needs convex_concave=True")
-            frame = output_frame(self.net, mean, cov, rho, 0.5 * (self.low + self.high), target, scale)
+            frame = np.eye(self.net.n_out) / scale   # Ω̃ = σ²Ω, as the compiled program
             return self._attempt_direct(self.layouts.get(pattern, sbin, sc), mean, bounds, pattern, Qs,
                                         target, frame, mu)
         prog = self.last = self.programs.get(pattern, sbin, sc)
@@ -221,7 +218,10 @@ class PaperSDP:
         c, d0 = lift.offsets(mean)
         coef = layout.relu.coefficients(c, *unstable_bounds(bounds, pattern)) if layout.relu.families else None
         prog, v = layout.build(Qs, coef, d0 - target, frame, mu)
-        sol = prog.solve(self._settings, self.solvers)
+        large = lift.H >= OutputForm.SCHUR_FROM
+        if large not in self._settings:
+            self._settings[large] = reusable_settings(large, **(self.solver_opts or {}))
+        sol = prog.solve(self._settings[large], self.solvers)
         if not sol.ok:
             return SdpResult(None, None, sol.status, False, 0.0, sol.solver_ms, f"solver status {sol.status}")
         x = sol.x
@@ -250,25 +250,6 @@ class PaperSDP:
                  "in_box": bool(np.all(action >= self.low - 1e-9) and np.all(action <= self.high + 1e-9)),
                  "log_det_omega": float(np.linalg.slogdet(omega)[1])}
         return SdpResult(action, omega, status, True, 0.0, solver_ms, "", extra)
-
-
-FRAME = "scale"
-ROOT = False
-
-
-def output_frame(net: ReluNet, mean, cov, rho, action, target, scale: float) -> np.ndarray:
-    """B⁻¹ of the residual's frame r = B r̃ the solver sees Ω̃ = BᵀΩB in (exact: log det Ω̃ and
-    log det Ω differ by a constant, so the maximiser is the same). "scale": B = σI."""
-    k = net.n_out
-    if FRAME == "scale":
-        return np.eye(k) / scale
-    from .certificate import jacobian
-    J = jacobian(net, mean, action)
-    d = target - net.forward(mean[None], action[None])[0]
-    S = rho * J @ cov @ J.T + np.outer(d, d)
-    w, V = np.linalg.eigh(0.5 * (S + S.T))
-    w = np.maximum(w, 1e-6 * w[-1])
-    return (V / np.sqrt(w)).T
 
 
 def convex_concave_iterations(net: ReluNet, low, high, delta, state_mean, state_cov, rho,
