@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 
 import numpy as np
 import pytest
@@ -413,7 +412,11 @@ def test_method_colours_fixed_and_stable():
     assert c == method_color("my-new-method") and all(0 <= v <= 255 for v in c)
 
 
-def test_logging_500_steps_7_methods_is_fast(tmp_path):
+def test_logging_sends_in_blocks_not_per_step(tmp_path, monkeypatch):
+    """log_step buffers: 500 steps x 7 methods reach Rerun in a few send_columns calls per
+    entity (blocks of _FLUSH_ROWS rows), not one per step, and read back whole."""
+    from mjadapt.recording import stream
+
     methods = ["none", "paper-sdp", "lifted-sdp", "pso", "pso-deep", "grid", "sim-oracle"]
     T, n = 500, 4
     rng = np.random.default_rng(0)
@@ -422,7 +425,14 @@ def test_logging_500_steps_7_methods_is_fast(tmp_path):
     states = ref[:T, None, :] + 0.01 * rng.normal(size=(T, len(methods), n))
     quat = np.array([1.0, 0, 0, 0])
     path = tmp_path / "big.rrd"
-    t0 = time.perf_counter()
+    calls: dict[str, int] = {}
+    real_send = stream.Recorder.send
+
+    def counting_send(self, entity, steps, columns):
+        calls[entity] = calls.get(entity, 0) + 1
+        return real_send(self, entity, steps, columns)
+
+    monkeypatch.setattr(stream.Recorder, "send", counting_send)
     with Recorder(path, task="car", variant="deploy", env="deployment", seed=0, methods=methods,
                   state_names=STATE_NAMES, action_names=["phi"], dt=DT, scene=scene_named("car"),
                   planar_indices=(0, 1)) as rec:
@@ -433,10 +443,11 @@ def test_logging_500_steps_7_methods_is_fast(tmp_path):
                 rec.log_step(m, t, s, np.array([0.1]), 0.5, solve_ms=2.0, state_set=(s, S),
                              reach_set=(ref[t + 1], S), body_pose=(np.r_[s[:2], 0.3], quat),
                              policy_action=np.array([0.0]))
-    elapsed = time.perf_counter() - t0
-    print(f"logging {T} steps x {len(methods)} methods: {elapsed:.2f} s, {path.stat().st_size / 1e6:.1f} MB")
-    assert elapsed < 5.0
+    blocks = -(-T // stream._FLUSH_ROWS)
+    assert calls and max(calls.values()) <= blocks, max(calls.items(), key=lambda kv: kv[1])
     assert inspect_recording(path)["steps"] == T
+    steps, values = read_scalar_series(path, "series/error/grid")
+    assert len(steps) == T and np.allclose(values, 0.5)
 
 
 def test_long_episode_spans_several_send_blocks(tmp_path):
