@@ -14,7 +14,7 @@ import itertools
 import cvxpy as cp
 import numpy as np
 
-from .direct import ConeProgram, SolverCache, reusable_settings, sym_basis, sym_value
+from .direct import ConeProgram, SolverCache, reusable_settings, settings, sym_basis, sym_value
 from .network import ReluNet
 from .quadratic import BRANCHED, UNSTABLE, Lift, OutputForm, ReluQC, sym_embed
 from .solve import Compiled, variable
@@ -243,6 +243,9 @@ class DirectLemma:
             prog.minimise(om, self.reg * np.einsum("pab,ab->p", B, shape_t))
         large = self.free or any(piece.lift.H >= OutputForm.SCHUR_FROM for piece in self.pieces) or len(self.pieces) > 1
         sol = prog.solve(reusable_settings(large, **(opts or {})), self.solvers)
+        if not sol.ok and not large:   # the reusable settings can stall where the defaults solve
+            again = prog.solve(settings(**(opts or {})))
+            sol = again if again.ok else sol
         keep = sol.ok or (salvage and sol.stalled and np.all(np.isfinite(sol.x)))
         self.values = sol.x if keep else None
         if not keep:

@@ -24,7 +24,7 @@ import numpy as np
 from .bounds import COV_EPS_LADDER, preactivation_bounds, residual_scale
 from .lemma2 import CERT_FAMILIES
 from .network import ReluNet
-from .direct import ConeProgram, SolverCache, reusable_settings, sym_basis, sym_value
+from .direct import ConeProgram, SolverCache, reusable_settings, settings, sym_basis, sym_value
 from .quadratic import Lift, OutputForm, ReluQC, stability, state_qc, state_scale, sym_embed, unstable_bounds
 from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_ladder, variable
 
@@ -222,6 +222,9 @@ class PaperSDP:
         if large not in self._settings:
             self._settings[large] = reusable_settings(large, **(self.solver_opts or {}))
         sol = prog.solve(self._settings[large], self.solvers)
+        if not sol.ok and not large:   # the reusable settings can stall where the defaults solve
+            again = prog.solve(settings(**(self.solver_opts or {})))
+            sol = again if again.ok else sol
         if not sol.ok:
             return SdpResult(None, None, sol.status, False, 0.0, sol.solver_ms, f"solver status {sol.status}")
         x = sol.x
