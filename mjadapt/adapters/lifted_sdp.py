@@ -47,7 +47,7 @@ def merged_anchor(terms: list[tuple[float, np.ndarray]]) -> tuple[float, np.ndar
 
 
 #: The largest unrolled net (ReLU neurons: H x those of mu_NN) lifted-sdp@H takes: its box's
-#: symbolic bounds alone cost ~1 s a step at ~3600 (car, H = 200: 4.4 s a decision), and
+#: symbolic bounds alone cost ~1 s a step at ~3600 (car, H = 200: 4.4 s a decision at 7ac3af8), and
 #: beyond it a run would spend minutes a step before the pieces are refused as too large.
 MAX_UNROLLED_NEURONS = 4096
 
@@ -75,8 +75,11 @@ class LiftedSdpAdapter(Optimiser):
                                 f"(the unrolled program fixes the observed state)")
             self.horizon_program = HorizonLiftedSDP(context, "sequence" if self.sequence else "hold")
             return
+        # the observed state's program is assembled straight into Clarabel (no compilation per
+        # stability pattern), with the interval bounds the compiled program used
+        observed = spec.lifted_state == "observed"
         self.program = LiftedSDP(context.surrogates.relu_net, context.low, context.high,
-                                 state_mode=spec.lifted_state)
+                                 state_mode=spec.lifted_state, direct=observed, symbolic=False)
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         if self.horizon > 1 or self.sequence:
