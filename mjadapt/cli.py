@@ -8,7 +8,6 @@ Output piped into ``head`` ends quietly.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import os
@@ -183,29 +182,10 @@ def _cmd_inspect(args) -> None:
 
 
 def _check_out(flag: str, value: str | None, kind: str) -> None:
-    """``--out`` must be a folder we can create and write, and new, empty or a mjadapt ``kind``
-    folder (:func:`mjadapt.outputs.check_folder`), checked before any model loads."""
-    if value is None:
-        return
-    path = Path(value)
-    if path.exists() and not path.is_dir():
-        raise TaskError(f"{flag} {value}: exists and is not a folder")
-    outputs.check_folder(path, kind, flag)
-    created = []
-    try:  # create the missing folders, then remove those we made: the only honest writability test
-        for parent in reversed([path, *path.parents]):
-            if not parent.exists():
-                parent.mkdir()
-                created.append(parent)
-        probe = path / f".mjadapt-write-test-{os.getpid()}"
-        probe.touch()
-        probe.unlink()
-    except OSError as err:
-        raise TaskError(f"{flag} {value}: not a writable folder ({err.strerror or err})") from None
-    finally:
-        for folder in reversed(created):
-            with contextlib.suppress(OSError):
-                folder.rmdir()
+    """``--out`` must be new, empty or a mjadapt ``kind`` folder, and writable
+    (:func:`mjadapt.outputs.check_folder`), checked before any model loads."""
+    if value is not None:
+        outputs.check_folder(Path(value), kind, flag)
 
 
 def validate_cli_args(args) -> None:

@@ -13,6 +13,7 @@ refused, not interleaved (:func:`claim`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import weakref
@@ -64,13 +65,13 @@ def folder_kind(folder: Path) -> str | None:
 
 def check_folder(folder: Path, kind: str, flag: str = "--out") -> None:
     """One-line TaskError unless ``folder`` may take ``kind``'s output (see the module doc):
-    new, empty, or a mjadapt ``kind`` folder whose files of ours are no symlinks out of it."""
+    new, empty, or a mjadapt ``kind`` folder whose files of ours are no symlinks out of it;
+    and writable (checked before anything loads or trains, not after)."""
     folder = Path(folder)
-    if not folder.exists():
-        return
-    if not folder.is_dir():
+    if folder.exists() and not folder.is_dir():
         raise TaskError(f"{flag} {folder}: exists and is not a folder")
-    entries = sorted(p.name for p in folder.iterdir())
+    _check_writable(folder, flag)
+    entries = sorted(p.name for p in folder.iterdir()) if folder.exists() else []
     if not entries:
         return
     found = folder_kind(folder)
@@ -83,6 +84,26 @@ def check_folder(folder: Path, kind: str, flag: str = "--out") -> None:
     for name in (MARKER, *WRITES[kind]):
         if (folder / name).is_symlink():
             paths.contained(folder, name, f"{flag} {folder}: {name}")
+
+
+def _check_writable(folder: Path, flag: str) -> None:
+    """Create the missing folders, write a probe file, then remove all of it again: the only
+    honest writability test (permissions, read-only file systems, a file on the way)."""
+    created = []
+    try:
+        for parent in reversed([folder, *folder.parents]):
+            if not parent.exists():
+                parent.mkdir()
+                created.append(parent)
+        probe = folder / f".mjadapt-write-test-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as err:
+        raise TaskError(f"{flag} {folder}: not a writable folder ({err.strerror or err})") from None
+    finally:
+        for made in reversed(created):
+            with contextlib.suppress(OSError):
+                made.rmdir()
 
 
 class Claim:
