@@ -10,6 +10,7 @@ returns its path. Nothing here runs an episode.
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -22,6 +23,7 @@ import numpy as np  # noqa: E402
 from matplotlib.gridspec import GridSpec  # noqa: E402
 
 from mjadapt import style as _style  # noqa: E402
+from mjadapt.cache import atomic_write_bytes  # noqa: E402
 from mjadapt.recording import (inspect_recording, method_entity, read_boxes, read_events,  # noqa: E402
                                read_scalar_series, read_strips)
 from mjadapt.scenarios.scene import scene_named, scene_of  # noqa: E402
@@ -74,10 +76,12 @@ def _legend_right(ax) -> None:
 
 
 def _save(fig, path: Path) -> Path:
+    """The figure as a PNG, written atomically (an interrupted report never leaves half a plot)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=DPI, bbox_inches="tight")
     plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

@@ -401,3 +401,21 @@ def test_a_cache_location_that_is_a_file_is_reported_before_training(tmp_path, m
     code, stderr = _call(["train", "linear-car", "--set", "deployment.lag=0.45", "--quiet",
                           "--out", str(tmp_path / "o")])
     assert "not a writable folder" in _one_error(code, stderr, ["cache folder"])
+
+
+def test_lag_actuators_of_the_built_model_span_a_few_physics_steps():
+    """Derived from the model, whatever a scenario declares: a filter actuator faster than
+    5 physics steps is refused (MuJoCo's explicit Euler activation is unstable below half a step)."""
+    import mujoco
+
+    from mjadapt.tasks import mjcf_check
+
+    task = tasks.load_task("linear-car")
+    text = (paths.MJCF_DIR / "linear-car.xml").read_text()
+    for tau, ok in (("0.4", True), ("0.005", True), ("0.004", False), ("1e-6", False)):
+        model = mujoco.MjModel.from_xml_string(text.replace('dynprm="0.4"', f'dynprm="{tau}"'))
+        if ok:
+            mjcf_check._check_lags(mujoco, model, task, "m.xml")
+        else:
+            with pytest.raises(TaskError, match="actuator 'throttle' has time constant"):
+                mjcf_check._check_lags(mujoco, model, task, "m.xml")

@@ -31,6 +31,7 @@ import math
 from typing import Any
 
 import dm_env
+import mujoco
 import numpy as np
 import torch
 from dm_control import mujoco as dm_mujoco
@@ -117,8 +118,6 @@ def stage_cost(task: Any, state: np.ndarray, action: np.ndarray, next_state: np.
 def require_activation(model: Any, names: tuple[str, ...]) -> None:
     """ValueError unless each named actuator of the compiled MjModel has an activation
     (``dyntype="filter"``): the scenarios read a first-order lag's state from it."""
-    import mujoco  # dm_control has loaded it already
-
     lags = (int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
     for name in names:
         if int(model.actuator_dyntype[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)]) not in lags:

@@ -72,14 +72,12 @@ def _check(model_file: Path, task) -> None:
     except Exception as err:  # noqa: BLE001 - whatever the scenario's builder trips on, one line
         raise TaskError(f"{where}: scenario {scenario!r} cannot build its deployment model from it: "
                         f"{err.__class__.__name__}: {one_line(err)}") from None
-    _check_lags(built, task, where)
+    _check_lags(mujoco, built, task, where)
 
 
-def _check_lags(model, task, where: str) -> None:
+def _check_lags(mujoco, model, task, where: str) -> None:
     """Every first-order lag actuator of the built model spans a few physics steps (derived
     from the model itself, whatever the scenario declares: mjadapt.tasks.physics)."""
-    import mujoco
-
     step = task.episode.dt / substeps(task.episode.dt, float(model.opt.timestep))
     lags = (int(mujoco.mjtDyn.mjDYN_FILTER), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
     for i in range(model.nu):
