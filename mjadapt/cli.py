@@ -84,7 +84,7 @@ def _cmd_list(args) -> None:
     """Every task that loads; a broken task file is named on stderr and the rest still listed."""
     for path in task_files():
         try:
-            task = load_task(path)
+            task = load_task(path.stem)   # by id: the search path's containment rule applies
         except TaskError as err:
             print(f"mjadapt: warning: {err}", file=sys.stderr)
             continue

@@ -389,6 +389,34 @@ def test_a_lifted_horizon_refused_three_steps_in_a_row_stops_trying(tmp_path, mo
     assert row["fallback_steps"] == 5 and row["fallback_reasons"] == {"solver: too_large": 5}
 
 
+def test_refused_horizons_are_retried_once_the_horizon_has_halved(monkeypatch):
+    """Near the episode's end the horizon shrinks by one a step: refused at 40, 39, 38, the
+    steps skip to 19 (tried, refused three times), then to 8, where the program fits."""
+    import numpy as np
+
+    from mjadapt import policy, surrogates
+    from mjadapt.adapters import Context, lifted_sdp
+    from mjadapt.adapters.base import Objective, StepInput
+    from mjadapt.sdp.solve import SdpResult
+
+    task = _task("linear-car")
+    pi = policy.load_or_train(task, progress=False)
+    context = Context(task=task, policy=pi, surrogates=surrogates.load_or_train(task, "deploy", pi, progress=False))
+    hold = lifted_sdp.HorizonLiftedSDP(context, "hold")
+    tried = []
+
+    def fits_up_to_ten(prog, *a, **kw):
+        h = next(k for k, p in hold.programs.items() if p is prog)
+        tried.append(h)
+        return SdpResult(None, None, "too_large" if h > 10 else "failed", False, 0.0, 0.0, "", {})
+    monkeypatch.setattr(lifted_sdp, "solve_pieces", fits_up_to_ten)
+    for k, h in enumerate(range(40, 0, -1)):
+        s = pi.tau_opt[k]
+        step = StepInput(k, s, pi(s), pi.tau_opt[k + 1], None, future=pi.tau_opt[k + 1:k + 1 + h])
+        hold.propose(step, Objective(s, np.asarray(pi.tau_opt[k + 1:k + 1 + h])))
+    assert tried == [40, 39, 38, 19, 18, 17, *range(8, 0, -1)]
+
+
 def test_a_cache_location_that_is_a_file_is_reported_before_training(tmp_path, monkeypatch):
     (tmp_path / "a-file").write_text("x")
     _no_training(monkeypatch)

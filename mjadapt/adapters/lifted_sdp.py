@@ -108,9 +108,10 @@ class LiftedSdpSeqAdapter(LiftedSdpAdapter):
 #: the whole box leaves 16-37 unstable, a 30 x 30 moment matrix takes ~200 ms.
 SPLIT_UNSTABLE, MAX_PIECES = 8, 16
 #: After this many consecutive steps whose box was refused as too large (> 30 unstable
-#: neurons in a piece), the rest of the episode falls back at once (counted as
-#: "solver: too_large"): each refusal costs seconds of bound computations, and the
-#: horizon shrinks by one a step only near the episode's end.
+#: neurons in a piece), the steps fall back at once (counted as "solver: too_large") until
+#: the horizon has halved (near the episode's end it shrinks by one a step; a program's
+#: size grows with it): each refusal costs seconds of bound computations. Measured on
+#: lifted-sdp@100 (linear car, 100 steps): 219 s and 66 refused steps before, 30 s and 77 after.
 GIVE_UP_AFTER = 3
 
 
@@ -124,6 +125,7 @@ class HorizonLiftedSDP:
         self.nets = HorizonNets(context.surrogates, low, high)
         self.programs: dict[int, LiftedSDP] = {}
         self.refused_in_a_row = 0    # one instance per episode (a Method per run_method)
+        self.skip_above: int | None = None   # horizons above this fall back at once (GIVE_UP_AFTER)
 
     def program(self, h: int) -> LiftedSDP:
         if h not in self.programs:
@@ -138,7 +140,7 @@ class HorizonLiftedSDP:
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         ctx, sur = self.context, self.context.surrogates
         h, m = objective.horizon, len(ctx.low)
-        if self.refused_in_a_row >= GIVE_UP_AFTER:
+        if self.skip_above is not None and h > self.skip_above:
             return Decision(step.policy_action, fallback=True, reason="solver: too_large", solver_ms=0.0,
                             info={"given_up": True})
         reps = 1 if self.form == "hold" else h
@@ -155,6 +157,8 @@ class HorizonLiftedSDP:
         state = np.concatenate([sur.embed(step.state[None])[0], c])
         res = solve_pieces(prog, state, target, (Qt, qt), SPLIT_UNSTABLE, MAX_PIECES)
         self.refused_in_a_row = self.refused_in_a_row + 1 if res.status == "too_large" else 0
+        if self.refused_in_a_row >= GIVE_UP_AFTER:
+            self.skip_above, self.refused_in_a_row = h // 2, 0
         decision = sdp_decision(ctx, step, _first(res, c, d, m))
         if res.ok and res.action is not None:
             at = np.asarray(res.action, float)
