@@ -21,7 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 # Light modules only (no torch, MuJoCo, cvxpy or rerun): `--help` and bad arguments answer
 # before those load. The commands import the heavy modules they need when they run.
 from mjadapt import __version__  # noqa: E402
-from mjadapt.schema import TaskError, check_name  # noqa: E402
+from mjadapt.schema import IMPORT_PATH, TaskError, check_method_name, check_name  # noqa: E402
 from mjadapt.tasks import MAX_SEED, MAX_STEPS, is_task_path, load_task, task_ids  # noqa: E402
 
 SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
@@ -78,11 +78,27 @@ def _resolve_variant(args) -> str | None:
 # --------------------------------------------------------------------------- commands
 
 def _cmd_list(args) -> None:
+    if args.list_methods:
+        print(optimiser_listing())
+        return
     for tid in task_ids():
         task = load_task(tid)
         print(tid)
         for name in task.variant_names:
             print(f"  {name}")
+
+
+def optimiser_listing() -> str:
+    """``mjadapt list --methods``: every optimiser with where it comes from and what it honours."""
+    from mjadapt.adapters import catalogue  # lazy: loads every optimiser (torch, cvxpy)
+
+    rows = catalogue()
+    width = max(len(r["name"]) for r in rows)
+    lines = [f"optimisers (a method is {SPEC_GRAMMAR}; any Optimiser subclass also as module.path:Class):"]
+    for r in rows:
+        what = r.get("honours") or f"ERROR: {r['error']}"
+        lines.append(f"  {r['name'].ljust(width)}  {r['kind']:<8}  {what}  [{r['source']}]")
+    return "\n".join(lines)
 
 
 def _cmd_describe(args) -> None:
@@ -120,7 +136,7 @@ def _cmd_run(args) -> None:
 
     out, result = execute(args.task, _resolve_variant(args), args.env, args.method, args.seed,
                           args.steps, Path(args.out) if args.out else None, record=not args.no_record,
-                          progress=not args.quiet)
+                          progress=not args.quiet, policy=args.policy)
     if args.quiet:
         print(out)
         return
@@ -132,7 +148,7 @@ def _cmd_train(args) -> None:
     from mjadapt.train import train  # lazy (heavy)
 
     out, report = train(args.task, _resolve_variant(args), Path(args.out) if args.out else None,
-                        force=args.force, progress=not args.quiet, ship=args.ship)
+                        force=args.force, progress=not args.quiet, ship=args.ship, policy=args.policy)
     print(json.dumps(report, indent=2) if not args.quiet else out)
 
 
@@ -145,7 +161,8 @@ def _cmd_bench(args) -> None:
     out = Path(args.out) if args.out else fresh_bench_dir()
     out = bench(tasks=args.tasks, methods=methods or None, seeds=args.seeds, quick=args.quick,
                 out=out, jobs=args.jobs, progress=not args.quiet,
-                backend=args.backend, address=args.address, retrain=args.retrain)
+                backend=args.backend, address=args.address, retrain=args.retrain,
+                policy=args.policy, compare_with=args.compare_with)
     print(f"wrote {out / 'README.md'}")
 
 
@@ -200,9 +217,11 @@ def validate_cli_args(args) -> None:
         value = getattr(args, attr, None)
         if value is not None and not (attr == "task" and is_task_path(value)):
             check_name(kind, value)
-    for attr, kind in (("method", "method"), ("methods", "method"), ("tasks", "task")):
+    for attr in ("method", "methods"):
         for name in getattr(args, attr, None) or ():
-            check_name(kind, name)
+            check_method_name(name)
+    for name in getattr(args, "tasks", None) or ():
+        check_name("task", name)
     steps = getattr(args, "steps", None)
     if steps is not None and not 1 <= steps <= MAX_STEPS:
         raise TaskError(f"--steps {steps}: must be between 1 and the task horizon")
@@ -214,6 +233,12 @@ def validate_cli_args(args) -> None:
         if value is not None and not low <= value <= high:
             raise TaskError(f"--{attr} {value}: must be in [{low}, {high}]")
     _check_out("--out", getattr(args, "out", None))
+    policy = getattr(args, "policy", None)
+    if policy is not None and not (Path(policy).expanduser().is_file() or IMPORT_PATH.fullmatch(policy)):
+        raise TaskError(f"--policy {policy!r}: no such file, and not module.path:callable")
+    ref = getattr(args, "compare_with", None)
+    if ref is not None and not (Path(ref) / "summary.csv").is_file():
+        raise TaskError(f"--compare-with {ref}: no summary.csv there (a bench folder, e.g. results)")
 
 
 def _os_error_line(err: OSError) -> str:
@@ -252,9 +277,20 @@ def parser() -> argparse.ArgumentParser:
                             "file; names a derived variant such as deploy+speed=5.4+wheelbase=1.9 "
                             "whose surrogates are trained and cached like any other")
 
-    add("list", "task ids and their variants",
-        "Print every task id (built-in and on $MJADAPT_TASK_PATH), then its variants indented."
-        ).set_defaults(func=_cmd_list)
+    def policy_arg(q):
+        q.add_argument("--policy", metavar="FILE|module:callable",
+                       help="use this policy as pi* for tau_opt and every method instead of mjadapt's "
+                            "trained one: a TorchScript file, a torch.save'd nn.Module, or "
+                            "module.path:callable mapping the task's policy observation (numpy, (k,)) "
+                            "to an action; the surrogates are trained for it on first use and cached")
+
+    ls = add("list", "task ids and their variants (--methods: the optimisers)",
+             "Print every task id (built-in and on $MJADAPT_TASK_PATH), then its variants indented; "
+             "with --methods, every optimiser a method spec may name: the built-ins and the plug-ins "
+             "installed in the entry-point group mjadapt.optimisers, with where each comes from.")
+    ls.add_argument("--methods", dest="list_methods", action="store_true",
+                    help="list the optimisers (built-in and plug-in) instead of the tasks")
+    ls.set_defaults(func=_cmd_list)
 
     d = add("describe", "resolved parameters of both environments (JSON)",
             "Print the resolved parameters of a variant as JSON: episode, training model, "
@@ -279,6 +315,7 @@ def parser() -> argparse.ArgumentParser:
                    help="output folder (default: a fresh ./runs/<task>-<variant>-<env>-s<seed>-<time>/)")
     r.add_argument("--no-record", action="store_true", help="skip the Rerun recording (faster)")
     r.add_argument("--quiet", action="store_true", help="no progress output; print only the folder")
+    policy_arg(r)
     r.set_defaults(func=_cmd_run)
 
     t = add("train", "train (or load) pi* and the surrogates; train_report.json",
@@ -290,6 +327,7 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--force", action="store_true", help="retrain even if a valid cache exists")
     t.add_argument("--quiet", action="store_true", help="print only the report folder")
     t.add_argument("--ship", action="store_true", help="copy the artifacts into the package (maintainers)")
+    policy_arg(t)
     t.set_defaults(func=_cmd_train)
 
     b = add("bench", "every task x method x seed; tables, CSV and plots",
@@ -312,6 +350,12 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--retrain", action="store_true",
                    help="shift maps: train surrogates at every grid point (default: deploy's, a model mismatch)")
     b.add_argument("--quiet", action="store_true", help="no progress output")
+    policy_arg(b)
+    b.add_argument("--compare-with", metavar="DIR",
+                   help="a finished bench folder (e.g. the committed results): run only --method's "
+                        "specs and put the rows of DIR/summary.csv of the same task, variant, seed and "
+                        "steps beside them in the tables, reused where the config key matches exactly "
+                        "(no rerun); without sweeps, maps or the scaling table")
     b.set_defaults(func=_cmd_bench)
 
     i = add("inspect", "summary of a recording",

@@ -26,7 +26,9 @@ from typing import Iterable
 import numpy as np
 
 from mjadapt.adapters import OPTIMISERS, optimiser_class
-from mjadapt.adapters.base import Context, Decision, Objective, StepInput, compare_with_policy
+from mjadapt.adapters.plugins import is_plugin
+from mjadapt.adapters.base import (Context, Decision, Objective, StepInput, checked_decision,
+                                   compare_with_policy)
 from mjadapt.schema import TaskError
 
 #: Preset names -> specs (the only table of them). Metrics show the resolved spec.
@@ -84,9 +86,11 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
         return parse_spec(ALIASES[name] + rest, given)
     if not name:
         raise TaskError(f"{where}: no optimiser (expected OPTIMISER[@H][+cmp], e.g. grid@10+cmp)")
-    if name not in OPTIMISERS:
+    if name not in OPTIMISERS and not is_plugin(name):
         raise TaskError(f"{where}: unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)}; "
-                        f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")
+                        f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())}; "
+                        f"plug-ins: `mjadapt list --methods`, or module.path:Class)")
+    cls = _optimiser(name, where)    # a built-in id, an entry point's name or module.path:Class
     horizon, compare, pos = None, False, 0
     for sm in _SUFFIX.finditer(rest):
         if sm.start() != pos:
@@ -108,12 +112,19 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     if pos != len(rest):
         raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][+cmp])")
     horizon = 1 if horizon is None else horizon
-    cls = optimiser_class(name)
     if cls.max_horizon is not None and horizon > cls.max_horizon:
         raise TaskError(f"{where}: horizon > {cls.max_horizon} not supported by {name}")
     if compare and not cls.comparable:
         raise TaskError(f"{where}: +cmp does not apply to {name} (it proposes pi* itself)")
     return MethodSpec(name, horizon, compare, cls.model, given)
+
+
+def _optimiser(name: str, where: str):
+    """The optimiser class of a spec; a plug-in's one-line error is prefixed with the spec."""
+    try:
+        return optimiser_class(name)
+    except TaskError as err:
+        raise TaskError(f"{where}: {err}") from None
 
 
 #: What the default roster leaves out of the full factorial grid, and why (measured on the
@@ -151,12 +162,15 @@ def default_roster(task=None) -> list[str]:
 
 
 def sort_key(spec: str | MethodSpec) -> tuple:
-    """Registry order of the optimiser, then H, then without/with +cmp (for tables)."""
+    """Registry order of the optimiser (plug-ins after the built-ins, by name), then H, then
+    without/with +cmp (for tables); specs this checkout cannot parse last."""
     try:
         s = parse_spec(spec)
     except TaskError:
-        return (len(OPTIMISERS), 0, 0, str(spec))
-    return (list(OPTIMISERS).index(s.optimiser), s.horizon, s.compare, s.text)
+        return (len(OPTIMISERS) + 1, "", 0, 0, str(spec))
+    if s.optimiser not in OPTIMISERS:
+        return (len(OPTIMISERS), s.optimiser, s.horizon, s.compare, s.text)
+    return (list(OPTIMISERS).index(s.optimiser), "", s.horizon, s.compare, s.text)
 
 
 class Method:
@@ -201,7 +215,7 @@ class Method:
 
     def act(self, step: StepInput) -> Decision:
         start = time.perf_counter()
-        d = self.optimiser.propose(step, self.objective(step))
+        d = checked_decision(self.optimiser.propose(step, self.objective(step)), step.policy_action)
         if d.fallback:
             d.action = np.asarray(step.policy_action, float)
         elif self.spec.compare and d.rule is None:

@@ -1,19 +1,30 @@
-"""pi*: a feedback policy trained in the analytic model, and its rollout tau_opt.
+"""pi*: a feedback policy trained in the analytic model (or given by the user), and tau_opt.
 
 The training models are differentiable torch code, so pi* is trained by
 backpropagation through batched rollouts (a deterministic-policy analogue of
 model-based RL that takes minutes on a CPU). The trained weights and the
 optimal trajectory tau_opt are cached together, keyed by a hash of everything
 they depend on.
+
+A user's policy (``--policy``, :func:`load` with a source) replaces the trained one:
+a TorchScript file, a ``torch.save``'d ``nn.Module`` or ``module.path:callable``
+(numpy observation (k,) -> action (m,)); tau_opt is its rollout in the training model.
+Its key hashes the file's bytes or the callable's module source and name, so everything
+keyed by pi* (the surrogates: their data are pi*'s rollouts) is rebuilt per policy.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import importlib
+import inspect
+import sys
 import time
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -22,9 +33,10 @@ from tqdm.auto import tqdm
 
 from mjadapt import cache
 from mjadapt.scenarios import policy_input_size, policy_observation, scenario_module, training_model
-from mjadapt.schema import TaskError
+from mjadapt.schema import IMPORT_PATH, TaskError
 
 POLICY_CODE_VERSION = "policy-1"
+USER_POLICY_VERSION = "user-policy-1"
 
 
 class TrainingError(TaskError):
@@ -68,6 +80,8 @@ class Policy:
     tau_opt: np.ndarray       # (T+1, n) states of the training-model rollout
     tau_actions: np.ndarray   # (T, m)
     report: dict
+    key: str = ""             # what artifacts that depend on pi* are keyed by (policy_key)
+    source: str | None = None   # None: mjadapt's trained pi*; else the user policy as given
 
     def for_environment(self, task, params) -> "Policy":
         """The same pi* reading its observation with the set-points of ``params``' environment."""
@@ -242,7 +256,8 @@ def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
         arrays, meta = found
         try:
             net, tau, tau_a = _from_arrays(task, arrays)
-            return Policy(net, policy_observation(task, task.training), tau, tau_a, {**meta, "cached": True})
+            return Policy(net, policy_observation(task, task.training), tau, tau_a, {**meta, "cached": True},
+                          key)
         except ValueError as err:   # unusable content under a valid header: rebuild
             warnings.warn(f"pi* {task.id}: unusable cache ({cache.one_line(err)}); rebuilding", stacklevel=2)
     net, report = train_policy(task, progress=progress)
@@ -250,4 +265,180 @@ def load_or_train(task, progress: bool = True, force: bool = False) -> Policy:
     _check_trained(task, net, tau, tau_a)
     cache.save(cache.artifact_path("policy", task.id, "training", key), key,
                {**_to_arrays(net), "tau_opt": tau, "tau_actions": tau_a}, report)
-    return Policy(net, policy_observation(task, task.training), tau, tau_a, {**report, "cached": False})
+    return Policy(net, policy_observation(task, task.training), tau, tau_a, {**report, "cached": False}, key)
+
+
+# --------------------------------------------------------------------------- a user's policy
+
+class PolicyError(TaskError):
+    """A user policy that does not load, or fails or returns the wrong shape (one line)."""
+
+
+@dataclass(frozen=True)
+class PolicySource:
+    """A ``--policy`` as resolved at the door: a file (absolute path) or ``module.path:callable``."""
+
+    text: str
+    kind: str                  # "file" or "callable"
+
+    @property
+    def is_file(self) -> bool:
+        return self.kind == "file"
+
+
+def resolve_source(text: str) -> PolicySource:
+    """``--policy TEXT``: an existing file, or ``module.path:callable``; one-line TaskError."""
+    text = str(text).strip()
+    path = Path(text).expanduser()
+    if path.is_file():
+        return PolicySource(str(path.resolve()), "file")
+    if IMPORT_PATH.fullmatch(text):
+        return PolicySource(text, "callable")
+    raise PolicyError(f"--policy {text!r}: no such file, and not module.path:callable")
+
+
+def source_fingerprint(source: PolicySource) -> str:
+    """A hash of what the policy computes: the file's bytes, or the callable's module source
+    and qualified name (helpers it imports from other modules are not covered)."""
+    h = hashlib.sha256()
+    if source.is_file:
+        h.update(Path(source.text).read_bytes())
+    else:
+        obj, module = _import_callable(source.text)
+        try:
+            code = inspect.getsource(module).encode()
+        except (OSError, TypeError):
+            file = getattr(module, "__file__", None)
+            if file is None:
+                raise PolicyError(f"policy {source.text!r}: its module has no source to fingerprint") from None
+            code = Path(file).read_bytes()
+        h.update(source.text.split(":")[1].encode() + b"\0" + code)
+    return h.hexdigest()[:16]
+
+
+def user_policy_key(task, source: PolicySource) -> str:
+    """The key of a user policy on ``task``: tau_opt depends on the policy, the episode, the
+    training model and the reference seed (not on the [policy] table, which trains mjadapt's)."""
+    return task.fingerprint(USER_POLICY_VERSION, task.episode, task.training,
+                            task.policy.reference_seed, source_fingerprint(source))
+
+
+def _import_callable(text: str):
+    module_name, _, attr = text.partition(":")
+    where = f"policy {text!r}"
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as err:  # noqa: BLE001 - the user's module: any failure, one line
+        raise PolicyError(f"{where} does not import: {err.__class__.__name__}: {cache.one_line(err)}") from None
+    obj = module
+    try:
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except AttributeError:
+        raise PolicyError(f"{where}: module {module_name!r} has no {attr!r}") from None
+    if not callable(obj):
+        raise PolicyError(f"{where}: {attr!r} is not callable")
+    return obj, sys.modules.get(getattr(obj, "__module__", module_name), module)
+
+
+def _load_file(path: str) -> torch.nn.Module:
+    """A TorchScript archive, else a ``torch.save``'d nn.Module (unpickled: the user's own file)."""
+    where = f"policy file {path}"
+    try:
+        return torch.jit.load(path, map_location="cpu")
+    except (RuntimeError, ValueError):
+        pass   # not TorchScript
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - unreadable or its class does not import: one line
+        raise PolicyError(f"{where}: neither TorchScript nor a torch.save'd module "
+                          f"({err.__class__.__name__}: {cache.one_line(err)})") from None
+    if not isinstance(obj, torch.nn.Module):
+        raise PolicyError(f"{where}: holds a {type(obj).__name__}, not a module (a state_dict needs its "
+                          f"class: torch.save the module itself, or a TorchScript)")
+    return obj
+
+
+class UserPolicyFunction:
+    """A user's policy as pi* is called: torch (B, k) -> (B, m) in the training-model rollout,
+    numpy (B, k) -> (B, m) in episodes. Actions are clipped into the action box (as the
+    environments clip them); a failure or a wrong shape is a one-line PolicyError naming it."""
+
+    def __init__(self, source: PolicySource, low: np.ndarray, high: np.ndarray):
+        self.name = source.text
+        self.low, self.high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+        if source.is_file:
+            module = _load_file(source.text)
+            module.eval()
+            tensors = [*module.parameters(), *module.buffers()]
+            self.dtype = next((t.dtype for t in tensors if t.is_floating_point()), torch.float64)
+            self.module, self.fn = module, None
+            self.kind = "torchscript" if isinstance(module, torch.jit.ScriptModule) else "torch-module"
+        else:
+            fn, _ = _import_callable(source.text)
+            self.module, self.fn, self.kind = None, fn, "callable"
+
+    def numpy(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.atleast_2d(np.asarray(obs, np.float64))
+        m = len(self.low)
+        try:
+            if self.module is not None:
+                with torch.no_grad():
+                    out = self.module(torch.as_tensor(obs, dtype=self.dtype))
+                out = np.asarray(out.detach().double().numpy() if isinstance(out, torch.Tensor) else out,
+                                 np.float64)
+            else:
+                out = np.stack([np.asarray(self.fn(row.copy()), np.float64).reshape(-1) for row in obs])
+        except Exception as err:  # noqa: BLE001 - the user's code: one line naming it
+            raise PolicyError(f"policy {self.name}: {err.__class__.__name__}: {cache.one_line(err)}") from None
+        if out.size != len(obs) * m:
+            raise PolicyError(f"policy {self.name}: returned {out.size // max(1, len(obs))} number(s) per "
+                              f"observation of {obs.shape[1]}, expected {m} (the task's actions)")
+        return np.clip(out.reshape(len(obs), m), self.low, self.high)
+
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.as_tensor(self.numpy(obs.detach().numpy()), dtype=torch.float64)
+
+
+@dataclass
+class UserPolicy(Policy):
+    """pi* given by the user (``net`` is its :class:`UserPolicyFunction`)."""
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        s = np.asarray(state, dtype=np.float64)
+        a = self.net.numpy(self.observe(np.atleast_2d(s)))
+        return a[0] if s.ndim == 1 else a
+
+
+def load_user_policy(task, source: str | PolicySource) -> UserPolicy:
+    """A user policy on ``task`` and tau_opt, its rollout in the training model (not cached:
+    one seeded rollout). Checked on the way: it loads, maps an observation to m actions and
+    keeps tau_opt finite; otherwise a one-line PolicyError."""
+    source = source if isinstance(source, PolicySource) else resolve_source(source)
+    ep = task.episode
+    fn = UserPolicyFunction(source, np.asarray(ep.action_low), np.asarray(ep.action_high))
+    t0 = time.perf_counter()
+    tau, tau_a = optimal_trajectory(task, fn)
+    bad = cache.all_finite({"tau_opt": tau, "tau_actions": tau_a})
+    if bad is not None:
+        step = int(np.argmax(~np.all(np.isfinite(tau if bad == "tau_opt" else tau_a), axis=1)))
+        raise PolicyError(f"policy {source.text}: its rollout in the training model is non-finite "
+                          f"at step {step} (NaN/inf action or state)")
+    key = user_policy_key(task, source)
+    report = {"source": source.text, "kind": fn.kind, "key": key, "cached": False,
+              "rollout_seconds": time.perf_counter() - t0}
+    return UserPolicy(fn, policy_observation(task, task.training), tau, tau_a, report, key, source.text)
+
+
+def load(task, source: str | PolicySource | None = None, progress: bool = True, force: bool = False) -> Policy:
+    """pi* of a run: mjadapt's trained one (``source`` None), or the user's (``--policy``)."""
+    if source is None:
+        return load_or_train(task, progress=progress, force=force)
+    return load_user_policy(task, source)
+
+
+def describe(policy: Policy) -> dict:
+    """metrics.json's ``policy``: where pi* came from and its key."""
+    if policy.source is None:
+        return {"source": "mjadapt", "kind": "trained", "key": policy.key}
+    return {"source": policy.source, "kind": policy.report.get("kind"), "key": policy.key}

@@ -18,9 +18,9 @@ from typing import Sequence
 from mjadapt import cache
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
-from mjadapt.adapters import Context, optimiser_class
+from mjadapt.adapters import OPTIMISERS, Context, optimiser_class
 from mjadapt.episode import RecordingObserver, metrics, run_method
-from mjadapt.methods import MethodSpec, resolve
+from mjadapt.methods import Method, MethodSpec, resolve
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.scenarios.scene import scene_of
 from mjadapt.schema import TaskError, as_dict
@@ -53,7 +53,7 @@ def measured_budget_ms(spec: MethodSpec, rows: list[dict]) -> float | None:
 def execute(task: Task | str | Path, variant: str | None = None, env: str = "deployment",
             methods: Sequence[str | MethodSpec] | None = None, seed: int = 0, steps: int | None = None,
             out: Path | None = None, record: bool = True, progress: bool = True,
-            params=None, on_trace=None, surrogate_variant=None) -> tuple[Path, dict]:
+            params=None, on_trace=None, surrogate_variant=None, policy=None) -> tuple[Path, dict]:
     """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
 
     task: a loaded :class:`~mjadapt.tasks.Task`, or a task id / task file (loaded here,
@@ -69,14 +69,16 @@ def execute(task: Task | str | Path, variant: str | None = None, env: str = "dep
     :class:`mjadapt.episode.Trace` (states, actions, errors, solve times) as it finishes.
     surrogate_variant: a variant name or :class:`mjadapt.tasks.Variant` whose surrogates
     the adapters use instead of the variant's (e.g. retrained at a shift-map point).
+    policy: a user's pi* (``--policy``: a TorchScript or torch.save'd module file, or
+    ``module.path:callable``) for tau_opt and every method; None: mjadapt's trained pi*.
     """
     with pinned():
         return _execute(task if isinstance(task, Task) else load_task(task), variant, env, methods,
-                        seed, steps, out, record, progress, params, on_trace, surrogate_variant)
+                        seed, steps, out, record, progress, params, on_trace, surrogate_variant, policy)
 
 
 def _execute(task: Task, variant, env, methods, seed, steps, out, record, progress, params, on_trace,
-             surrogate_variant) -> tuple[Path, dict]:
+             surrogate_variant, policy=None) -> tuple[Path, dict]:
     v = task.variant(variant)
     if env not in ENVIRONMENTS:
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
@@ -95,7 +97,7 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     if params is not None and env != "deployment":
         raise TaskError("explicit deployment params need env='deployment'")
 
-    pi = policy_mod.load_or_train(task, progress=progress)
+    pi = policy_mod.load(task, policy, progress=progress)
     sur = None
     if env == "deployment":
         sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
@@ -106,6 +108,7 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
         return make_env(task, env, v.name, seed=seed, steps=steps)
 
     context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
+    check_plugins_start(context, specs)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
     cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
@@ -120,9 +123,11 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
         recorder.log_reference(pi.tau_opt[: steps + 1])
     observers = [RecordingObserver(recorder)] if recorder is not None else []
     runs = []
+    who = "pi*" if pi.source is None else f"the policy {pi.source}"
     result = {"task": task.id, "variant": v.name, "env": env, "seed": seed, "steps": steps,
-              "tau_opt_source": "pi* in the training model, reference seed "
-                                f"{task.policy.reference_seed}", "complete": False, "runs": runs}
+              "tau_opt_source": f"{who} in the training model, reference seed "
+                                f"{task.policy.reference_seed}", "policy": policy_mod.describe(pi),
+              "complete": False, "runs": runs}
     if params is not None:
         result["deployment_params"] = as_dict(params)
     complete = False
@@ -161,6 +166,20 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     return out, result
 
 
+def check_plugins_start(context: Context, specs: Sequence[MethodSpec]) -> None:
+    """Construct each plug-in method once before any episode runs: a constructor that raises is
+    a one-line TaskError naming it now, not after the built-ins' episodes (a run's other
+    failures at run time are counted fallbacks, see mjadapt.episode.loop)."""
+    for spec in specs:
+        if spec.optimiser in OPTIMISERS:
+            continue
+        try:
+            Method(context, spec).reset()
+        except Exception as err:  # noqa: BLE001 - the plug-in's code: one line naming it
+            raise TaskError(f"method {spec.text!r}: the optimiser plug-in failed to start: "
+                            f"{err.__class__.__name__}: {cache.one_line(err)}") from None
+
+
 def _estimate(elapsed: float, done: int, total: int) -> str:
     """``, ~N s left`` from the mean time per finished method (methods differ; a rough guide)."""
     if done >= total:
@@ -189,4 +208,5 @@ def tracking_errors(result: dict) -> dict[str, float]:
     return {r["method"]: r["tracking_error_mean"] for r in result["runs"]}
 
 
-__all__ = ["execute", "default_out", "measured_budget_ms", "load_metrics", "tracking_errors"]
+__all__ = ["execute", "default_out", "measured_budget_ms", "check_plugins_start", "load_metrics",
+           "tracking_errors"]

@@ -30,6 +30,10 @@ class TaskError(ValueError):
 # as ``deploy+wheelbase=1.9`` or ``grid@10+cmp``), never a path separator, never ``..``,
 # never a leading dot.
 NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_.+=@-]{0,99}")
+#: A plug-in optimiser named by its class, ``module.path:Class`` (dotted identifiers, one colon).
+#: The one form of method name outside NAME_PATTERN: method names never become file or
+#: folder names (runs are named by task, variant and seed; recordings escape them).
+IMPORT_PATH = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 MAX_MAGNITUDE = 1e9   # beyond this a physical parameter is a typo, and float models overflow
 
 
@@ -39,6 +43,18 @@ def check_name(kind: str, name: Any) -> str:
         raise TaskError(f"{kind} {name!r}: not a valid name (lower-case letters, digits and "
                         f"_ . + = @ -, starting with a letter or digit, no '/' or '..')")
     return name
+
+
+def check_method_name(name: Any) -> str:
+    """A method spec's name: NAME_PATTERN, or ``module.path:Class`` followed by suffixes that
+    match it (``mypkg.opt:Shooting@10+cmp``); else a one-line TaskError."""
+    if isinstance(name, str):
+        head = re.match(r"[^@+]*", name).group(0)
+        if IMPORT_PATH.fullmatch(head):
+            rest = name[len(head):]
+            if not rest or (re.fullmatch(r"[a-z0-9_.+=@-]{1,99}", rest) and ".." not in rest):
+                return name
+    return check_name("method", name)
 
 
 def _type_name(tp: Any) -> str:

@@ -14,23 +14,27 @@ from pathlib import Path
 from mjadapt import cache
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
+from mjadapt.schema import TaskError
 from mjadapt.tasks import load_task
 from mjadapt.threads import pinned
 
 
 def train(task_id: str, variant: str | None = None, out: Path | None = None, force: bool = False,
-          progress: bool = True, ship: bool = False) -> tuple[Path, dict]:
+          progress: bool = True, ship: bool = False, policy=None) -> tuple[Path, dict]:
     """Train (or load) pi* and the variant's surrogates; writes ``train_report.json`` into
-    ``out`` (default ``./runs/train-<task>-<variant>``). ``variant`` may be derived (``--set``)."""
+    ``out`` (default ``./runs/train-<task>-<variant>``). ``variant`` may be derived (``--set``).
+    policy: a user's pi* (``--policy``): the surrogates are trained for it (cached per policy)."""
     with pinned():
-        return _train(task_id, variant, out, force, progress, ship)
+        return _train(task_id, variant, out, force, progress, ship, policy)
 
 
-def _train(task_id, variant, out, force, progress, ship) -> tuple[Path, dict]:
+def _train(task_id, variant, out, force, progress, ship, policy=None) -> tuple[Path, dict]:
     task = load_task(task_id)
     v = task.variant(variant)
+    if ship and policy is not None:
+        raise TaskError("--ship copies mjadapt's own pi* and surrogates into the package; not with --policy")
     t0 = time.perf_counter()
-    pi = policy_mod.load_or_train(task, progress=progress, force=force)
+    pi = policy_mod.load(task, policy, progress=progress, force=force)
     sur = sur_mod.load_or_train(task, v.name, pi, progress=progress, force=force)
     report = sur_mod.train_report(task, v.name, pi, sur)
     report["task"], report["variant"] = task.id, v.name

@@ -75,6 +75,34 @@ class Decision:
     #   Algorithm 1's step 1 uses pi*); not a proposal, so +cmp leaves it alone
 
 
+def checked_decision(d: Any, policy_action: np.ndarray) -> Decision:
+    """An optimiser's proposal as the method path needs it, or a counted fallback to pi*.
+
+    Not a :class:`Decision`, an action that is not numeric, of another size than pi*'s, or
+    non-finite: the step falls back (with the reason), before ``+cmp`` could mistake a bad
+    candidate for a decision to keep pi*. Plug-ins are held to this like the built-ins."""
+    pa = np.asarray(policy_action, dtype=np.float64)
+    if not isinstance(d, Decision):
+        return Decision(pa, fallback=True, reason=f"propose returned {type(d).__name__}, not a Decision")
+    if d.fallback:
+        return d
+    try:
+        a = np.asarray(d.action, dtype=np.float64)
+    except (TypeError, ValueError):
+        return _failed(d, pa, f"action {type(d.action).__name__} is not numeric")
+    if a.size != pa.size:
+        return _failed(d, pa, f"action of shape {a.shape}, expected {pa.shape}")
+    if not np.all(np.isfinite(a)):
+        return _failed(d, pa, "non-finite action")
+    d.action = a.reshape(pa.shape)
+    return d
+
+
+def _failed(d: Decision, pa: np.ndarray, reason: str) -> Decision:
+    d.action, d.fallback, d.reason = pa, True, reason
+    return d
+
+
 @dataclass(frozen=True)
 class Objective:
     """What every optimiser minimises at one step; its horizon is a parameter.

@@ -28,11 +28,14 @@ SURROGATE_CODE_VERSION = "surrogates-4"   # not bumped by the calibration (see c
 KIND = "surrogates"
 
 
-def surrogate_key(task, variant: str | Variant | None = None, seed: int = 0) -> str:
-    """The cache key of a variant's surrogates (it embeds pi*'s key)."""
+def surrogate_key(task, variant: str | Variant | None = None, seed: int = 0,
+                  policy: str | None = None) -> str:
+    """The cache key of a variant's surrogates. It embeds pi*'s key (``policy``; default
+    mjadapt's trained pi*): their data are pi*'s rollouts and tau_opt's neighbourhood, and
+    their calibration is pi*'s own closed loop, so another pi* means other surrogates."""
     v = resolve_variant(task, variant)
     return task.fingerprint(SURROGATE_CODE_VERSION, v.deployment, task.surrogate, task.episode,
-                            policy_key(task), seed)
+                            policy or policy_key(task), seed)
 
 
 def train(task, data: Dataset, variant: str, key: str = "", seed: int = 0, progress: bool = True,
@@ -78,7 +81,7 @@ def load_or_train(task, variant: str | Variant | None, policy: Policy, progress:
     ``policy`` is the task's pi* (``mjadapt.policy.load_or_train``): it drives the data
     collection when the surrogates are rebuilt."""
     v = resolve_variant(task, variant)
-    key = surrogate_key(task, v, seed)
+    key = surrogate_key(task, v, seed, getattr(policy, "key", None) or None)
     found = None if force else cache.load_any(KIND, task.id, v.name, key)
     if found is not None:
         arrays, meta = found
@@ -155,7 +158,7 @@ def train_report(task, variant: str | Variant | None, policy: Policy | None,
     sur["mu"]["embedder"] = surrogates.embed_dim > 0
     pol = {k: (val if isinstance(val, (int, float, str, bool, type(None))) else str(val))
            for k, val in getattr(policy, "report", {}).items()}
-    pol["key"] = policy_key(task)
+    pol["key"] = getattr(policy, "key", None) or policy_key(task)
     return {"task": task.id, "variant": v.name, "key": surrogates.key, "cached": rep.get("cached", False),
             "data": {k: val for k, val in data.items() if k not in ("state_low", "state_high")},
             "surrogates": sur, "policy": pol}
