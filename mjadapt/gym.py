@@ -10,6 +10,15 @@ expects a dm_control composer/control environment and the training model is neit
 observations are a Dict of float64 Boxes (``state`` plus the scenario's extras), the
 reward is the negative stage cost of the task's objective, episodes end by truncation
 at the task horizon (``max_episode_steps`` is not used: the environment counts itself).
+``info["cost"]`` is the sum of the safety constraints' indicator costs of the new state
+(Safety-Gymnasium's cost signal; ``info["costs"]`` per constraint, see :func:`constraint_costs`).
+
+``gymnasium.make_vec(id, num_envs=N)`` is gymnasium's SyncVectorEnv of N such
+environments (``vectorization_mode="async"``: one process each), autoreset mode
+NEXT_STEP, declared in the vector env's ``metadata["autoreset_mode"]``: the step after a
+truncation returns the reset observation with reward 0 and cost 0. No native vector
+entry point: the MuJoCo physics steps per environment anyway, and batching the reward's
+torch call (about 30 % of a car step, measured) is all a native one could save.
 """
 
 from __future__ import annotations
@@ -21,7 +30,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from mjadapt.scenarios import make_env
+from mjadapt.scenarios import make_env, scenario_module
 from mjadapt.tasks import load_task, task_files
 
 NAMESPACE = "mjadapt"
@@ -63,10 +72,23 @@ def _box(spec) -> spaces.Box:
     return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float64)
 
 
+def constraint_costs(task, observation: dict) -> dict[str, float]:
+    """Cost of each safety constraint at an observation (1.0 violated, 0.0 not).
+
+    From the task's declared constraints when it has them (``task.safety.costs``, the
+    ``[safety]`` table), else from the scenario's own ``constraint_costs(task, observation)``
+    (cruise: collision and the safe distance, from the gap), else none."""
+    declared = getattr(getattr(task, "safety", None), "costs", None)
+    if declared is not None:
+        return {k: float(v) for k, v in declared(observation).items()}
+    own = getattr(scenario_module(task.scenario), "constraint_costs", None)
+    return {} if own is None else {k: float(v) for k, v in own(task, observation).items()}
+
+
 class MjadaptEnv(gymnasium.Env):
     """One mjadapt environment (deployment variant or training model) as a gymnasium.Env."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": [], "autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP}
 
     def __init__(self, task: str, env: str = "deployment", variant: str | None = None,
                  steps: int | None = None, render_mode: str | None = None):
@@ -88,13 +110,22 @@ class MjadaptEnv(gymnasium.Env):
         else:  # analytic training model: reset() seeds its generator from .seed
             self._env.seed = episode_seed
         ts = self._env.reset()
-        return self._obs(ts.observation), {}
+        return self._obs(ts.observation), self._info(ts.observation)
 
     def step(self, action):
         ts = self._env.step(np.asarray(action, dtype=np.float64))
+        if ts.first():   # dm_env restarted: stepped before reset() or past the episode's end
+            raise gymnasium.error.ResetNeeded("the episode has ended (or not begun): call reset() "
+                                              "before step()")
         truncated = bool(ts.last() and ts.discount != 0.0)
         terminated = bool(ts.last() and ts.discount == 0.0)
-        return self._obs(ts.observation), float(ts.reward), terminated, truncated, {}
+        return self._obs(ts.observation), float(ts.reward), terminated, truncated, self._info(ts.observation)
+
+    def _info(self, observation: dict) -> dict:
+        """The constraints' costs of the state just returned (also at reset, so a vector env's
+        autoreset step carries them too)."""
+        costs = constraint_costs(self.task, observation)
+        return {"cost": float(sum(costs.values())), "costs": costs}
 
     def _obs(self, observation: dict) -> dict[str, np.ndarray]:
         return {k: np.asarray(observation[k], dtype=np.float64).reshape(self.observation_space[k].shape)

@@ -51,7 +51,9 @@ from mjadapt.bench.jobs import MAP_METHODS, ORACLES, SWEEP_METHODS, Job, Plan, c
 from mjadapt.bench.report import write_report
 from mjadapt.bench.tables import aggregate, first_collisions, fmt, load_rows, markdown_table, reading
 from mjadapt.bench.work import code_hash, read_trajectories, run_job, write_trajectories
-from mjadapt.tasks import load_task
+from mjadapt.policy import resolve_source, user_policy_key
+from mjadapt.schema import TaskError
+from mjadapt.tasks import load_task, task_ids
 
 SCALING_QUICK = dict(repeats=3, widths=(8, 16, 32), depths=(1, 2), seed=0)
 SCALING_FULL = dict(repeats=20, widths=(8, 16, 32, 64), depths=(1, 2, 3), seed=0)
@@ -63,7 +65,8 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
           steps: int | dict | None = None, sweep: bool = True, sweep_methods: list[str] | None = None,
           maps: bool = True, map_methods: list[str] | None = None, map_seeds=None, retrain: bool = False,
           scaling: bool | dict = True, record_first_seed: bool = False, fresh: bool = False,
-          backend: str = "local", address: str | None = None) -> Path:
+          backend: str = "local", address: str | None = None, policy: str | None = None,
+          compare_with: Path | None = None) -> Path:
     """Run (or resume) the benchmark into ``out`` and write its tables and plots; returns ``out``.
 
     tasks/methods: ids (default: all tasks; every available method). seeds: a count K
@@ -77,10 +80,24 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     every map point instead of using deploy's. scaling: False, True, or a dict of
     scaling_table arguments. record_first_seed: a recording.rrd for the first seed of
     each task. fresh: discard finished runs. backend: "local" or "ray" (address: a Ray
-    cluster; default a local Ray instance of ``jobs`` CPUs).
+    cluster; default a local Ray instance of ``jobs`` CPUs). policy: a user's pi* for every
+    run (``--policy``: a TorchScript or torch.save'd module file, or module.path:callable).
+    compare_with: a finished bench folder whose rows go beside these in the tables
+    (:mod:`mjadapt.bench.compare`); needs ``methods``, and runs no sweep, map or scaling table.
     """
     t_start = time.perf_counter()
     backends.check(backend, address)
+    if policy is not None:   # at the door: the file or module must be there (one line if not)
+        policy = resolve_source(policy).text
+        for t in tasks or task_ids():
+            user_policy_key(load_task(t), resolve_source(policy))
+    if compare_with is not None:
+        if not methods:
+            raise TaskError("--compare-with runs only your --method specs beside the reference's rows: "
+                            "name at least one")
+        if not (Path(compare_with) / "summary.csv").is_file():
+            raise TaskError(f"--compare-with {compare_with}: no summary.csv there (a bench folder, e.g. results)")
+        sweep, maps, scaling = False, False, False
     out = Path(out)
     runs_dir = out / "runs"
     if fresh:
@@ -88,7 +105,7 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
         (out / "scaling.json").unlink(missing_ok=True)
     runs_dir.mkdir(parents=True, exist_ok=True)
     p = plan(tasks, methods, seeds, quick, variants, steps, sweep, sweep_methods, record_first_seed,
-             maps, map_methods, map_seeds, retrain)
+             maps, map_methods, map_seeds, retrain, policy)
     for m, why in p.skipped_methods.items():
         print(f"mjadapt bench: method {m!r} skipped: it does not import ({why})", file=sys.stderr)
     pending = order([j for j in p.jobs if not is_finished(runs_dir / j.name, j.key)], runs_dir)
@@ -136,7 +153,7 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
         "failures": {name: {"error": r["error"], "traceback": r.get("traceback")} for name, r in failures.items()},
         "skipped_methods": p.skipped_methods, "methods": p.methods, "notes": p.notes,
     }
-    write_report(out, p, status, scaling_result, t_start)
+    write_report(out, p, status, scaling_result, t_start, compare_with)
     cache.atomic_write_json(out / "bench_status.json", status)
     return out
 
@@ -153,6 +170,7 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
     """Train what the pending runs share (pi*, then surrogates), then run them. name -> result."""
     results: dict[str, dict] = {}
     ship = not be.shares_files
+    policy = pending[0].policy if pending else None   # one pi* per bench (``--policy``)
     by_task: dict[str, list[Job]] = {}
     for j in pending:
         by_task.setdefault(j.task, []).append(j)
@@ -161,7 +179,8 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
     broken: dict[tuple[str, object], str] = {}   # (task, variant or None: pi*) -> error
 
     def train(units: list[dict]) -> None:
-        shared = _shared([(u["task"], []) for u in units]) if ship else None
+        units = [{**u, "policy": policy} for u in units]
+        shared = _shared([(u["task"], []) for u in units], policy) if ship else None
         for unit, r in be.map(work.train, units, shared):
             if not r.get("ok"):
                 for v in unit.get("variants") or [None]:
@@ -169,11 +188,11 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
             elif ship:
                 work.install_files(r.get("files"))
 
-    state = {t: work.trained(t, needs[t]) for t in by_task}
+    state = {t: work.trained(t, needs[t], policy) for t in by_task}
     if progress and any(not pol or not all(sur) for pol, sur in state.values()):
         print("bench: training pi* and surrogates that are not cached yet", file=sys.stderr)
     train([{"task": t, "ship": ship} for t, (pol, _) in state.items() if not pol])
-    train([{"task": t, "variants": [v], "ship": ship, "needs": _needs(t, [])}
+    train([{"task": t, "variants": [v], "ship": ship, "needs": _needs(t, [], policy)}
            for t, (pol, sur) in state.items() if (t, None) not in broken
            for v, ok in zip(needs[t], sur) if not ok])
 
@@ -186,8 +205,9 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
         else:
             runnable.append(j)
     items = [{"job": j, "runs_dir": None if ship else str(runs_dir), "concurrency": be.workers,
-              "needs": _needs(j.task, [_unit_variant(j, tasks[j.task])]) if ship else []} for j in runnable]
-    shared = _shared([(j.task, [_unit_variant(j, tasks[j.task])]) for j in runnable]) if ship else None
+              "needs": _needs(j.task, [_unit_variant(j, tasks[j.task])], policy) if ship else []}
+             for j in runnable]
+    shared = _shared([(j.task, [_unit_variant(j, tasks[j.task])]) for j in runnable], policy) if ship else None
     bar = tqdm(total=len(runnable), desc="bench runs", unit="run", disable=not progress or not runnable,
                dynamic_ncols=True)
     try:
@@ -209,15 +229,15 @@ def _unit_variant(job: Job, task):
     return job.grid if job.retrain and job.grid is not None else job.variant
 
 
-def _needs(task_id: str, variants: list) -> list[str]:
-    return work.artifact_files(task_id, variants)
+def _needs(task_id: str, variants: list, policy: str | None = None) -> list[str]:
+    return work.artifact_files(task_id, variants, policy)
 
 
-def _shared(pairs: list[tuple[str, list]]) -> dict[str, bytes]:
+def _shared(pairs: list[tuple[str, list]], policy: str | None = None) -> dict[str, bytes]:
     """The cache files these (task, surrogate variants) read, each once."""
     rels: dict[str, None] = {}
     for task_id, variants in pairs:
-        rels.update(dict.fromkeys(_needs(task_id, variants)))
+        rels.update(dict.fromkeys(_needs(task_id, variants, policy)))
     return work.read_files(rels)
 
 

@@ -17,7 +17,7 @@ from typing import Iterable
 
 from mjadapt.methods import default_roster, parse_spec, sort_key
 from mjadapt.methods import resolve as resolve_specs
-from mjadapt.policy import policy_key
+from mjadapt.policy import policy_key, resolve_source, user_policy_key
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.surrogates import surrogate_key
 from mjadapt.tasks import DEFAULT_VARIANT, BenchSpec, load_task, task_ids
@@ -65,6 +65,7 @@ class Job:
     grid: tuple[tuple[str, float], ...] | None = None
     map_name: str = ""
     retrain: bool = False
+    policy: str | None = None         # a user's pi* (``--policy``, resolved); None: mjadapt's
 
     @property
     def name(self) -> str:
@@ -102,9 +103,11 @@ class Job:
                 "deployment": as_dict(deployment),
                 "sweep": list(self.sweep) if self.sweep else None,
                 "methods": sorted(self.methods), "seed": self.seed, "steps": self.steps,
-                "artifacts": artifact_keys(task, self.surrogate_variant(task))}
+                "artifacts": artifact_keys(task, self.surrogate_variant(task), self.policy)}
         if self.grid is not None:   # only then: keys of the other runs stay as they were
             conf.update(grid=[list(p) for p in self.grid], retrain=self.retrain)
+        if self.policy is not None:   # likewise
+            conf["policy"] = self.policy
         return conf
 
     def cost(self, runs_dir: Path | None = None) -> float:
@@ -131,12 +134,13 @@ def run_fingerprint(task) -> str:
     return task.fingerprint({k: v for k, v in task.raw.items() if k != "bench"})
 
 
-def artifact_keys(task, variant) -> dict:
-    """Keys of the cached pi* and surrogates (they embed the training code versions)."""
+def artifact_keys(task, variant, policy: str | None = None) -> dict:
+    """Keys of pi* (mjadapt's cached one, or a user's ``policy``) and the surrogates (they
+    embed the training code versions and pi*'s key)."""
     out = {}
     try:
-        out["policy"] = policy_key(task)
-        out["surrogates"] = surrogate_key(task, variant)
+        out["policy"] = policy_key(task) if policy is None else user_policy_key(task, resolve_source(policy))
+        out["surrogates"] = surrogate_key(task, variant, policy=out["policy"])
     except Exception as err:  # a variant the surrogates cannot key: the run will fail and say why
         out["error"] = f"{err.__class__.__name__}: {err}"
     return out
@@ -217,7 +221,7 @@ def steps_for(task, quick: bool, steps: int | dict | None) -> int:
 
 def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps=None,
          sweep=True, sweep_methods=None, record_first_seed=False, maps=True, map_methods=None,
-         map_seeds=None, retrain=False) -> Plan:
+         map_seeds=None, retrain=False, policy: str | None = None) -> Plan:
     """The jobs of one bench invocation (see :func:`mjadapt.bench.bench` for the arguments)."""
     task_list = [load_task(t) for t in (tasks or task_ids())]
     rosters, skipped = {}, {}
@@ -253,12 +257,14 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
             roster = rosters[task.id]
             pick = set(resolve(sweep_methods, task)[0] if sweep_methods else SWEEP_METHODS)
             wanted = [m for m in roster if m in pick]
+            if not wanted:   # none of the requested methods is a sweep method (an empty job
+                continue     # would run the whole default roster)
             n = steps_for(task, quick, steps)
             for param, values in (task.sweep[:1] if quick else task.sweep):
                 for value in ((values[0], values[-1]) if quick else values):
                     sweep_jobs.append(Job(task.id, DEFAULT_VARIANT, 0, n, tuple(wanted),
                                           sweep=(param, float(value))))
-        if quick and swept:
+        if quick and sweep_jobs:
             p, vals = swept[0].sweep[0]
             notes.append(f"Quick mode: the shift sweep covers only `{swept[0].id}` / `{p}` at its two "
                          f"extreme values ({vals[0]:g}, {vals[-1]:g}); run without --quick for all.")
@@ -290,8 +296,8 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
         notes.append("The two-dimensional shift maps were not run (maps disabled).")
 
     by_id = {t.id: t for t in task_list}
-    keyed = [[replace(j, key=config_key(j.config(by_id[j.task]))) for j in js]
-             for js in (main, sweep_jobs, map_jobs)]
+    keyed = [[replace(j, policy=policy, key=config_key(replace(j, policy=policy).config(by_id[j.task])))
+              for j in js] for js in (main, sweep_jobs, map_jobs)]
     return Plan(keyed[0], keyed[1], mlist, skipped, notes, keyed[2])
 
 

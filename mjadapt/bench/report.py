@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Iterable
 
 from mjadapt import cache, plots
+from mjadapt.bench import compare
 from mjadapt.bench import maps as maps_mod
 from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished, method_order
 from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, component_effects,
@@ -19,13 +20,19 @@ from mjadapt.tasks import DEFAULT_VARIANT, load_task
 
 
 def write_report(out: Path, p: Plan, status: dict, scaling_result: dict | None,
-                 t_start: float | None = None) -> None:
-    """summary.csv, sweep.csv, maps.csv, plots/ and README.md from the finished run folders."""
+                 t_start: float | None = None, compare_with: Path | None = None) -> None:
+    """summary.csv, sweep.csv, maps.csv, plots/ and README.md from the finished run folders;
+    with ``compare_with`` (a bench folder) its rows beside these in the tables and in
+    comparison.csv (:mod:`mjadapt.bench.compare`), summary.csv keeps this bench's own."""
     runs_dir = out / "runs"
     main_rows = load_rows(runs_dir, p.main)
     sweep_rows = load_rows(runs_dir, p.sweep)
     map_rows = load_rows(runs_dir, p.maps)
     write_csv(out / "summary.csv", main_rows)
+    comparison = None
+    if compare_with is not None:
+        comparison = compare.join(compare_with, p)
+        write_csv(out / "comparison.csv", main_rows + comparison.rows)
     if p.sweep:
         write_csv(out / "sweep.csv", sweep_rows)
     if p.maps:
@@ -34,7 +41,8 @@ def write_report(out: Path, p: Plan, status: dict, scaling_result: dict | None,
     figures, plot_errors = _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result)
     if t_start is not None:
         status["wall_s"] = time.perf_counter() - t_start
-    text = _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors)
+    text = _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors,
+                   comparison)
     cache.atomic_write_text(out / "README.md", text)
 
 
@@ -114,7 +122,8 @@ def _finished_runs_info(runs_dir: Path, jobs: Iterable[Job]) -> tuple[float, int
     return total, conc, list(gits)
 
 
-def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors) -> str:
+def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figures, plot_errors,
+            comparison=None) -> str:
     L: list[str] = []
     mode = "quick" if status["quick"] else "full"
     seeds = sorted({j.seed for j in p.main})
@@ -127,6 +136,9 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
           f"variants: {', '.join(f'`{v}`' for v in dict.fromkeys(j.variant for j in p.main))}; "
           f"seeds: {', '.join(map(str, seeds))}.",
           f"* Methods: {', '.join(f'`{m}`' for m in method_order(p.methods))}.",
+          "* π*: " + (f"the user's policy `{p.main[0].policy}` (`--policy`) for τ_opt and every method; "
+                      "the surrogates were trained for it" if p.main and p.main[0].policy
+                      else "mjadapt's, trained in each task's analytic model") + ".",
           f"* Wall time of this invocation: {status['wall_s']:.0f} s on {status['cores']} cores with "
           f"{status['jobs']} parallel run(s) ({_backend(status)}); {status['runs_executed']} run(s) executed, "
           f"{status['runs_reused']} reused from an earlier invocation. Compute time of all "
@@ -149,6 +161,9 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
         L += [f"* `{n}`: {f['error']}" for n, f in status["failures"].items()] + [""]
     if plot_errors:
         L += ["**Plots that failed:**", ""] + [f"* {e}" for e in plot_errors] + [""]
+    if comparison is not None:
+        L += compare.section(comparison, p)
+        main_rows = main_rows + comparison.rows
 
     for (tid, variant), jobs in _group_main(p).items():
         task = load_task(tid)

@@ -12,7 +12,8 @@ from typing import Any, Iterable
 import numpy as np
 
 from mjadapt import cache
-from mjadapt.bench.jobs import ORACLES, Job, is_finished, method_order
+from mjadapt.bench.compare import MARKS, row_key
+from mjadapt.bench.jobs import CONFIG_FILE, ORACLES, Job, is_finished, method_order
 from mjadapt.bench.work import read_trajectories
 from mjadapt.methods import parse_spec
 from mjadapt.style import number
@@ -21,13 +22,15 @@ LOWER, HIGHER, NEAR_ONE = "lower", "higher", "near-one"
 
 
 def load_rows(runs_dir: Path, jobs: Iterable[Job]) -> list[dict]:
-    """One row per finished run x method: task, variant, seed, steps (+ sweep), then metrics."""
+    """One row per finished run x method: task, variant, seed, steps (+ sweep), then metrics,
+    the run's name and the row's config key (``bench --compare-with`` matches rows by it)."""
     rows = []
     for j in jobs:
         folder = Path(runs_dir) / j.name
         if not is_finished(folder, j.key):
             continue
         result = json.loads((folder / "metrics.json").read_text())
+        config = json.loads((folder / CONFIG_FILE).read_text())["config"]
         lead = {"task": j.task, "variant": j.label, "seed": j.seed, "steps": result["steps"]}
         if j.sweep is not None:
             lead.update(surrogate_variant=j.variant, parameter=j.sweep[0], value=j.sweep[1])
@@ -36,7 +39,7 @@ def load_rows(runs_dir: Path, jobs: Iterable[Job]) -> list[dict]:
             lead.update(surrogate_variant=j.label if j.retrain else j.variant, map=j.map_name,
                         x=x, x_value=vx, y=y, y_value=vy)
         for r in result["runs"]:
-            rows.append({**lead, **r, "run": j.name})
+            rows.append({**lead, **r, "run": j.name, "config_key": row_key(config, r["method"])})
     return rows
 
 
@@ -96,6 +99,7 @@ def aggregate(rows: list[dict]) -> list[dict]:
             v = _vals(rs, key)
             agg[key] = float(fn(v)) if v else None
         agg["components"] = rs[0].get("components")
+        agg["reference"] = rs[0].get("reference")   # bench --compare-with: not run here
         agg["diverged"] = sum(r.get("diverged_at") is not None for r in rs)
         col = _vals(rs, "collided")
         agg["collisions"] = int(sum(bool(c) for c in col)) if col else None
@@ -141,7 +145,7 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
 
 def _cell(a: dict, key: str) -> str:
     if key == "method":
-        return f"`{a['method']}`"
+        return f"`{a['method']}`" + (f" {MARKS[a['reference']]}" if a.get("reference") else "")
     if key == "tracking_error_mean" and a["tracking_error_std"] is not None:
         return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
     if key == "collisions" and a[key] is not None:

@@ -90,14 +90,17 @@ def die_with_parent(poll_s: float = 1.0) -> None:
 
 # --------------------------------------------------------------------------- shared artifacts
 
-def artifact_files(task_id: str, surrogate_variants: Iterable) -> list[str]:
+def artifact_files(task_id: str, surrogate_variants: Iterable, policy: str | None = None) -> list[str]:
     """Cache files (relative to the cache folder) that hold pi* and these surrogates, where
-    they exist (artifacts shipped inside the package are found by every worker anyway)."""
+    they exist (artifacts shipped inside the package are found by every worker anyway).
+    policy: a user's pi* (not cached: its file or module must be there for the worker)."""
     task = load_task(task_id)
-    paths = [cache.artifact_path("policy", task.id, "training", policy_mod.policy_key(task))]
+    key = _policy_key(task, policy)
+    paths = [cache.artifact_path("policy", task.id, "training", key)] if policy is None else []
     for v in surrogate_variants:
         v = sur_mod.resolve_variant(task, _variant(task, v))
-        paths.append(cache.artifact_path(sur_mod.KIND, task.id, v.name, sur_mod.surrogate_key(task, v)))
+        paths.append(cache.artifact_path(sur_mod.KIND, task.id, v.name,
+                                         sur_mod.surrogate_key(task, v, policy=key)))
     return [p.relative_to(cache.CACHE_DIR).as_posix() for p in paths if p.is_file()]
 
 
@@ -120,12 +123,12 @@ def train(unit: dict, shared=None) -> dict:
     install_files(shared)
     task = load_task(unit["task"])
     variants = [_variant(task, v) for v in unit.get("variants", ())]
-    pi = policy_mod.load_or_train(task, progress=False)
+    pi = policy_mod.load(task, unit.get("policy"), progress=False)
     for v in variants:
         sur_mod.load_or_train(task, v, pi, progress=False)
     out = {"ok": True, "wall_s": time.perf_counter() - t0}
     if unit.get("ship"):
-        out["files"] = read_files(artifact_files(task.id, variants))
+        out["files"] = read_files(artifact_files(task.id, variants, unit.get("policy")))
     return out
 
 
@@ -136,15 +139,25 @@ def _variant(task, v):
     return v
 
 
-def trained(task_id: str, variants: Iterable) -> tuple[bool, list[bool]]:
-    """Whether pi* and each of these surrogates are already in a cache."""
+def trained(task_id: str, variants: Iterable, policy: str | None = None) -> tuple[bool, list[bool]]:
+    """Whether pi* (always, for a user's ``policy``: nothing to train) and each of these
+    surrogates are already in a cache."""
     task = load_task(task_id)
-    pol = cache.load_any("policy", task.id, "training", policy_mod.policy_key(task)) is not None
+    key = _policy_key(task, policy)
+    pol = policy is not None or cache.load_any("policy", task.id, "training", key) is not None
     out = []
     for v in variants:
         v = sur_mod.resolve_variant(task, _variant(task, v))
-        out.append(cache.load_any(sur_mod.KIND, task.id, v.name, sur_mod.surrogate_key(task, v)) is not None)
+        out.append(cache.load_any(sur_mod.KIND, task.id, v.name,
+                                  sur_mod.surrogate_key(task, v, policy=key)) is not None)
     return pol, out
+
+
+def _policy_key(task, policy: str | None) -> str:
+    """The key of mjadapt's pi* or of a user's policy (what the surrogates are keyed by)."""
+    if policy is None:
+        return policy_mod.policy_key(task)
+    return policy_mod.user_policy_key(task, policy_mod.resolve_source(policy))
 
 
 # --------------------------------------------------------------------------- one run
@@ -191,7 +204,7 @@ def run_job(job: Job, runs_dir: Path, concurrency: int = 1) -> dict:
         config = job.config(task)
         traces = []
         _execute(job, task, folder, traces.append)
-        tau = policy_mod.load_or_train(task, progress=False).tau_opt[: job.steps + 1]
+        tau = policy_mod.load(task, job.policy, progress=False).tau_opt[: job.steps + 1]
         write_trajectories(folder / "trajectories.npz", tau, traces, task.episode.dt,
                            task.episode.state_names)
         wall = time.perf_counter() - t0
@@ -215,7 +228,7 @@ def _execute(job: Job, task, folder: Path, on_trace) -> dict:
     extra = {"surrogate_variant": job.surrogate_variant(task)} if job.retrain else {}
     _, result = run_mod.execute(job.task, job.variant, "deployment", list(job.methods), job.seed,
                             job.steps, folder, record=job.record, progress=False,
-                            on_trace=on_trace, params=job.params(task), **extra)
+                            on_trace=on_trace, params=job.params(task), policy=job.policy, **extra)
     return result
 
 

@@ -168,6 +168,14 @@ def speed_error(d_rel, v_lead, v_ego, v_set: float, d_default: float, t_gap: flo
     return reference_speed(d_rel, v_lead, v_ego, v_set, d_default, t_gap) - v_ego
 
 
+def constraint_costs(task, observation) -> dict[str, float]:
+    """Indicator costs of one observation (Safety-Gymnasium's convention, the Gymnasium view's
+    ``info["cost"]``): collision (gap <= 0, as ``collided``) and the MathWorks safe distance
+    (gap < D_safe, as ``safe_gap_violation_s``)."""
+    gap, safe = float(observation["gap"]), float(observation["safe_gap"])
+    return {"collision": float(gap <= 0.0), "safe_distance": float(gap < safe)}
+
+
 def policy_observation(task, params, states):
     """pi*'s MathWorks observation [int v_err, v_err, v_ego] of task states (B, 7).
 
