@@ -20,6 +20,7 @@ import functools
 import hashlib
 import importlib
 import inspect
+import logging
 import sys
 import time
 import warnings
@@ -341,13 +342,27 @@ def _import_callable(text: str):
     return obj, sys.modules.get(getattr(obj, "__module__", module_name), module)
 
 
-def _load_file(path: str) -> torch.nn.Module:
-    """A TorchScript archive, else a ``torch.save``'d nn.Module (unpickled: the user's own file)."""
+def _load_file(path: str) -> tuple[torch.nn.Module, str]:
+    """The module in a policy file and its kind: a ``torch.export`` archive (``.pt2``), a
+    TorchScript archive, else a ``torch.save``'d nn.Module (unpickled: the user's own file)."""
     where = f"policy file {path}"
-    try:
-        return torch.jit.load(path, map_location="cpu")
-    except (RuntimeError, ValueError):
-        pass   # not TorchScript
+    with warnings.catch_warnings():   # torch 2.13 deprecates TorchScript; its files still load
+        warnings.simplefilter("ignore", DeprecationWarning)
+        if path.endswith(".pt2"):   # torch.export's archives (torch reads no other name)
+            log = logging.getLogger("torch.export")   # it logs a traceback before raising
+            level = log.level
+            log.setLevel(logging.CRITICAL)
+            try:
+                return torch.export.load(path).module(), "torch-export"
+            except Exception as err:  # noqa: BLE001 - a broken archive: one line
+                raise PolicyError(f"{where}: not a torch.export archive ({err.__class__.__name__}: "
+                                  f"{cache.one_line(err)})") from None
+            finally:
+                log.setLevel(level)
+        try:
+            return torch.jit.load(path, map_location="cpu"), "torchscript"
+        except (RuntimeError, ValueError):
+            pass   # not TorchScript
     try:
         obj = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # noqa: BLE001 - unreadable or its class does not import: one line
@@ -356,7 +371,7 @@ def _load_file(path: str) -> torch.nn.Module:
     if not isinstance(obj, torch.nn.Module):
         raise PolicyError(f"{where}: holds a {type(obj).__name__}, not a module (a state_dict needs its "
                           f"class: torch.save the module itself, or a TorchScript)")
-    return obj
+    return obj, "torch-module"
 
 
 class UserPolicyFunction:
@@ -368,12 +383,12 @@ class UserPolicyFunction:
         self.name = source.text
         self.low, self.high = np.asarray(low, np.float64), np.asarray(high, np.float64)
         if source.is_file:
-            module = _load_file(source.text)
-            module.eval()
+            module, self.kind = _load_file(source.text)
+            if self.kind != "torch-export":   # an exported program's module has no eval mode
+                module.eval()
             tensors = [*module.parameters(), *module.buffers()]
             self.dtype = next((t.dtype for t in tensors if t.is_floating_point()), torch.float64)
             self.module, self.fn = module, None
-            self.kind = "torchscript" if isinstance(module, torch.jit.ScriptModule) else "torch-module"
         else:
             fn, _ = _import_callable(source.text)
             self.module, self.fn, self.kind = None, fn, "callable"
@@ -382,11 +397,13 @@ class UserPolicyFunction:
         obs = np.atleast_2d(np.asarray(obs, np.float64))
         m = len(self.low)
         try:
-            if self.module is not None:
+            if self.module is not None:   # exported programs have static shapes: one row a call
+                rows = [obs[i:i + 1] for i in range(len(obs))] if self.kind == "torch-export" else [obs]
                 with torch.no_grad():
-                    out = self.module(torch.as_tensor(obs, dtype=self.dtype))
-                out = np.asarray(out.detach().double().numpy() if isinstance(out, torch.Tensor) else out,
-                                 np.float64)
+                    out = [self.module(torch.as_tensor(r, dtype=self.dtype)) for r in rows]
+                out = np.concatenate([np.asarray(o.detach().double().numpy() if isinstance(o, torch.Tensor)
+                                                 else o, np.float64).reshape(len(r), -1)
+                                      for o, r in zip(out, rows)])
             else:
                 out = np.stack([np.asarray(self.fn(row.copy()), np.float64).reshape(-1) for row in obs])
         except Exception as err:  # noqa: BLE001 - the user's code: one line naming it

@@ -5,14 +5,16 @@
   linear car to its 5 m target.
 * :class:`RoadFollower`: a torch module (batched, (B, 4) -> (B, 1)) that steers the car
   along the road with curvature feed-forward and heading/lateral feedback. Save it as
-  TorchScript with ``python -m mjadapt_example.policies road-follower.pt`` and pass
-  ``--policy road-follower.pt`` (no Python import needed to load it).
+  TorchScript with ``python -m mjadapt_example.policies road-follower.pt`` (or as a
+  ``torch.export`` archive: ``road-follower.pt2``) and pass ``--policy road-follower.pt``
+  (no Python import needed to load it).
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import warnings
 
 import numpy as np
 import torch
@@ -54,8 +56,16 @@ class RoadFollower(torch.nn.Module):
 
 
 def export(path: str) -> None:
-    """The car's :class:`RoadFollower` as a TorchScript file."""
-    torch.jit.script(RoadFollower().double()).save(path)
+    """The car's :class:`RoadFollower` as a file ``--policy`` loads without importing this
+    package: a ``torch.export`` archive for ``*.pt2``, else TorchScript (which torch 2.13
+    deprecates but still loads)."""
+    module = RoadFollower().double()
+    if path.endswith(".pt2"):
+        torch.export.save(torch.export.export(module, (torch.zeros(1, 4, dtype=torch.float64),)), path)
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.jit.script(module).save(path)
 
 
 if __name__ == "__main__":
