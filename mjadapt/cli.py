@@ -58,7 +58,8 @@ def _method_help(default: str) -> _Lazy:
         return (f"method spec {SPEC_GRAMMAR}, repeatable (all methods of a run share tau_opt and the "
                 f"seed). OPTIMISER: {', '.join(method_names())}; @H scores a candidate H steps ahead "
                 f"(default 1, the paper's eq. mainopt); +cmp adds Algorithm 1's comparison step "
-                f"eq. (12); the paper's method is paper-sdp+cmp. Aliases: {aliases}. Default: {default}")
+                f"eq. (12); the paper's method is paper-sdp+cmp. Aliases: {aliases}. Plug-ins: an entry "
+                f"point's name (mjadapt list --methods) or module.path:Class. Default: {default}")
     return _Lazy(text)
 
 
