@@ -24,6 +24,7 @@ import logging
 import sys
 import time
 import warnings
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -299,10 +300,16 @@ def resolve_source(text: str) -> PolicySource:
 
 
 def source_fingerprint(source: PolicySource) -> str:
-    """A hash of what the policy computes: the file's bytes, or the callable's module source
-    and qualified name (helpers it imports from other modules are not covered)."""
+    """A hash of what the policy computes: the file's content, or the callable's module source
+    and qualified name (helpers it imports from other modules are not covered). torch's files
+    are zip archives whose top folder is the file's stem: their members are hashed without
+    it, so a renamed copy is the same policy."""
     h = hashlib.sha256()
-    if source.is_file:
+    if source.is_file and zipfile.is_zipfile(source.text):
+        with zipfile.ZipFile(source.text) as archive:
+            for name in sorted(archive.namelist(), key=lambda n: n.partition("/")[2]):
+                h.update(name.partition("/")[2].encode() + b"\0" + archive.read(name))
+    elif source.is_file:
         h.update(Path(source.text).read_bytes())
     else:
         obj, module = _import_callable(source.text)

@@ -107,8 +107,10 @@ def test_torchscript_and_saved_module_give_the_same_pi_star(example, tmp_path):
     np.testing.assert_allclose(a.tau_actions, np.clip(direct, -0.5, 0.5), atol=1e-12)
     lateral = np.abs(2.0 * (1 - np.cos(2 * np.pi * a.tau_opt[:, 0] / 25.0)) - a.tau_opt[:, 1])
     assert lateral.max() < 0.2      # it follows the road in the training model
-    assert a.key != b.key           # keyed by the file's bytes
-    assert user_policy_key(task, policy_mod.resolve_source(str(script))) == a.key
+    assert a.key != b.key           # keyed by the file's content, not its name:
+    copy = tmp_path / "renamed.pt"
+    example.export(str(copy))       # (torch names the archive's top folder after the file)
+    assert user_policy_key(task, policy_mod.resolve_source(str(copy))) == a.key
 
 
 def test_surrogates_are_keyed_by_the_policy(example, tmp_path, monkeypatch):

@@ -106,8 +106,8 @@ class Job:
                 "artifacts": artifact_keys(task, self.surrogate_variant(task), self.policy)}
         if self.grid is not None:   # only then: keys of the other runs stay as they were
             conf.update(grid=[list(p) for p in self.grid], retrain=self.retrain)
-        if self.policy is not None:   # likewise
-            conf["policy"] = self.policy
+        if self.policy is not None:   # likewise; by its key (content), not by where its file lies
+            conf["policy"] = conf["artifacts"].get("policy", self.policy)
         return conf
 
     def cost(self, runs_dir: Path | None = None) -> float:
