@@ -26,9 +26,9 @@ from typing import Iterable
 import numpy as np
 
 from mjadapt.adapters import OPTIMISERS, optimiser_class
-from mjadapt.adapters.plugins import is_plugin
 from mjadapt.adapters.base import (Context, Decision, Objective, StepInput, checked_decision,
                                    compare_with_policy)
+from mjadapt.adapters.plugins import is_plugin
 from mjadapt.schema import TaskError
 
 #: Preset names -> specs (the only table of them). Metrics show the resolved spec.
@@ -90,7 +90,6 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
         raise TaskError(f"{where}: unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)}; "
                         f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())}; "
                         f"plug-ins: `mjadapt list --methods`, or module.path:Class)")
-    cls = _optimiser(name, where)    # a built-in id, an entry point's name or module.path:Class
     horizon, compare, pos = None, False, 0
     for sm in _SUFFIX.finditer(rest):
         if sm.start() != pos:
@@ -112,6 +111,7 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     if pos != len(rest):
         raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][+cmp])")
     horizon = 1 if horizon is None else horizon
+    cls = _optimiser(name, where)    # a built-in id, an entry point's name or module.path:Class
     if cls.max_horizon is not None and horizon > cls.max_horizon:
         raise TaskError(f"{where}: horizon > {cls.max_horizon} not supported by {name}")
     if compare and not cls.comparable:
