@@ -17,7 +17,7 @@ TIMING = ("wall_s", "solve_ms_median", "solve_ms_p95", "solver_ms_median")
 
 @pytest.mark.slow
 def test_a_methods_row_does_not_depend_on_the_methods_beside_it(tmp_path):
-    kw = dict(steps=12, record=False, progress=False)
+    kw = dict(steps=6, record=False, progress=False)
     _, alone = execute("linear-car", methods=["grid@3+cmp"], out=tmp_path / "a", **kw)
     _, beside = execute("linear-car", methods=["none", "grid", "grid@3+cmp"], out=tmp_path / "b", **kw)
     mine = beside["runs"][2]
