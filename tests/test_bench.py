@@ -78,6 +78,7 @@ def test_quick_bench_writes_everything(quick):
         assert d["errors"][1:].mean() == pytest.approx(row["tracking_error_mean"], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_csv_and_table_agree_with_metrics(quick):
     out, _ = quick
     with open(out / "summary.csv", newline="") as fh:
@@ -136,6 +137,7 @@ def test_csv_and_table_agree_with_metrics(quick):
         assert agg[m["method"]]["fallback_steps"] == m["fallback_steps"]
 
 
+@pytest.mark.slow
 def test_finished_run_detection(quick, tmp_path):
     out, _ = quick
     src = out / "runs" / "linear-car-deploy-s0"
@@ -150,6 +152,7 @@ def test_finished_run_detection(quick, tmp_path):
     assert not is_finished(folder, key)
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_runs(quick):
     out, _ = quick
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/metrics.json")}

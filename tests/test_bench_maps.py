@@ -97,6 +97,7 @@ def test_ratio_grids_and_reading():
     assert "`grid` beats `none` at 1 of 2 points; best 0.25× at wheelbase = 1, speed = 5" in text
 
 
+@pytest.mark.slow
 def test_quick_map_bench_writes_ratios_and_heatmap(tmp_path):
     from mjadapt.bench import bench, fmt
 
@@ -130,6 +131,7 @@ def test_jobs_run_longest_first(tmp_path):
     assert plan_mod.order([short, p.main[0]])[0] is p.main[0]            # estimate: steps x methods
 
 
+@pytest.mark.slow
 def test_pool_workers_exit_when_the_bench_is_killed(tmp_path):
     parent = tmp_path / "parent.py"
     parent.write_text(textwrap.dedent("""

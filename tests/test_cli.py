@@ -34,6 +34,7 @@ def test_version_and_help_name_tasks_methods_and_defaults(capsys):
     assert "--method SPEC" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_describe_into_a_closed_pipe_ends_quietly():
     proc = subprocess.run(f"{sys.executable} -m mjadapt.cli describe car | head -1", shell=True,
                           capture_output=True, text=True)
@@ -114,6 +115,7 @@ def test_interrupt_keeps_finished_methods_and_marks_the_recording(tmp_path, monk
     assert len(summary.splitlines()) < 60 and not summary.lstrip().startswith("{")   # ~15 truth fields per row (#12)
 
 
+@pytest.mark.slow
 def test_run_defaults_to_runs_under_the_working_directory(tmp_path):
     proc = _cli("run", "linear-car", "--method", "none", "--steps", "3", "--no-record", "--quiet", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr

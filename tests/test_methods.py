@@ -62,6 +62,7 @@ def test_bad_specs_are_one_line_errors_naming_the_spec(text, says):
     assert says in msg and "\n" not in msg and repr(text) in msg
 
 
+@pytest.mark.slow
 def test_bad_spec_through_the_cli_exits_2_with_one_line():
     proc = subprocess.run([sys.executable, "-m", "mjadapt.cli", "run", "linear-car", "--method",
                            "grid@10+cmp+cmp", "--steps", "2", "--no-record"],

@@ -56,6 +56,7 @@ def torch_equal(x, y) -> bool:
     return bool((x == y).all())
 
 
+@pytest.mark.slow
 def test_policy_respects_action_bounds(tmp_cache):
     task = tiny(load_task("cruise"))
     pi = policy.load_or_train(task, progress=False)

@@ -180,6 +180,7 @@ def _toy_task(tmp_path: Path, scenario: str) -> Path:
     return _write(tmp_path, text, "toy.toml")
 
 
+@pytest.mark.slow
 def test_a_scenario_can_be_any_module_that_defines_the_required_names(tmp_path, toy_package):
     (toy_package / "toy_scenario.py").write_text(TOY_SCENARIO)
     task = load_task_file(_toy_task(tmp_path, "toy_pkg.toy_scenario"))
