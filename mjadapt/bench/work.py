@@ -226,7 +226,7 @@ def run_job(job: Job, runs_dir: Path, concurrency: int = 1) -> dict:
 def _execute(job: Job, task, folder: Path, on_trace) -> dict:
     """run.execute with the job's deployment params, surrogates and a trace callback."""
     extra = {"surrogate_variant": job.surrogate_variant(task)} if job.retrain else {}
-    _, result = run_mod.execute(job.task, job.variant, "deployment", list(job.methods), job.seed,
+    _, result = run_mod.execute(task, job.variant, "deployment", list(job.methods), job.seed,
                             job.steps, folder, record=job.record, progress=False,
                             on_trace=on_trace, params=job.params(task), policy=job.policy, **extra)
     return result
