@@ -28,11 +28,14 @@ SURROGATE_CODE_VERSION = "surrogates-4"   # not bumped by the calibration (see c
 KIND = "surrogates"
 
 
-def surrogate_key(task, variant: str | Variant | None = None, seed: int = 0) -> str:
-    """The cache key of a variant's surrogates (it embeds pi*'s key)."""
+def surrogate_key(task, variant: str | Variant | None = None, seed: int = 0,
+                  policy: str | None = None) -> str:
+    """The cache key of a variant's surrogates. It embeds pi*'s key (``policy``; default
+    mjadapt's trained pi*): their data are pi*'s rollouts and tau_opt's neighbourhood, and
+    their calibration is pi*'s own closed loop, so another pi* means other surrogates."""
     v = resolve_variant(task, variant)
     return task.fingerprint(SURROGATE_CODE_VERSION, v.deployment, task.surrogate, task.episode,
-                            policy_key(task), seed)
+                            policy or policy_key(task), seed)
 
 
 def train(task, data: Dataset, variant: str, key: str = "", seed: int = 0, progress: bool = True,
@@ -93,7 +96,7 @@ def load_or_train(task, variant: str | Variant | None, policy: Policy, progress:
     (:func:`mjadapt.cache.claim`): a concurrent process needing the same surrogates waits
     and loads this one's result instead of training them again."""
     v = resolve_variant(task, variant)
-    key = surrogate_key(task, v, seed)
+    key = surrogate_key(task, v, seed, getattr(policy, "key", None) or None)
     path = cache.artifact_path(KIND, task.id, v.name, key)
     seen = cache.stamp(path)
     sur = None if force else _cached(task, v, key, cache.load_any(KIND, task.id, v.name, key))
@@ -200,7 +203,7 @@ def train_report(task, variant: str | Variant | None, policy: Policy | None,
     sur["mu"]["embedder"] = surrogates.embed_dim > 0
     pol = {k: (val if isinstance(val, (int, float, str, bool, type(None))) else str(val))
            for k, val in getattr(policy, "report", {}).items()}
-    pol["key"] = policy_key(task)
+    pol["key"] = getattr(policy, "key", None) or policy_key(task)
     return {"task": task.id, "variant": v.name, "key": surrogates.key, "cached": rep.get("cached", False),
             "data": {k: val for k, val in data.items() if k not in ("state_low", "state_high")},
             "surrogates": sur, "policy": pol}
