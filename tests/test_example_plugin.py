@@ -1,5 +1,7 @@
 """docs/extending.md's example as a user meets it: examples/mjadapt-example installed with pip
-into a fresh virtual environment registers the optimiser `random-shooting`; `mjadapt list
+(into a folder of its own, on PYTHONPATH under this interpreter: a venv "with system
+site-packages" would see the base interpreter's packages, not this environment's torch
+and MuJoCo, when the suite itself runs in a venv) registers the optimiser `random-shooting`; `mjadapt list
 --methods` shows it, `mjadapt run` composes it with @10 and +cmp under the example's own
 policy (--policy module:callable), and `mjadapt bench --compare-with` puts its row beside
 built-in rows of an earlier bench, reused by config key, not rerun."""
@@ -12,7 +14,6 @@ import os
 import shutil
 import subprocess
 import sys
-import venv
 from pathlib import Path
 
 import numpy as np
@@ -63,12 +64,14 @@ def test_the_example_package_lists_runs_and_benches_beside_the_builtins(tmp_path
     tasks = tmp_path / "tasks"
     tasks.mkdir()
     (tasks / "tiny-car.toml").write_text(TINY)
-    venv.EnvBuilder(system_site_packages=True, with_pip=False).create(tmp_path / "venv")
-    py = tmp_path / "venv" / "bin" / "python"
+    site = tmp_path / "site"
+    py = sys.executable
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "MJADAPT_TASK_PATH")}
-    env.update(PYTHONPATH=str(REPO), MJADAPT_TASK_PATH=str(tasks), MJADAPT_CACHE=str(tmp_path / "cache"),
-               MUJOCO_GL="disable", RERUN_ANALYTICS="0", PIP_DISABLE_PIP_VERSION_CHECK="1", PIP_NO_INPUT="1")
-    _run([py, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q", src], tmp_path, env)
+    env.update(PYTHONPATH=os.pathsep.join([str(site), str(REPO)]), MJADAPT_TASK_PATH=str(tasks),
+               MJADAPT_CACHE=str(tmp_path / "cache"), MUJOCO_GL="disable", RERUN_ANALYTICS="0",
+               PIP_DISABLE_PIP_VERSION_CHECK="1", PIP_NO_INPUT="1")
+    _run([py, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q", "--target", site, src],
+         tmp_path, env)
     work = tmp_path / "work"
     work.mkdir()
     cli = [py, "-m", "mjadapt.cli"]
