@@ -205,13 +205,12 @@ def test_nothing_read_at_import_time_raises(tmp_path):
            envvars.TORCH_THREADS: "abc", envvars.ROLLOUT_THREADS: "-3", envvars.CACHE: "",
            envvars.TASK_PATH: str(tmp_path / "nowhere"), envvars.ROOT: str(tmp_path),
            "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    code = ("import mjadapt, mjadapt.cache, mjadapt.rollout, mjadapt.surrogates.fit, mjadapt.gym, "
-            "mjadapt.cli, mjadapt.run; print('imported')")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0 and "imported" in out.stdout and "Traceback" not in out.stderr, out.stderr
-    cli = subprocess.run([sys.executable, "-m", "mjadapt.cli", "list"], env=env, capture_output=True,
-                         text=True, timeout=300, cwd=tmp_path)
-    _one_error(cli.returncode, cli.stderr, [envvars.TORCH_THREADS])
+    code = ("import sys, mjadapt, mjadapt.cache, mjadapt.rollout, mjadapt.surrogates.fit, mjadapt.gym, "
+            "mjadapt.run; print('imported', flush=True); from mjadapt import cli; sys.exit(cli.main(['list']))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path)
+    assert out.stdout.startswith("imported"), out.stderr   # every import went through
+    _one_error(out.returncode, out.stderr, [envvars.TORCH_THREADS])   # and the first command says why
 
 
 # ------------------------------------------------------------------ 8/9. physics-feasible values
