@@ -11,11 +11,11 @@ import shutil
 import time
 from pathlib import Path
 
-from mjadapt import cache
+from mjadapt import cache, envvars, outputs
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
 from mjadapt.schema import TaskError
-from mjadapt.tasks import load_task
+from mjadapt.tasks import check_model, load_task
 from mjadapt.threads import pinned
 
 
@@ -24,6 +24,7 @@ def train(task_id: str, variant: str | None = None, out: Path | None = None, for
     """Train (or load) pi* and the variant's surrogates; writes ``train_report.json`` into
     ``out`` (default ``./runs/train-<task>-<variant>``). ``variant`` may be derived (``--set``).
     policy: a user's pi* (``--policy``): the surrogates are trained for it (cached per policy)."""
+    envvars.check()
     with pinned():
         return _train(task_id, variant, out, force, progress, ship, policy)
 
@@ -33,14 +34,17 @@ def _train(task_id, variant, out, force, progress, ship, policy=None) -> tuple[P
     v = task.variant(variant)
     if ship and policy is not None:
         raise TaskError("--ship copies mjadapt's own pi* and surrogates into the package; not with --policy")
+    check_model(task)
+    out = Path(out) if out else Path.cwd() / "runs" / f"train-{task.id}-{v.name}"
+    outputs.check_folder(out, "train")
     t0 = time.perf_counter()
     pi = policy_mod.load(task, policy, progress=progress, force=force)
     sur = sur_mod.load_or_train(task, v.name, pi, progress=progress, force=force)
     report = sur_mod.train_report(task, v.name, pi, sur)
     report["task"], report["variant"] = task.id, v.name
     report["wall_s"] = time.perf_counter() - t0
-    out = Path(out) if out else Path.cwd() / "runs" / f"train-{task.id}-{v.name}"
-    cache.atomic_write_json(out / "train_report.json", report)
+    with outputs.claim(out, "train"):
+        cache.atomic_write_json(out / "train_report.json", report)
     if ship:
         ship_artifacts(task, v.name)
     return out, report

@@ -44,7 +44,7 @@ from typing import Iterable
 
 from tqdm.auto import tqdm
 
-from mjadapt import cache
+from mjadapt import cache, envvars, outputs
 from mjadapt.bench import backends, work
 from mjadapt.bench.backends import BACKENDS, make_backend
 from mjadapt.bench.jobs import MAP_METHODS, ORACLES, SWEEP_METHODS, Job, Plan, config_key, is_finished, order, plan
@@ -86,6 +86,7 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     (:mod:`mjadapt.bench.compare`); needs ``methods``, and runs no sweep, map or scaling table.
     """
     t_start = time.perf_counter()
+    envvars.check()
     backends.check(backend, address)
     if policy is not None:   # at the door: the file or module must be there (one line if not)
         policy = resolve_source(policy).text
@@ -99,13 +100,22 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
             raise TaskError(f"--compare-with {compare_with}: no summary.csv there (a bench folder, e.g. results)")
         sweep, maps, scaling = False, False, False
     out = Path(out)
+    outputs.check_folder(out, "bench")
+    # the whole plan is validated (tasks, models, methods) before anything is made or deleted
+    p = plan(tasks, methods, seeds, quick, variants, steps, sweep, sweep_methods, record_first_seed,
+             maps, map_methods, map_seeds, retrain, policy)
+    with outputs.claim(out, "bench"):
+        return _run_plan(out, p, quick, jobs, progress, scaling, fresh, backend, address, t_start, compare_with)
+
+
+def _run_plan(out: Path, p: Plan, quick: bool, jobs, progress: bool, scaling, fresh: bool, backend: str,
+              address, t_start: float, compare_with) -> Path:
+    """The planned runs into ``out`` (claimed), then the scaling table and the report."""
     runs_dir = out / "runs"
     if fresh:
         shutil.rmtree(runs_dir, ignore_errors=True)
         (out / "scaling.json").unlink(missing_ok=True)
     runs_dir.mkdir(parents=True, exist_ok=True)
-    p = plan(tasks, methods, seeds, quick, variants, steps, sweep, sweep_methods, record_first_seed,
-             maps, map_methods, map_seeds, retrain, policy)
     for m, why in p.skipped_methods.items():
         print(f"mjadapt bench: method {m!r} skipped: it does not import ({why})", file=sys.stderr)
     pending = order([j for j in p.jobs if not is_finished(runs_dir / j.name, j.key)], runs_dir)
@@ -162,7 +172,7 @@ def _scaling_cached(path: Path, key: str) -> bool:
     try:
         data = json.loads(Path(path).read_text())
         return data.get("key") == key and isinstance(data.get("rows"), list)
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError, RecursionError):
         return False
 
 

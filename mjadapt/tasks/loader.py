@@ -16,9 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from mjadapt.scenarios import scenario_module
-from mjadapt.schema import TaskError, build, check_name
-from mjadapt.tasks.files import TASK_PATH_VAR, is_task_path, resolve_mjcf, task_ids, task_path
+from mjadapt.schema import TaskError, build, check_name, show
+from mjadapt.tasks.files import TASK_PATH_VAR, find_task_file, is_task_path, resolve_mjcf, task_ids
 from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task
+from mjadapt.tasks.physics import check_physics
 from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
 
 
@@ -31,11 +32,10 @@ def load_task(task_id: str | Path) -> Task:
             raise TaskError(f"{spec}: no such task file")
         return load_task_file(path)
     check_name("task", spec)
-    for folder in task_path():
-        path = folder / f"{spec}.toml"
-        if path.is_file():
-            return load_task_file(path)
-    raise TaskError(f"unknown task {spec!r} (known: {', '.join(task_ids())}; "
+    path = find_task_file(spec)
+    if path is not None:
+        return load_task_file(path)
+    raise TaskError(f"unknown task {show(spec)} (known: {', '.join(task_ids())}; "
                     f"or give a task file's path, or add its folder to ${TASK_PATH_VAR})")
 
 
@@ -49,15 +49,17 @@ def load_task_file(path: Path) -> Task:
         raise TaskError(f"{name}: cannot read: {err}") from None
     except tomllib.TOMLDecodeError as err:
         raise TaskError(f"{name}: not valid TOML: {err}") from None
+    except RecursionError:   # arrays or inline tables nested thousands deep
+        raise TaskError(f"{name}: not valid TOML: nested too deeply") from None
 
     known = {"id", "scenario", "title", "episode", "training", "deployment", "objective",
              "policy", "surrogate", "adapter", "bench", "variants", "sweep"}
     for key in data:
         if key not in known:
-            raise TaskError(f"{name}: unknown key {key!r} (known: {', '.join(sorted(known))})")
+            raise TaskError(f"{name}: unknown key {show(key)} (known: {', '.join(sorted(known))})")
     for key in ("id", "scenario", "episode", "training", "deployment", "surrogate"):
         if key not in data:
-            raise TaskError(f"{name}: missing field {key!r}")
+            raise TaskError(f"{name}: missing field {show(key)}")
     task_id = data["id"]
     if isinstance(task_id, str):
         try:
@@ -65,22 +67,28 @@ def load_task_file(path: Path) -> Task:
         except TaskError as err:
             raise TaskError(f"{name}: {err}") from None
     if task_id != path.stem:
-        raise TaskError(f"{name}: id = {task_id!r}: must equal the file name {path.stem!r}")
+        raise TaskError(f"{name}: id = {show(task_id)}: must equal the file name {show(path.stem)}")
+    if not isinstance(data.get("title", ""), str):
+        raise TaskError(f"{name}: title = {show(data['title'])}: expected a string")
     try:
         scenario = scenario_module(data["scenario"])
     except TaskError as err:
-        raise TaskError(f"{name}: scenario = {data['scenario']!r}: {err}") from None
+        raise TaskError(f"{name}: scenario = {show(data['scenario'])}: {err}") from None
 
     episode = build(EpisodeSpec, data["episode"], f"{name}: [episode]")
     if tuple(episode.state_names) != tuple(scenario.STATE_NAMES):
-        raise TaskError(f"{name}: [episode] state_names = {list(episode.state_names)!r}: "
-                        f"scenario {data['scenario']!r} observes {list(scenario.STATE_NAMES)!r}")
+        raise TaskError(f"{name}: [episode] state_names = {show(list(episode.state_names))}: "
+                        f"scenario {show(data['scenario'])} observes {show(list(scenario.STATE_NAMES))}")
     training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
-    deployment = build(scenario.DeploymentParams, data["deployment"], f"{name}: [deployment]")
+
+    def deployment_params(table: dict, where: str):
+        """Deployment parameters, each in its range and feasible at the control step."""
+        params = build(scenario.DeploymentParams, table, where)
+        check_physics(episode, params, where)
+        return params
+
+    deployment = deployment_params(data["deployment"], f"{name}: [deployment]")
     resolve_mjcf(path, deployment.mjcf)
-    if getattr(deployment, "physics_timestep", 0) > episode.dt:
-        raise TaskError(f"{name}: [deployment] physics_timestep = {deployment.physics_timestep!r}: "
-                        f"must be <= the control step [episode] dt = {episode.dt!r}")
     objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
     policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
@@ -89,20 +97,20 @@ def load_task_file(path: Path) -> Task:
 
     raw_variants = data.get("variants", {})
     if not isinstance(raw_variants, dict):
-        raise TaskError(f"{name}: variants = {raw_variants!r}: expected tables [variants.NAME]")
+        raise TaskError(f"{name}: variants = {show(raw_variants)}: expected tables [variants.NAME]")
     for required in (DEFAULT_VARIANT, "nominal"):
         if required not in raw_variants:
-            raise TaskError(f"{name}: [variants]: missing variant {required!r}")
+            raise TaskError(f"{name}: [variants]: missing variant {show(required)}")
     deployment_table = dict(data["deployment"])
     variants = []
     for vname, overrides in raw_variants.items():
         where = f"{name}: [variants.{vname}]"
         _check_table_name(name, "variants", "variant", vname)
         if not isinstance(overrides, dict):
-            raise TaskError(f"{where} = {overrides!r}: expected a table")
+            raise TaskError(f"{where} = {show(overrides)}: expected a table")
         if "mjcf" in overrides:
             raise TaskError(f"{where} mjcf: a variant changes parameters, not the model file")
-        merged = build(scenario.DeploymentParams, {**deployment_table, **overrides}, where)
+        merged = deployment_params({**deployment_table, **overrides}, where)
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
@@ -120,11 +128,11 @@ def load_task_file(path: Path) -> Task:
             raise TaskError(f"{where}: not a numeric deployment parameter (known: {', '.join(sorted(numeric))})")
         if not isinstance(values, list) or len(values) < 2 or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-            raise TaskError(f"{where} = {values!r}: expected a list of at least two numbers")
+            raise TaskError(f"{where} = {show(values)}: expected a list of at least two numbers")
         for v in values:
-            build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} value")
+            deployment_params({**deployment_table, param: v}, f"{where} value")
         sweep.append((param, tuple(float(v) for v in values)))
-    maps = _shift_maps(name, raw_maps, dict(sweep), scenario, deployment_table)
+    maps = _shift_maps(name, raw_maps, dict(sweep), deployment_params, deployment_table)
 
     return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
@@ -140,34 +148,35 @@ def _check_table_name(file: str, table: str, kind: str, value: str) -> None:
         raise TaskError(f"{file}: [{table}]: {err}") from None
 
 
-def _shift_maps(name: str, raw: Any, sweep: dict, scenario, deployment_table: dict) -> tuple[ShiftMap, ...]:
+def _shift_maps(name: str, raw: Any, sweep: dict, deployment_params,
+                deployment_table: dict) -> tuple[ShiftMap, ...]:
     """``[sweep.maps.NAME] x = "p", y = "q"`` (values: the [sweep] lists of p and q, or
     ``x_values`` / ``y_values``), checked like the one-parameter sweep."""
     if not isinstance(raw, dict):
-        raise TaskError(f"{name}: [sweep] maps = {raw!r}: expected tables [sweep.maps.NAME]")
+        raise TaskError(f"{name}: [sweep] maps = {show(raw)}: expected tables [sweep.maps.NAME]")
     out = []
     for mname, spec in raw.items():
         where = f"{name}: [sweep.maps.{mname}]"
         _check_table_name(name, "sweep.maps", "map", mname)
         if not isinstance(spec, dict):
-            raise TaskError(f"{where} = {spec!r}: expected a table with x and y")
+            raise TaskError(f"{where} = {show(spec)}: expected a table with x and y")
         unknown = set(spec) - {"x", "y", "x_values", "y_values"}
         if unknown:
-            raise TaskError(f"{where}: unknown key {sorted(unknown)[0]!r} (known: x, x_values, y, y_values)")
+            raise TaskError(f"{where}: unknown key {show(sorted(unknown)[0])} (known: x, x_values, y, y_values)")
         axes = []
         for axis in ("x", "y"):
             param = spec.get(axis)
             if param not in sweep:
-                raise TaskError(f"{where} {axis} = {param!r}: must name a swept parameter "
+                raise TaskError(f"{where} {axis} = {show(param)}: must name a swept parameter "
                                 f"(known: {', '.join(sweep)})")
             values = spec.get(f"{axis}_values", list(sweep[param]))
             if not isinstance(values, list) or len(values) < 2 or not all(
                     isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-                raise TaskError(f"{where} {axis}_values = {values!r}: expected a list of at least two numbers")
+                raise TaskError(f"{where} {axis}_values = {show(values)}: expected a list of at least two numbers")
             for v in values:
-                build(scenario.DeploymentParams, {**deployment_table, param: v}, f"{where} {axis}_values")
+                deployment_params({**deployment_table, param: v}, f"{where} {axis}_values")
             axes.append((param, tuple(sorted(float(v) for v in values))))
         if axes[0][0] == axes[1][0]:
-            raise TaskError(f"{where}: x and y name the same parameter {axes[0][0]!r}")
+            raise TaskError(f"{where}: x and y name the same parameter {show(axes[0][0])}")
         out.append(ShiftMap(mname, axes[0][0], axes[1][0], axes[0][1], axes[1][1]))
     return tuple(out)
