@@ -208,7 +208,7 @@ def test_a_one_layer_nets_loose_certificate_goes_to_the_pieces(monkeypatch):
     before = ReachCertifier(net).certify(mean, cov, RHO, action, target)
     calls = []
     found = C.certify_pieces
-    monkeypatch.setattr(C, "certify_pieces", lambda *a: calls.append(1) or found(*a))
+    monkeypatch.setattr(C, "certify_pieces", lambda *a, **k: calls.append(1) or found(*a, **k))
     monkeypatch.setattr(C, "RETRY_LOOSER", 1e-9)       # every certificate counts as loose
     after = ReachCertifier(net).certify(mean, cov, RHO, action, target)
     assert calls and before.ok and after.ok
