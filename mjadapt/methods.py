@@ -1,12 +1,14 @@
-"""Method specs ``OPTIMISER[@H][+cmp]`` and the one path that composes them.
+"""Method specs ``OPTIMISER[@H][+cmp][+safe]`` and the one path that composes them.
 
 A method is a composition, not a class: an optimiser (one file in
 ``mjadapt/adapters/``, one registry line) proposes a candidate for an
 :class:`~mjadapt.adapters.base.Objective` whose horizon H is a parameter, and
 ``+cmp`` wraps any optimiser in Algorithm 1's comparison step, eq. (12):
 keep the candidate only if mu*_NN predicts it tracks tau_opt(t+1) better than
-pi*. ``@1`` (the default) is the paper's eq. (mainopt); the paper's Algorithm 1
-is ``paper-sdp+cmp``. Every component applies to every optimiser that can
+pi*. ``+safe`` puts a safety filter after both (mjadapt.safety.world): an action is
+applied only if the world tube of [a, backup, ...] over the task's safety horizon stays
+inside its hard constraints. ``@1`` (the default) is the paper's eq. (mainopt); the
+paper's Algorithm 1 is ``paper-sdp+cmp``. Every component applies to every optimiser that can
 honour it; the parser rejects what an optimiser cannot honour in one line,
 so that any difference in a table is the effect of one named component.
 
@@ -49,31 +51,32 @@ class MethodSpec:
     optimiser: str
     horizon: int = 1
     compare: bool = False
+    safe: bool = False                  # +safe: the safety filter after the method (and eq. 12)
     model: str | None = "mu"            # what the optimiser's objective rolls through
     given: str = field(default="", compare=False)   # as typed (may be an alias)
 
     @property
     def text(self) -> str:
-        """The canonical spec: ``OPTIMISER[@H][+cmp]`` with @1 omitted."""
+        """The canonical spec: ``OPTIMISER[@H][+cmp][+safe]`` with @1 omitted."""
         return self.optimiser + (f"@{self.horizon}" if self.horizon != 1 else "") + \
-            ("+cmp" if self.compare else "")
+            ("+cmp" if self.compare else "") + ("+safe" if self.safe else "")
 
     @property
     def components(self) -> dict:
         return {"optimiser": self.optimiser, "model": self.model, "horizon": self.horizon,
-                "compare": self.compare}
+                "compare": self.compare, "safe": self.safe}
 
     @property
     def needs_surrogates(self) -> bool:
-        """Its optimiser reads a surrogate, or +cmp reads mu*_NN."""
-        return optimiser_class(self.optimiser).needs_surrogates or self.compare
+        """Its optimiser reads a surrogate, +cmp reads mu*_NN, or +safe reads mu_NN's tubes."""
+        return optimiser_class(self.optimiser).needs_surrogates or self.compare or self.safe
 
     def __str__(self) -> str:
         return self.text
 
 
 def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
-    """``OPTIMISER[@H][+cmp]`` -> MethodSpec; a bad spec raises a one-line TaskError."""
+    """``OPTIMISER[@H][+cmp][+safe]`` -> MethodSpec; a bad spec raises a one-line TaskError."""
     if isinstance(text, MethodSpec):
         return text
     given = _given or str(text).strip()
@@ -83,11 +86,11 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     if name in ALIASES and _given is None:
         return parse_spec(ALIASES[name] + rest, given)
     if not name:
-        raise TaskError(f"{where}: no optimiser (expected OPTIMISER[@H][+cmp], e.g. grid@10+cmp)")
+        raise TaskError(f"{where}: no optimiser (expected OPTIMISER[@H][+cmp][+safe], e.g. grid@10+cmp)")
     if name not in OPTIMISERS:
         raise TaskError(f"{where}: unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)}; "
                         f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")
-    horizon, compare, pos = None, False, 0
+    horizon, compare, safe, pos = None, False, False, 0
     for sm in _SUFFIX.finditer(rest):
         if sm.start() != pos:
             break
@@ -103,17 +106,21 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
             if compare:
                 raise TaskError(f"{where}: duplicate suffix '+cmp'")
             compare = True
+        elif word == "safe":
+            if safe:
+                raise TaskError(f"{where}: duplicate suffix '+safe'")
+            safe = True
         else:
-            raise TaskError(f"{where}: unknown suffix '+{word}' (known: @H, +cmp)")
+            raise TaskError(f"{where}: unknown suffix '+{word}' (known: @H, +cmp, +safe)")
     if pos != len(rest):
-        raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][+cmp])")
+        raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][+cmp][+safe])")
     horizon = 1 if horizon is None else horizon
     cls = optimiser_class(name)
     if cls.max_horizon is not None and horizon > cls.max_horizon:
         raise TaskError(f"{where}: horizon > {cls.max_horizon} not supported by {name}")
     if compare and not cls.comparable:
         raise TaskError(f"{where}: +cmp does not apply to {name} (it proposes pi* itself)")
-    return MethodSpec(name, horizon, compare, cls.model, given)
+    return MethodSpec(name, horizon, compare, safe, cls.model, given)
 
 
 #: What the default roster leaves out of the full factorial grid, and why (measured on the
@@ -146,27 +153,29 @@ def default_roster(task=None) -> list[str]:
             if (name, 1 if hh == 1 else "H") in ROSTER_EXCLUDED:
                 continue
             for cmp in ([False, True] if cls.comparable else [False]):
-                out.append(MethodSpec(name, hh, cmp, cls.model).text)
+                out.append(MethodSpec(name, hh, cmp, model=cls.model).text)
     return out
 
 
 def sort_key(spec: str | MethodSpec) -> tuple:
-    """Registry order of the optimiser, then H, then without/with +cmp (for tables)."""
+    """Registry order of the optimiser, then H, then without/with +cmp, then +safe (for tables)."""
     try:
         s = parse_spec(spec)
     except TaskError:
-        return (len(OPTIMISERS), 0, 0, str(spec))
-    return (list(OPTIMISERS).index(s.optimiser), s.horizon, s.compare, s.text)
+        return (len(OPTIMISERS), 0, 0, 0, str(spec))
+    return (list(OPTIMISERS).index(s.optimiser), s.horizon, s.compare, s.safe, s.text)
 
 
 class Method:
-    """One spec made runnable: the optimiser, its objective at horizon H, and +cmp around it.
+    """One spec made runnable: the optimiser, its objective at horizon H, +cmp and +safe around it.
 
     budget_ms: for an optimiser with ``budget_from`` (pso-p95), the decision-time budget
     the runner measured for it (that optimiser's p95 in the same run); None: its default.
+    world: the episode's :class:`~mjadapt.safety.world.WorldSets`, whose filter ``+safe``
+    applies (and whose online tube radius it reads).
     """
 
-    def __init__(self, context: Context, spec: MethodSpec, budget_ms: float | None = None):
+    def __init__(self, context: Context, spec: MethodSpec, budget_ms: float | None = None, world=None):
         if not isinstance(spec, MethodSpec):
             raise TypeError(f"Method takes a parsed MethodSpec (methods.parse_spec), not {spec!r}")
         cls = optimiser_class(spec.optimiser)
@@ -176,6 +185,9 @@ class Method:
         self.context = context
         extra = {} if cls.budget_from is None else {"budget_ms": budget_ms}
         self.optimiser = cls(context, spec.horizon, **extra)
+        if spec.safe and world is None:
+            raise TaskError(f"method {spec.text!r}: +safe needs the task's [safety] table and surrogates")
+        self.world = world
         self.needs_env = self.optimiser.needs_env
         self.needs_surrogates = self.spec.needs_surrogates
 
@@ -210,7 +222,11 @@ class Method:
             d.action, used = compare_with_policy(self.context, step, candidate)
             d.kept_policy = not used
             d.info["candidate"] = candidate
-        d.solve_ms = (time.perf_counter() - start) * 1e3 if self.optimiser.timed else None
+        if self.spec.safe:   # after everything that proposes, on exactly what would be applied
+            proposal = np.clip(np.asarray(d.action, float).reshape(-1), self.context.low, self.context.high)
+            d.action, d.info["safety"] = self.world.filter(step.state, proposal, step.policy_action)
+        timed = self.optimiser.timed or self.spec.safe
+        d.solve_ms = (time.perf_counter() - start) * 1e3 if timed else None
         return d
 
 
@@ -218,9 +234,15 @@ def resolve(specs: Iterable[str | MethodSpec] | None, task=None) -> list[MethodS
     """The one parse of a run's methods: requested specs (or the task's default roster),
     repeats dropped, in the order given except that an optimiser another one takes its
     budget from runs first (paper-sdp before pso-p95: the runner measures it and passes
-    the budget). A bad spec, or one whose optimiser does not import, is a TaskError."""
+    the budget). A bad spec, one whose optimiser does not import, or ``+safe`` on a task
+    without a ``[safety]`` table is a TaskError."""
     try:
         parsed = [parse_spec(s) for s in (specs or default_roster(task))]
+        if task is not None and task.safety is None:
+            unsafe = [p.text for p in parsed if p.safe]
+            if unsafe:
+                raise TaskError(f"method {unsafe[0]!r}: +safe needs a [safety] table in the task file "
+                                f"{task.path.name}")
         unique = list({p.text: p for p in parsed}.values())
         sources = {optimiser_class(p.optimiser).budget_from for p in unique} - {None}
     except ImportError as err:

@@ -21,6 +21,8 @@ from mjadapt import surrogates as sur_mod
 from mjadapt.adapters import Context, optimiser_class
 from mjadapt.episode import RecordingObserver, metrics, run_method
 from mjadapt.methods import MethodSpec, resolve
+from mjadapt.safety import tubes as tubes_mod
+from mjadapt.safety.world import SafetyKit
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.scenarios.scene import scene_of
 from mjadapt.schema import TaskError, as_dict
@@ -96,16 +98,19 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
         raise TaskError("explicit deployment params need env='deployment'")
 
     pi = policy_mod.load_or_train(task, progress=progress)
-    sur = None
+    sur = tubes = None
     if env == "deployment":
-        sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
+        sur_variant = sur_mod.resolve_variant(task, surrogate_variant or v.name)
+        sur = sur_mod.load_or_train(task, sur_variant, pi, progress=progress)
+        if task.safety is not None:   # the world tubes of these surrogates, calibrated where they were trained
+            tubes = tubes_mod.load_or_calibrate(task, sur_variant, pi, sur, progress=progress)
 
     def new_env():
         if params is not None:
             return make_deployment_env(task, seed=seed, steps=steps, params=params)
         return make_env(task, env, v.name, seed=seed, steps=steps)
 
-    context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
+    context = Context(task=task, policy=pi, surrogates=sur, seed=seed, safety=SafetyKit.of(task, tubes))
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
     cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
@@ -116,7 +121,10 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     if record:
         from mjadapt.recording import Recorder  # lazy: rerun is heavy, only a recording run needs it
 
-        recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods))
+        kit = context.safety
+        recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods),
+                            constraints=kit.constraints if kit is not None else (),
+                            tube_shapes=tubes.shapes if tubes is not None else None)
         recorder.log_reference(pi.tau_opt[: steps + 1])
     observers = [RecordingObserver(recorder)] if recorder is not None else []
     runs = []

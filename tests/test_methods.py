@@ -20,7 +20,7 @@ from mjadapt.schema import TaskError
 from mjadapt.tasks import load_task
 from test_adapters import SyntheticSurrogates, synthetic_context
 
-COMPONENTS = {"optimiser", "model", "horizon", "compare"}
+COMPONENTS = {"optimiser", "model", "horizon", "compare", "safe"}
 
 
 @pytest.mark.parametrize("text, canonical, components", [
@@ -309,3 +309,14 @@ def test_distance_to_polyline_uses_segments_not_vertices():
     verts = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
     pts = np.array([[5.0, 1.0], [12.0, 5.0], [-3.0, 4.0]])
     np.testing.assert_allclose(distance_to_polyline(pts, verts), [1.0, 2.0, 5.0])
+
+
+def test_safe_suffix_composes_with_every_optimiser_and_cmp():
+    for text, canonical in (("grid@10+safe", "grid@10+safe"), ("cem@10+cmp+safe", "cem@10+cmp+safe"),
+                            ("none+safe", "none+safe"), ("lifted-sdp+safe+cmp", "lifted-sdp+cmp+safe")):
+        spec = parse_spec(text)
+        assert spec.safe and spec.text == canonical and spec.components["safe"] is True
+        assert spec.needs_surrogates    # the filter reads mu_NN's tubes
+    assert parse_spec("grid@10").components["safe"] is False
+    with pytest.raises(TaskError, match="duplicate suffix '\\+safe'"):
+        parse_spec("grid+safe+safe")

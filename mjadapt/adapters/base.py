@@ -31,6 +31,7 @@ class Context:
     policy: Any                # mjadapt.policy.Policy: pi* and tau_opt
     surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
     seed: int = 0
+    safety: Any = None         # mjadapt.safety.world.SafetyKit of the task's [safety] table, or None
 
     @property
     def low(self) -> np.ndarray:

@@ -18,6 +18,7 @@ from typing import Iterable
 from mjadapt.methods import default_roster, parse_spec, sort_key
 from mjadapt.methods import resolve as resolve_specs
 from mjadapt.policy import policy_key
+from mjadapt.safety.tubes import tube_key
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.surrogates import surrogate_key
 from mjadapt.tasks import DEFAULT_VARIANT, BenchSpec, load_task, task_ids
@@ -33,7 +34,14 @@ SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10")
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
 #: ratios): the fair method grid's best convex method and its best planner. The one
 #: place to change them; ``bench(map_methods=...)`` overrides per call.
-MAP_METHODS = ("lifted-sdp+cmp", "cem@10")
+MAP_METHODS = ("lifted-sdp+cmp", "lifted-sdp+cmp+safe", "cem@10", "cem@10+safe")
+#: Methods of the safety variants (each task's ``[bench] safety_variants``, seed 0): the
+#: optimisers issue #30 names with and without ``+safe``, and pi* with and without it.
+SAFETY_METHODS = ("none", "none+safe", "grid@10", "grid@10+safe", "cem@10", "cem@10+safe",
+                  "lifted-sdp+cmp", "lifted-sdp+cmp+safe", "lifted-sdp@10", "lifted-sdp@10+safe",
+                  "pso+cmp", "pso+cmp+safe")
+#: Seeds of the safety variants' runs (their events are deterministic in time).
+SAFETY_SEEDS = (0,)
 #: Methods that read the real deployment model: physical limits, not adapters.
 ORACLES = ("sim-oracle", "sim-oracle+cmp", "sim-oracle@10", "sim-oracle@10+cmp")
 #: Rough per-step cost of an optimiser at H = 1 (ms; x H for OPTIMISER@H) for ordering
@@ -132,11 +140,13 @@ def run_fingerprint(task) -> str:
 
 
 def artifact_keys(task, variant) -> dict:
-    """Keys of the cached pi* and surrogates (they embed the training code versions)."""
+    """Keys of the cached pi*, surrogates and tube calibration (they embed their code versions)."""
     out = {}
     try:
         out["policy"] = policy_key(task)
         out["surrogates"] = surrogate_key(task, variant)
+        if task.safety is not None:
+            out["tubes"] = tube_key(task, out["surrogates"])
     except Exception as err:  # a variant the surrogates cannot key: the run will fail and say why
         out["error"] = f"{err.__class__.__name__}: {err}"
     return out
@@ -217,7 +227,7 @@ def steps_for(task, quick: bool, steps: int | dict | None) -> int:
 
 def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps=None,
          sweep=True, sweep_methods=None, record_first_seed=False, maps=True, map_methods=None,
-         map_seeds=None, retrain=False) -> Plan:
+         map_seeds=None, retrain=False, safety=True, safety_methods=None) -> Plan:
     """The jobs of one bench invocation (see :func:`mjadapt.bench.bench` for the arguments)."""
     task_list = [load_task(t) for t in (tasks or task_ids())]
     rosters, skipped = {}, {}
@@ -240,6 +250,18 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
             for i, s in enumerate(task_seeds):
                 main.append(Job(task.id, vname, s, n, tuple(rosters[task.id]),
                                 record=record_first_seed and i == 0))
+
+    # the safety variants (main jobs of their own): full horizons, their events come late
+    if safety and variants is None and not quick:
+        for task in task_list:
+            picked = [m for m in (safety_methods or SAFETY_METHODS) if _applies(m, task)]
+            for vname in task.bench.safety_variants:
+                for s in SAFETY_SEEDS:
+                    main.append(Job(task.id, vname, s, steps_for(task, quick, steps), tuple(picked)))
+    elif safety and quick and any(t.bench.safety_variants for t in task_list):
+        notes.append("Quick mode: the safety variants (" + ", ".join(
+            f"`{t.id}/{v}`" for t in task_list for v in t.bench.safety_variants)
+            + ") are left out: their events come after the quick horizons.")
 
     def cheapest(ts):  # quick mode: the task with the fewest quick steps
         return [min(ts, key=lambda t: steps_for(t, quick, steps))] if quick and ts else ts
@@ -293,6 +315,15 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
     keyed = [[replace(j, key=config_key(j.config(by_id[j.task]))) for j in js]
              for js in (main, sweep_jobs, map_jobs)]
     return Plan(keyed[0], keyed[1], mlist, skipped, notes, keyed[2])
+
+
+def _applies(spec: str, task) -> bool:
+    """Whether a spec runs on this task (it resolves; +safe needs a [safety] table)."""
+    try:
+        resolve_specs([spec], task)
+        return True
+    except TaskError:
+        return False
 
 
 def map_method_list(methods: Iterable[str] | None) -> tuple[list[str], list[str]]:

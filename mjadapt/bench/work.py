@@ -40,6 +40,7 @@ from mjadapt import run as run_mod
 from mjadapt import surrogates as sur_mod
 from mjadapt.bench.jobs import CONFIG_FILE, RUN_FILES, Job, method_order, sha256
 from mjadapt.paths import ROOT
+from mjadapt.safety import tubes as tubes_mod
 from mjadapt.sdp.scaling import scaling_table
 from mjadapt.tasks import load_task
 from mjadapt.threads import count
@@ -91,13 +92,18 @@ def die_with_parent(poll_s: float = 1.0) -> None:
 # --------------------------------------------------------------------------- shared artifacts
 
 def artifact_files(task_id: str, surrogate_variants: Iterable) -> list[str]:
-    """Cache files (relative to the cache folder) that hold pi* and these surrogates, where
-    they exist (artifacts shipped inside the package are found by every worker anyway)."""
+    """Cache files (relative to the cache folder) that hold pi*, these surrogates and their tube
+    calibrations, where they exist (artifacts shipped inside the package are found by every
+    worker anyway)."""
     task = load_task(task_id)
     paths = [cache.artifact_path("policy", task.id, "training", policy_mod.policy_key(task))]
     for v in surrogate_variants:
         v = sur_mod.resolve_variant(task, _variant(task, v))
-        paths.append(cache.artifact_path(sur_mod.KIND, task.id, v.name, sur_mod.surrogate_key(task, v)))
+        key = sur_mod.surrogate_key(task, v)
+        paths.append(cache.artifact_path(sur_mod.KIND, task.id, v.name, key))
+        if task.safety is not None:
+            paths.append(cache.artifact_path(tubes_mod.KIND, task.id, v.name,
+                                             tubes_mod.tube_key(task, key)))
     return [p.relative_to(cache.CACHE_DIR).as_posix() for p in paths if p.is_file()]
 
 
@@ -115,14 +121,17 @@ def install_files(files: dict[str, bytes] | None) -> None:
 
 def train(unit: dict, shared=None) -> dict:
     """Train (or load) pi* of ``unit["task"]``, or with ``unit["variants"]`` those surrogates
-    (pi* must be cached); ``unit["ship"]``: return the cache files for the driver."""
+    and their tube calibrations (pi* must be cached); ``unit["ship"]``: return the cache files
+    for the driver."""
     t0 = time.perf_counter()
     install_files(shared)
     task = load_task(unit["task"])
     variants = [_variant(task, v) for v in unit.get("variants", ())]
     pi = policy_mod.load_or_train(task, progress=False)
     for v in variants:
-        sur_mod.load_or_train(task, v, pi, progress=False)
+        sur = sur_mod.load_or_train(task, v, pi, progress=False)
+        if task.safety is not None:
+            tubes_mod.load_or_calibrate(task, sur_mod.resolve_variant(task, v), pi, sur)
     out = {"ok": True, "wall_s": time.perf_counter() - t0}
     if unit.get("ship"):
         out["files"] = read_files(artifact_files(task.id, variants))
@@ -137,14 +146,19 @@ def _variant(task, v):
 
 
 def trained(task_id: str, variants: Iterable) -> tuple[bool, list[bool]]:
-    """Whether pi* and each of these surrogates are already in a cache."""
+    """Whether pi* and each of these surrogates (with their tube calibration) are already in a cache."""
     task = load_task(task_id)
     pol = cache.load_any("policy", task.id, "training", policy_mod.policy_key(task)) is not None
     out = []
     for v in variants:
         v = sur_mod.resolve_variant(task, _variant(task, v))
-        out.append(cache.load_any(sur_mod.KIND, task.id, v.name, sur_mod.surrogate_key(task, v)) is not None)
+        key = sur_mod.surrogate_key(task, v)
+        ok = cache.load_any(sur_mod.KIND, task.id, v.name, key) is not None
+        if ok and task.safety is not None:
+            ok = cache.load_any(tubes_mod.KIND, task.id, v.name, tubes_mod.tube_key(task, key)) is not None
+        out.append(ok)
     return pol, out
+
 
 
 # --------------------------------------------------------------------------- one run

@@ -26,7 +26,8 @@ class RecordingObserver(Observer):
                                solve_ms=None if r.decision is None else r.decision.solve_ms,
                                state_set=r.confidence,
                                reach_set=None if r.cert is None else r.cert["reach"],
-                               body_pose=_pose(obs), extras=_scalars(obs), policy_action=r.policy_action)
+                               body_pose=_pose(obs), extras=_scalars(obs), policy_action=r.policy_action,
+                               world=r.world)
 
     def on_event(self, e: Event) -> None:
         self.recorder.log_event(e.method, e.k, e.kind, e.text)

@@ -5,7 +5,9 @@ the loop asks the method for an action, applies it in the environment, certifies
 the residual reach set of the applied action (Lemma 2, certify.py) where
 surrogates exist, and propagates the state set of Algorithm 1 with the deep
 surrogate and Sigma_NN (calibrated by default, see ``[adapter] state_set``).
-What it sees goes to observers as records (records.py): the trace accumulator
+Where the task declares ``[safety]``, the method's world sets (mjadapt.safety.world)
+score the world reach set and tubes of every applied action against the real state,
+and ``+safe`` filters the action before it is applied. What it sees goes to observers as records (records.py): the trace accumulator
 (trace.py) always, the recording (display.py) when there is one.
 
 A non-finite state, action or tracking error (or a MuJoCo PhysicsError) ends
@@ -30,6 +32,7 @@ from mjadapt.episode.certify import StepCertifier
 from mjadapt.episode.records import CERT_OK, EpisodeEnd, Event, Observer, StepRecord, Trace
 from mjadapt.episode.trace import TraceBuilder
 from mjadapt.methods import Method, MethodSpec
+from mjadapt.safety.world import WorldSets
 from mjadapt.scenarios.base import clip_action
 
 Divergence = tuple[int, str]   # (step, reason)
@@ -48,7 +51,11 @@ def run_method(context: Context, spec: MethodSpec, env, steps: int, *, certifier
     """
     # pi* reads its observation in this environment (cruise: v_err with its own v_set)
     context = dataclasses.replace(context, policy=context.policy.for_environment(context.task, env.params))
-    method = Method(context, spec, budget_ms=budget_ms)
+    kit = context.safety
+    world = None
+    if kit is not None and kit.tubes is not None and context.surrogates is not None:
+        world = WorldSets(kit, context.surrogates, context.low, context.high, steps, safe=spec.safe)
+    method = Method(context, spec, budget_ms=budget_ms, world=world)
     method.reset()
     kind = getattr(context.task.adapter, "state_set", "calibrated")
     trace = TraceBuilder(spec, context.policy.tau_opt, len(context.task.episode.action_names),
@@ -80,6 +87,8 @@ class _Episode:
         self.kind = kind
         self.other = "paper" if kind == "calibrated" else "calibrated"
         self.certs = StepCertifier(context, method.spec, certifier)
+        self.world = method.world
+        self.violating: set[str] = set()     # hard constraints the current state violates
         self.state_set = None            # Algorithm 1's (mean, Sigma) for the current state
         self.prev_action = None
 
@@ -114,9 +123,24 @@ class _Episode:
         cert = self.certs.step(k, self.state_set, sdp_set, self.rho_state, a, decision, self.tau)
         if cert is not None and cert["status"] != CERT_OK:
             self._event(k + 1, "certificate_failure", f"reach SDP (Lemma 2) failed: {cert['status']}")
+        world = self._world(k, s, a, decision, cert)
         record = StepRecord(self.name, k + 1, None, target=self.tau[k + 1], action=a, policy_action=pa,
-                            decision=decision, cert=cert, rho=self.rho_state)
+                            decision=decision, cert=cert, rho=self.rho_state, world=world)
         return self._apply(k, record)
+
+    def _world(self, k: int, s, a, decision: Decision, cert) -> dict | None:
+        """The world sets of the applied action (and +safe's intervention as an event)."""
+        if self.world is None:
+            return None
+        info = decision.info.get("safety")
+        if info is not None and info["intervened"]:
+            how = "certified" if info["certified"] else "nothing certified: backup"
+            self._event(k + 1, "safety_intervention" if info["certified"] else "safety_uncertified",
+                        f"+safe replaced {np.round(info['proposal'], 4).tolist()} by "
+                        f"{np.round(a, 4).tolist()} ({how})")
+        reach = cert["reach"] if cert is not None and cert.get("reach") is not None else None
+        self.world.decided(k, s, a, reach)
+        return self.world.last
 
     def _sdp_state_set(self):
         """The state set in mu_NN's input space (embedded for the car), once per step."""
@@ -152,6 +176,11 @@ class _Episode:
             self._emit(record)
             return diverged
         self.certs.arrive(k + 1, s)
+        if self.world is not None:
+            violated = set(self.world.arrived(k + 1, s))
+            for name in sorted(violated - self.violating):
+                self._event(k + 1, "constraint_violation", f"the real state violates the hard constraint {name!r}")
+            self.violating = violated
         if self.sur is not None:  # Algorithm 1: next state set from the deep surrogate and Sigma
             mean, covs = self.sur.state_sets(prev_s[None], a[None])
             self.state_set = (mean[0], covs[self.kind][0])
@@ -165,7 +194,8 @@ class _Episode:
         if diverged is not None:
             self._event(diverged[0], "diverged", diverged[1])
         at, why = diverged if diverged is not None else (None, None)
-        end = EpisodeEnd(self.name, at, why, wall_s, self.certs.summary())
+        end = EpisodeEnd(self.name, at, why, wall_s, self.certs.summary(),
+                         None if self.world is None else self.world.summary())
         for o in self.observers:
             o.on_end(end)
 

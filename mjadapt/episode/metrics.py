@@ -30,10 +30,19 @@ import numpy as np
 
 from mjadapt.episode.records import CERT_OK, Trace
 from mjadapt.geometry import distance_to_polyline
+from mjadapt.safety.constraints import violation_metrics
 from mjadapt.scenarios import scenario_module
 
 #: Per-step numbers an optimiser may put in its decision info; metrics report their median.
 STEP_STATS = ("relaxation_gap", "a_c_norm")
+
+#: The world-set and safety fields (mjadapt.safety.world.WorldSets.summary), null where they do
+#: not apply (no [safety] table, no surrogates).
+SAFETY_FIELDS = ("world_reach_coverage", "world_reach_coverage_static", "world_reach_nominal",
+                 "world_reach_radius_ratio", "world_tube_coverage", "world_tube_coverage_static",
+                 "world_tube_nominal", "world_tube_horizon", "world_certified_coverage",
+                 "safety_certified_steps", "safety_uncertified_steps", "safety_interventions",
+                 "violations_while_certified", "violations_while_certified_rate", "safety_ms_median")
 
 
 def error_scale(tau: np.ndarray) -> np.ndarray:
@@ -123,6 +132,9 @@ def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
         "diverged_reason": trace.diverged_reason,
         **{f"{k}_median": float(np.median(v)) for k, v in trace.info.get("step_stats", {}).items() if v},
         **(trace.info.get("reach_h") or {}),
+        **{k: None for k in SAFETY_FIELDS},
+        **(trace.info.get("safety") or {}),
+        **violation_metrics(task, trace.states),
     }
     if "gap" in trace.extras and trace.extras["gap"].size:
         gap = trace.extras["gap"]

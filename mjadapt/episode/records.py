@@ -43,6 +43,7 @@ class StepRecord:
     state_set: tuple[np.ndarray, np.ndarray] | None = None   # Algorithm 1's (mean, Sigma) for s_k
     other_cov: np.ndarray | None = None           # Sigma of the other kind (calibrated / paper's) for s_k
     rho: float | None = None                      # chi2 radius of the state set's p-confidence ellipsoid
+    world: dict | None = None                     # the world sets of a_{k-1} (safety.world.WorldSets.last)
 
     @property
     def completed(self) -> bool:
@@ -59,7 +60,8 @@ class StepRecord:
 class Event:
     """A decision worth marking, at timeline step ``k`` (the row showing its action).
 
-    kind: "fallback", "kept_policy", "certificate_failure" or "diverged"."""
+    kind: "fallback", "kept_policy", "certificate_failure", "diverged", "safety_intervention",
+    "safety_uncertified" or "constraint_violation"."""
 
     method: str
     k: int
@@ -76,6 +78,7 @@ class EpisodeEnd:
     diverged_reason: str | None
     wall_s: float                     # the loop's wall time (after setup)
     reach_h: dict | None = None       # the H-step certificates' summary (certify.HorizonReach)
+    safety: dict | None = None        # the world sets' summary (safety.world.WorldSets.summary)
 
 
 class Observer:

@@ -110,7 +110,7 @@ class TraceBuilder(Observer):
             self.solver_ms, self.fallbacks, self.reasons, self.self_check,
             {key: np.array(v[:n_states]) for key, v in self.extras.items()}, end.wall_s,
             {"budget_hit_steps": self.budget_hits, "action_rate_weight": self.rate_weight,
-             "step_stats": self.step_stats, "reach_h": end.reach_h},
+             "step_stats": self.step_stats, "reach_h": end.reach_h, "safety": end.safety},
             components=spec.components, kept_policy=self.kept, diverged_at=end.diverged_at,
             diverged_reason=end.diverged_reason, normalized_errors=np.array(self.nerrors[:n_states]),
             state_set_kind=self.kind, **{key: v[:n_actions] for key, v in self.checks.items()})

@@ -32,8 +32,15 @@ Conventions (docs/design.md §5, rerun-sdk 0.41):
                                   projection; first coordinate right, second up; stored
                                   negated because Rerun's 2-D view has y down, rerun issue #1387):
       state_space/reference (static τ_opt strip), state_space/reference/now (τ_opt(k)),
-      state_space/<m>/{state, path, state_set, reach_set}; ellipses are the exact
-      projections (2×2 sub-block of the shape matrix) drawn as closed LineStrips2D
+      state_space/<m>/{state, path, state_set, reach_set, world_set, certified_world};
+      ellipses are the exact projections (2×2 sub-block of the shape matrix) drawn as
+      closed LineStrips2D; state_space/constraints/<name> (the declared constraints)
+    state_space_3d/...            the 3-D view over the scene's triple (``projection_3d``):
+      reference, <m>/{state, state_set, reach_set, world_set, certified_world, tube,
+      tube/centres} as Points3D / Ellipsoids3D / LineStrips3D, constraints/<name>
+    sets/<m>/<kind>               every set whole: AnyValues center (n), shape (n·n) per step;
+      sets/<m>/tube (centers (H·n), radii (H)) with the static sets/tube_shapes (Q_k);
+      read back with read_sets / read_tubes (mjadapt.recording.sets)
     series/state/<i>/<m|reference>      Scalars
     series/action/<m>                   the applied action (m values per row when m > 1)
     series/action/<m>/pi_star           π*'s action at the same step
@@ -60,7 +67,8 @@ look), :mod:`.state_space`, :mod:`.buffers`, :mod:`.read` (behind ``mjadapt insp
 
 from mjadapt.recording.conventions import (APPLICATION_PREFIX, EVENT_KINDS, METHOD_COLORS, RecordingError,
                                            application_id, method_color, method_entity)
-from mjadapt.recording.read import inspect_recording, read_boxes, read_events, read_scalar_series, read_strips
+from mjadapt.recording.read import (inspect_recording, read_boxes, read_events, read_scalar_series, read_sets, read_strips,
+                                    read_tubes)
 from mjadapt.recording.stream import Recorder
 from mjadapt.recording.summary import compare_recordings, compare_text, summary_text
 
@@ -79,6 +87,8 @@ __all__ = [
     "read_boxes",
     "read_events",
     "read_scalar_series",
+    "read_sets",
     "read_strips",
+    "read_tubes",
     "summary_text",
 ]

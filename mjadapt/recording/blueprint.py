@@ -11,8 +11,10 @@ from __future__ import annotations
 from mjadapt.scenarios.scene import Scene
 
 
-def blueprint(scene: Scene, state_names: list[str], action_names: list[str], planar: tuple[int, int] | None):
-    """The default blueprint of a recording of ``scene`` (``planar``: the state-space view's indices)."""
+def blueprint(scene: Scene, state_names: list[str], action_names: list[str], planar: tuple[int, int] | None,
+              triple: tuple[int, int, int] | None = None):
+    """The default blueprint of a recording of ``scene`` (``planar``, ``triple``: the indices of
+    the 2-D and 3-D state-space views)."""
     import rerun.blueprint as rrb  # heavy and optional (see conventions.method_entity)
 
     spatial = []
@@ -24,6 +26,10 @@ def blueprint(scene: Scene, state_names: list[str], action_names: list[str], pla
         a, b = (state_names[i] for i in planar)
         spatial.append(rrb.Spatial2DView(
             origin="state_space", name=f"state space: {a} → right, {b} ↑ up (τ_opt, states, sets)"))
+    if triple is not None:
+        a, b, c = (state_names[i] for i in triple)
+        spatial.append(rrb.Spatial3DView(
+            origin="state_space_3d", name=f"state space 3-D: {a}, {b}, {c} (sets as ellipsoids, tubes, constraints)"))
     series = [rrb.TimeSeriesView(origin=f"series/state/{i}", name=nm) for i, nm in enumerate(state_names)]
     series.append(rrb.TimeSeriesView(origin="series/action",
                                      name="action: applied and π* (" + ", ".join(action_names) + ")"))

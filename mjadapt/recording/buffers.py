@@ -22,6 +22,10 @@ class SetRows:
     last_present: bool = False      # carried across flushes: was the last sent row non-empty?
 
 
+#: The per-step set kinds of a method's rows (each a SetRows).
+SET_KINDS = ("state_set", "reach_set", "world_set", "certified_world")
+
+
 @dataclass
 class StepRows:
     """One method's buffered steps; ``pose_quat`` is xyzw (Rerun's order)."""
@@ -37,6 +41,11 @@ class StepRows:
     solve_ms: list[float] = field(default_factory=list)
     state_set: SetRows = field(default_factory=SetRows)
     reach_set: SetRows = field(default_factory=SetRows)
+    world_set: SetRows = field(default_factory=SetRows)          # W_1 of the applied action
+    certified_world: SetRows = field(default_factory=SetRows)    # certified reach set + model error
+    tube_steps: list[int] = field(default_factory=list)          # the applied plans' world tubes
+    tube_centres: list[np.ndarray] = field(default_factory=list)  # (H, n) per step
+    tube_radii: list[np.ndarray] = field(default_factory=list)    # (H,) per step: shape_k = r_k^2 Q_k
     pose_steps: list[int] = field(default_factory=list)
     pose_pos: list[np.ndarray] = field(default_factory=list)
     pose_quat: list[np.ndarray] = field(default_factory=list)   # xyzw
@@ -53,7 +62,8 @@ class StepRows:
     def next_block(self) -> StepRows:
         """Empty rows for the next block: the whole-run parts and the set-presence flags carry over."""
         nb = StepRows(path=self.path, poses=self.poses, error_at=self.error_at, n_steps=self.n_steps)
-        nb.state_set.last_present, nb.reach_set.last_present = self.state_set.last_present, self.reach_set.last_present
+        for kind in SET_KINDS:
+            getattr(nb, kind).last_present = getattr(self, kind).last_present
         return nb
 
 

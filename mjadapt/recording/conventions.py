@@ -27,11 +27,15 @@ EVENT_KINDS: dict[str, str] = {
     "certificate_failure": "ERROR",   # the reach SDP of this step failed
     "outside_state_set": "WARN",      # the real state lies outside the state set predicted for it
     "diverged": "CRITICAL",           # the episode diverged here
+    "safety_intervention": "WARN",    # +safe replaced the method's action by a certified one
+    "safety_uncertified": "ERROR",    # +safe: no candidate certified; the backup action applied
+    "constraint_violation": "CRITICAL",   # the real state starts violating a hard constraint
 }
 
 #: Marker of each kind on the tracking-error plot (``series/error/<m>/events/<kind>``).
 EVENT_MARKERS = {"kept_policy": "Circle", "fallback": "Cross", "certificate_failure": "Square",
-                 "outside_state_set": "Down", "diverged": "Asterisk"}
+                 "outside_state_set": "Down", "diverged": "Asterisk", "safety_intervention": "Up",
+                 "safety_uncertified": "Diamond", "constraint_violation": "Plus"}
 
 #: Fixed colours (RGB) per optimiser (mjadapt.style, the same in every plot), shared by
 #: every view and every run; the reference is light for the viewer's dark background.

@@ -235,3 +235,48 @@ def read_boxes(path: Path, entity: str) -> dict[int, dict[str, np.ndarray]]:
                 if v is not None:
                     out.setdefault(step, {})[key] = np.asarray(v, dtype=float)
     return out
+
+
+def _any_rows(store, entity: str, names: tuple[str, ...]) -> list[tuple[int, list]]:
+    """(step, [values of each named AnyValues component]) rows of an entity, in stored order."""
+    ent = _entity(entity)
+    out = []
+    for c in store.stream().filter(content=ent, has_timeline="step").to_chunks():
+        if c.entity_path != ent:
+            continue
+        rb = c.to_record_batch()
+        if not all(n in rb.schema.names for n in names):
+            continue
+        cols = [rb.column(n).to_pylist() for n in names]
+        out += [(int(s), [col[i] for col in cols]) for i, s in enumerate(rb.column("step").to_pylist())]
+    return out
+
+
+def read_sets(path: Path, method: str, kind: str) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """A method's whole sets of one kind (``state_set``, ``reach_set``, ``world_set``,
+    ``certified_world``): {step: (centre (n,), shape (n, n))}, steps without one left out."""
+    _, _, _, store = _open(Path(path))
+    out = {}
+    for step, (c, S) in _any_rows(store, f"sets/{method_entity(method)}/{kind}", ("center", "shape")):
+        if c:
+            c = np.asarray(c, dtype=float)
+            out[step] = (c, np.asarray(S, dtype=float).reshape(len(c), len(c)))
+    return out
+
+
+def read_tubes(path: Path, method: str) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """A method's world tubes: {step: (centres (H, n), shapes (H, n, n))}, shapes = r_k^2 Q_k."""
+    _, _, _, store = _open(Path(path))
+    static = [v for _, v in _rows(store, "sets/tube_shapes", "shapes", static=True) if v]
+    if not static:
+        return {}
+    horizon = [v for _, v in _rows(store, "sets/tube_shapes", "horizon", static=True) if v][-1][0]
+    Q = np.asarray(static[-1], dtype=float).reshape(int(horizon), -1)
+    n = int(round(np.sqrt(Q.shape[1])))
+    Q = Q.reshape(int(horizon), n, n)
+    out = {}
+    for step, (C, R) in _any_rows(store, f"sets/{method_entity(method)}/tube", ("centers", "radii")):
+        if C:
+            R = np.asarray(R, dtype=float)
+            out[step] = (np.asarray(C, dtype=float).reshape(len(R), n), (R ** 2)[:, None, None] * Q)
+    return out

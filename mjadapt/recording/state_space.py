@@ -84,7 +84,7 @@ def send_sets(rec, method: str, kind: str, buf: SetRows, alpha: int) -> None:
     else:
         strips = []
     cols = rec.rr.LineStrips2D.columns(strips=strips, colors=np.tile(rec.rgba(method, alpha), (k, 1)),
-                                       radii=np.full(k, UI_LINE if kind == "state_set" else UI_LINE * 1.6))
+                                       radii=np.full(k, UI_LINE * 1.6 if kind == "reach_set" else UI_LINE))
     rec.send(f"state_space/{rec.entity(method)}/{kind}", rows, cols.partition(lengths))
 
 

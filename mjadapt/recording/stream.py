@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 
 import mjadapt.recording.series as series
+import mjadapt.recording.sets as sets
 import mjadapt.recording.state_space as state_space
 from mjadapt.geometry import quat_wxyz_to_xyzw
 from mjadapt.recording.blueprint import blueprint
-from mjadapt.recording.buffers import StepRows, outside, valid_set
+from mjadapt.recording.buffers import SET_KINDS, StepRows, outside, valid_set
 from mjadapt.recording.conventions import (EVENT_KINDS, FORMAT_VERSION, RecordingError, application_id, json_default,
                                            method_entity, property_values, rgba)
 from mjadapt.scenarios.scene import Scene
@@ -40,8 +41,10 @@ class Recorder:
     ``scene`` draws the world (:func:`mjadapt.scenarios.scene.scene_of`; default: no world
     view) and names the state-space projection unless ``planar_indices`` does.
     ``components`` maps a method spec to its components (``{"optimiser", "model",
-    "horizon", "compare"}``), stored as properties of ``methods/<m>``; methods without an
-    entry carry only their spec.
+    "horizon", "compare", "safe"}``), stored as properties of ``methods/<m>``; methods without an
+    entry carry only their spec. ``constraints``: the task's declared safety constraints
+    (mjadapt.safety.constraints), drawn in both state-space views; ``tube_shapes``: the
+    calibrated Q_k (H, n, n) of the world tubes (mjadapt.recording.sets).
 
     Scenes draw through ``rr`` (the rerun module), :meth:`send`, :meth:`log_static`,
     :meth:`entity`, :meth:`rgba`, ``methods`` and ``state_names``.
@@ -50,7 +53,7 @@ class Recorder:
     def __init__(self, path: Path, *, task: str, variant: str, env: str, seed: int,
                  methods: list[str], state_names: list[str], action_names: list[str],
                  dt: float, scene: Scene | None = None, planar_indices: tuple[int, int] | None = None,
-                 components: dict[str, dict] | None = None):
+                 components: dict[str, dict] | None = None, constraints=(), tube_shapes=None):
         import rerun as rr  # heavy (~0.5 s) and optional: loaded only when a run records
 
         self.rr = rr
@@ -73,6 +76,9 @@ class Recorder:
         self.planar = tuple(int(i) for i in planar_indices) if planar_indices is not None else None
         if self.planar is not None and (len(self.planar) != 2 or not all(0 <= i < self.n for i in self.planar)):
             raise ValueError(f"planar_indices must be 2 state indices in [0, {self.n}), got {self.planar}")
+        self.triple = self.scene.space_indices(self.state_names)
+        self.constraints = list(constraints or ())
+        self.tube_shapes = None if tube_shapes is None else np.asarray(tube_shapes, float)
         self._closed = False
         self._complete: bool | None = None        # None: decided at close (metrics logged?)
         self._metrics_logged = False
@@ -90,7 +96,7 @@ class Recorder:
             raise RecordingError(f"{self.path}: Rerun logging is disabled (RERUN=off); run with --no-record")
         try:
             self.rec.save(self._tmp, default_blueprint=blueprint(self.scene, self.state_names, self.action_names,
-                                                                 self.planar))
+                                                                 self.planar, self.triple))
             self.rec.send_recording_name(f"{task}/{variant} {env} seed {self.seed}")
             self.rec.send_property("run", rr.AnyValues(task=task, variant=variant, env=env, seed=self.seed,
                                                        scene=self.scene.name, methods=json.dumps(self.methods)))
@@ -98,6 +104,8 @@ class Recorder:
                 self.log_static(f"methods/{self._ent[mth]}",
                                 rr.AnyValues(spec=mth, **property_values(self.components[mth])))
             series.log_styles(self)
+            if self.tube_shapes is not None:
+                sets.log_tube_shapes(self, self.tube_shapes)
             self._log_meta(steps=None)
         except BaseException:
             self._closed = True
@@ -121,6 +129,8 @@ class Recorder:
             self.send(f"series/state/{i}/reference", steps, rr.Scalars.columns(scalars=X[:, i]))
         if self.planar is not None:
             state_space.log_reference(self, X)
+        sets.log_reference_3d(self, X)
+        sets.log_constraints(self, self.constraints, X)
         self.scene.log_world_reference(self, X)
 
     def log_step(self, method: str, step: int, state: np.ndarray, action: np.ndarray | None,
@@ -129,12 +139,14 @@ class Recorder:
                  reach_set: tuple[np.ndarray, np.ndarray] | None = None,
                  body_pose: tuple[np.ndarray, np.ndarray] | None = None,
                  extras: dict[str, float] | None = None,
-                 policy_action: np.ndarray | None = None) -> None:
+                 policy_action: np.ndarray | None = None, world: dict | None = None) -> None:
         """Buffer one step of one method (sent in blocks; see the module doc).
 
         ``body_pose`` is (position (3,), quaternion wxyz as MuJoCo gives it). ``state_set``
         is the set predicted for ``state``; a state outside it is marked with an
-        ``outside_state_set`` event here, so callers need not check.
+        ``outside_state_set`` event here, so callers need not check. ``world``: the world
+        sets of the action that led to ``state`` (mjadapt.safety.world.WorldSets.last:
+        ``reach``, ``certified_world``, ``tube`` = (centres (H, n), radii (H,))).
         """
         if self._closed:
             raise RecordingError(f"{self.path}: log_step after close")
@@ -160,7 +172,9 @@ class Recorder:
         if solve_ms is not None:
             b.solve_steps.append(step)
             b.solve_ms.append(float(solve_ms))
-        for buf, pair in ((b.state_set, state_set), (b.reach_set, reach_set)):
+        world = world or {}
+        for buf, pair in ((b.state_set, state_set), (b.reach_set, reach_set), (b.world_set, world.get("reach")),
+                          (b.certified_world, world.get("certified_world"))):
             v = valid_set(pair, self.n)
             buf.steps.append(step)
             buf.centers.append(None if v is None else v[0])
@@ -170,6 +184,10 @@ class Recorder:
                 if q is not None:
                     self.log_event(method, step, "outside_state_set",
                                    f"real state outside the predicted set E(μ, ρΣ): (s−μ)ᵀ(ρΣ)⁻¹(s−μ) = {q:.3g} > 1")
+        if world.get("tube") is not None and self.tube_shapes is not None:
+            b.tube_steps.append(step)
+            b.tube_centres.append(np.asarray(world["tube"][0], float))
+            b.tube_radii.append(np.asarray(world["tube"][1], float))
         if body_pose is not None:
             pos = np.asarray(body_pose[0], dtype=float).reshape(3)
             b.pose_steps.append(step)
@@ -321,8 +339,11 @@ class Recorder:
             series.send_block(self, method, b, steps, S)
             if self.planar is not None:
                 state_space.send_states(self, method, steps, S)
-            state_space.send_sets(self, method, "state_set", b.state_set, alpha=255)
-            state_space.send_sets(self, method, "reach_set", b.reach_set, alpha=150)
+            sets.send_states_3d(self, method, steps, S)
+            for kind in SET_KINDS:   # whole and in 3-D first: the planar one updates the presence flag
+                sets.send_sets(self, method, kind, getattr(b, kind))
+                state_space.send_sets(self, method, kind, getattr(b, kind), alpha=sets.WHOLE_SETS[kind])
+            sets.send_tubes(self, method, b.tube_steps, b.tube_centres, b.tube_radii)
             self.scene.send_world(self, method, b)
         if b.events:
             series.send_events(self, method, b)

@@ -146,6 +146,17 @@ def road_heading(objective: ObjectiveParams, x: np.ndarray) -> np.ndarray:
     return np.arctan(_road(objective, np.asarray(x, dtype=np.float64), np)[1])
 
 
+def safety_road(task):
+    """The road of the ``[safety]`` "road" constraint: y_r(x), its slope and sup |y_r''| = A (2π/L)²."""
+    from mjadapt.safety.constraints import RoadCurve   # lazy: the safety layer imports the scenarios
+
+    obj = task.objective
+    k = 2.0 * math.pi / obj.road_wavelength
+    return RoadCurve("x", "y", lambda x: road_centerline(obj, x),
+                     lambda x: _road(obj, np.asarray(x, dtype=np.float64), np)[1],
+                     float(abs(obj.road_amplitude) * k * k))
+
+
 def road_errors(objective: ObjectiveParams, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Lateral offset (m, first order: (y − y_r) cos ψ_r) and heading cost 2 − 2 cos(θ − ψ_r)."""
     x, y, s, c = states[..., 0], states[..., 1], states[..., 2], states[..., 3]

@@ -27,6 +27,7 @@ class CarScene(Scene):
     world_view = "3D"
     world_name = "world (m): road, chassis, wheels"
     trajectory_plane = ("x", "y")
+    projection_3d = ("x", "y", "sin_theta")
 
     def __init__(self, chassis: Any, wheel_angles: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]):
         super().__init__("car")

@@ -43,7 +43,7 @@ both environments.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -115,15 +115,26 @@ class DeploymentParams:
     t_gap: float = 1.4
     lead_amplitude: float = 0.6
     lead_frequency: float = 0.2
-    lead_brake_time: float | None = None
-    lead_brake_decel: float = 0.0
-    lead_brake_duration: float = 0.0
+    # Events (metadata "event"): what happens in an episode, not the dynamics, so a variant
+    # differing only in events uses the surrogates of the variant without them (Task.dynamics_variant).
+    lead_brake_time: float | None = field(default=None, metadata={"event": True})
+    lead_brake_decel: float = field(default=0.0, metadata={"event": True})
+    lead_brake_duration: float = field(default=0.0, metadata={"event": True})
+    # a cut-in: at cut_in_time another car enters the lane cut_in_gap ahead of the ego,
+    # at the ego's speed + cut_in_speed (m/s; negative: slower), and is the lead from then on
+    cut_in_time: float | None = field(default=None, metadata={"late": True, "event": True})
+    cut_in_gap: float = field(default=0.0, metadata={"late": True, "event": True})
+    cut_in_speed: float = field(default=0.0, metadata={"late": True, "event": True})
 
     def check(self) -> None:
         _check_common(self)
         require(self.lead_mass > 0, "lead_mass", self.lead_mass, "must be positive")
         require(self.ego_mass > 0, "ego_mass", self.ego_mass, "must be positive")
         require(self.physics_timestep > 0, "physics_timestep", self.physics_timestep, "must be positive")
+        if self.cut_in_time is not None:
+            require(self.cut_in_time > 0, "cut_in_time", self.cut_in_time, "must be positive (s)")
+            require(self.cut_in_gap > 0, "cut_in_gap", self.cut_in_gap,
+                    "must be positive when cut_in_time is set (m, bumper to bumper)")
 
 
 @dataclass(frozen=True)
@@ -365,6 +376,11 @@ class DeploymentTask(base.DeploymentTask):
         self.int_v_err = float(int_v_err)
 
     def apply_action(self, action, physics: Physics) -> None:
+        p = self.params
+        if p.cut_in_time is not None and self.k == int(round(p.cut_in_time / self.task.episode.dt)):
+            # the cutting-in car replaces the lead (its acceleration state carries over)
+            physics.named.data.qpos["lead_slide"] = physics.ego_x() + p.cut_in_gap
+            physics.named.data.qvel["lead_slide"] = physics.ego_v() + p.cut_in_speed
         self._v_err_before = self.v_err(physics)
         physics.named.data.ctrl["lead_throttle"] = float(lead_command(self.k * self.task.episode.dt, self.params))
         physics.named.data.ctrl["ego_throttle"] = action[0]

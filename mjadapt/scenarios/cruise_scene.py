@@ -18,6 +18,7 @@ class CruiseScene(LaneScene):
     world_name = "world (m): road in the lead car's frame, a lane per method"
     world_what = "ego (colour) and lead (grey)"
     projection = ("d_rel", "v_rel")
+    projection_3d = ("d_rel", "v_rel", "v_ego")
     mover = "ego"
     xlabel = "x in the lead car's frame (m)"
     extra_series = {"gap": "series/gap/{e}", "safe_gap": "series/gap/safe/{e}"}

@@ -16,6 +16,7 @@ class LinearCarScene(LaneScene):
     world_name = "world (m): cart on its rail, a lane per method"
     world_what = "cart"
     projection = ("position", "velocity")
+    projection_3d = ("position", "velocity", "acceleration")
     mover = "cart"
     xlabel = "position (m)"
 

@@ -56,6 +56,7 @@ class Scene:
     world_view: str | None = None                 # "3D", "2D" or None (no world view)
     world_name: str = ""                          # the world view's title
     projection: tuple[str, str] | None = None     # state names of the state-space view (right, up)
+    projection_3d: tuple[str, str, str] | None = None   # state names of the 3-D state-space view
     trajectory_plane: tuple[str, str] | None = None   # plots.trajectories: an extra panel of this plane
     series_views: tuple[SeriesView, ...] = ()
     extra_series: Mapping[str, str] = MappingProxyType({})   # extras key -> series entity ("{e}": the method)
@@ -70,6 +71,14 @@ class Scene:
         if self.projection is not None and set(self.projection) <= set(names):
             return tuple(names.index(n) for n in self.projection)
         return (0, 1) if len(names) >= 2 else None
+
+    def space_indices(self, state_names: list[str]) -> tuple[int, int, int] | None:
+        """Indices of the 3-D state-space view: ``projection_3d`` if the task has those states,
+        else the first three states (None with fewer than three)."""
+        names = list(state_names)
+        if self.projection_3d is not None and set(self.projection_3d) <= set(names):
+            return tuple(names.index(n) for n in self.projection_3d)
+        return (0, 1, 2) if len(names) >= 3 else None
 
     def extra_entity(self, key: str, e: str) -> str:
         """The series entity of the step extra ``key`` of the method whose entity part is ``e``."""

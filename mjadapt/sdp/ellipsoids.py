@@ -35,6 +35,19 @@ def sample_surface(mean, cov, rho, n_samples, rng: np.random.Generator) -> np.nd
     return mean + np.sqrt(rho) * g @ cov_factor(cov).T
 
 
+def minkowski_outer(Q1: np.ndarray, Q2: np.ndarray) -> np.ndarray:
+    """Shape of the minimum-trace outer ellipsoid of E(c1, Q1) + E(c2, Q2) (Minkowski sum;
+    centre c1 + c2): (1 + 1/β)Q1 + (1 + β)Q2 with β = √(tr Q1 / tr Q2). Every such β gives an
+    outer ellipsoid (x = x1 + x2 and the convexity of the quadratic form); this one has the
+    least trace. Q2 = 0 gives Q1."""
+    Q1, Q2 = np.asarray(Q1, float), np.asarray(Q2, float)
+    t2 = np.trace(Q2)
+    if not t2 > 0:
+        return Q1.copy()
+    beta = np.sqrt(max(np.trace(Q1), 1e-300) / t2)
+    return (1.0 + 1.0 / beta) * Q1 + (1.0 + beta) * Q2
+
+
 def ellipsoid_form(r: np.ndarray, omega: np.ndarray, centre=None) -> np.ndarray:
     """(r − c)ᵀΩ(r − c) per row of r."""
     d = np.atleast_2d(r) - (0.0 if centre is None else np.asarray(centre, float))

@@ -70,7 +70,8 @@ class Dataset:
 
 
 def resolve_variant(task, variant: str | Variant | None) -> Variant:
-    return variant if isinstance(variant, Variant) else task.variant(variant)
+    """The variant whose surrogates these are: without its events (Task.dynamics_variant)."""
+    return task.dynamics_variant(variant if isinstance(variant, Variant) else task.variant(variant))
 
 
 def action_bounds(task) -> tuple[np.ndarray, np.ndarray]:
@@ -89,7 +90,7 @@ def _one_step(env, snap, actions: np.ndarray) -> np.ndarray:
     return np.asarray(out)
 
 
-def _track_action(env, target: np.ndarray, low: np.ndarray, high: np.ndarray,
+def track_action(env, target: np.ndarray, low: np.ndarray, high: np.ndarray,
                   rng: np.random.Generator, extra: np.ndarray) -> tuple[np.ndarray, int]:
     """Greedy one-step tracker of tau_opt on a noise-free copy of the physics.
 
@@ -174,7 +175,7 @@ def collect(task, variant: str | Variant | None, policy: Policy, seed: int = 0,
             elif kind == "epsilon":
                 a = rng.uniform(low, high) if rng.random() < eps else policy(s)
             elif kind == "track":
-                a, used = _track_action(env, tau[min(t + 1, len(tau) - 1)], low, high, rng,
+                a, used = track_action(env, tau[min(t + 1, len(tau) - 1)], low, high, rng,
                                         np.clip(policy(s), low, high))
                 env_steps += used
                 a = a + rng.normal(size=m) * TRACK_NOISE * spec.exploration_std * span

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mjadapt.sdp.ellipsoids import minkowski_outer
 from mjadapt.sdp.network import ReluNet
 from mjadapt.surrogates.calibration import calibrate
 from mjadapt.surrogates.nets import SIGMA_DIAG_FLOOR, DeepNet, Embedder, MuNet, SigmaNet
@@ -295,11 +296,6 @@ class Surrogates:
         Q1 = rho * J @ cov_z @ J.T
         Q1 = 0.5 * (Q1 + Q1.T)
         k = len(centre)
-        Q2 = k * np.diag(h ** 2)
-        if np.trace(Q2) > 0:
-            beta = np.sqrt(max(np.trace(Q1), 1e-300) / np.trace(Q2))
-            Q = (1.0 + 1.0 / beta) * Q1 + (1.0 + beta) * Q2
-        else:
-            Q = Q1
+        Q = minkowski_outer(Q1, k * np.diag(h ** 2))
         Q = Q * (1.0 + 1e-9) + 1e-15 * max(np.trace(Q) / k, 1e-300) * np.eye(k)  # rounding margin
         return centre, Q / rho_out

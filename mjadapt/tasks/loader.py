@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from mjadapt.safety.spec import parse_safety
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, build, check_name
 from mjadapt.tasks.files import TASK_PATH_VAR, is_task_path, resolve_mjcf, task_ids, task_path
@@ -51,7 +52,7 @@ def load_task_file(path: Path) -> Task:
         raise TaskError(f"{name}: not valid TOML: {err}") from None
 
     known = {"id", "scenario", "title", "episode", "training", "deployment", "objective",
-             "policy", "surrogate", "adapter", "bench", "variants", "sweep"}
+             "policy", "surrogate", "adapter", "bench", "variants", "sweep", "safety"}
     for key in data:
         if key not in known:
             raise TaskError(f"{name}: unknown key {key!r} (known: {', '.join(sorted(known))})")
@@ -86,6 +87,10 @@ def load_task_file(path: Path) -> Task:
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
     adapter = build(AdapterSpec, data.get("adapter", {}), f"{name}: [adapter]")
     bench = build(BenchSpec, data.get("bench", {}), f"{name}: [bench]")
+    safety = None
+    if "safety" in data:
+        safety = parse_safety(name, data["safety"], episode.state_names, episode.action_low,
+                              episode.action_high, has_road=hasattr(scenario, "safety_road"))
 
     raw_variants = data.get("variants", {})
     if not isinstance(raw_variants, dict):
@@ -106,6 +111,10 @@ def load_task_file(path: Path) -> Task:
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
+    for vname in bench.safety_variants:
+        if vname not in raw_variants:
+            raise TaskError(f"{name}: [bench] safety_variants: {vname!r} is not a declared variant "
+                            f"(known: {', '.join(raw_variants)})")
     raw_sweep, raw_maps = data.get("sweep", {}), {}
     if isinstance(raw_sweep, dict):   # [sweep.maps.NAME]: two-parameter grids, parsed below
         raw_maps = raw_sweep.get("maps", {})
@@ -129,7 +138,8 @@ def load_task_file(path: Path) -> Task:
     return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
-                variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench)
+                variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench,
+                safety=safety)
 
 
 def _check_table_name(file: str, table: str, kind: str, value: str) -> None:

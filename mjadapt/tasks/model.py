@@ -59,6 +59,7 @@ class Task:
     raw: dict = field(repr=False, compare=False, hash=False)
     maps: tuple[ShiftMap, ...] = ()
     bench: BenchSpec = BenchSpec()
+    safety: Any = None     # mjadapt.safety.spec.SafetySpec of the [safety] table, or None
 
     @property
     def variant_names(self) -> list[str]:
@@ -115,6 +116,21 @@ class Task:
             pairs.append(f"{key}={text}")
         name = OVERRIDE_SEP.join([base.name, *pairs]) if pairs else base.name
         return Variant(name, params)
+
+    def dynamics_variant(self, v: Variant) -> Variant:
+        """The variant whose surrogates ``v`` uses: ``v`` without its events (deployment fields
+        with metadata {"event": True}, e.g. the cruise lead's braking or a cut-in, back at their
+        defaults). An event is what happens in an episode, not the dynamics a surrogate learns:
+        a declared variant with those parameters if there is one (``lead-brakes`` ->
+        ``deploy``), else ``v`` itself without its events."""
+        events = [f for f in dataclasses.fields(v.deployment) if f.metadata.get("event")]
+        if all(getattr(v.deployment, f.name) == f.default for f in events):
+            return v
+        plain = dataclasses.replace(v.deployment, **{f.name: f.default for f in events})
+        for name, _ in self.variants:
+            if self.variant(name).deployment == plain:
+                return Variant(name, plain)
+        return Variant(f"{v.name}-without-events", plain)
 
     def sweep_variant(self, parameter: str, value: float) -> Variant:
         """The default variant with one swept parameter set to ``value``."""

@@ -184,6 +184,7 @@ class BenchSpec:
     sweep: bool = True             # the full bench runs this task's one-parameter [sweep]
     sweep_skip_reason: str = ""    # with sweep = false: why (a note in the results README)
     paper_collision_s: float | None = None   # the paper's collision time without adaptation (s)
+    safety_variants: tuple[str, ...] = ()    # variants the full bench runs with its safety methods
 
     def check(self) -> None:
         require_range(self, "quick_steps", 1, MAX_STEPS)

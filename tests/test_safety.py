@@ -1,0 +1,165 @@
+"""Safety that holds in the world: constraints on ellipsoids, tubes, the online radius, +safe.
+
+Every test here can fail: a constraint check that misses a small crossing, a road bound
+that a sampled point of the ellipsoid exceeds, an online radius that does not return to
+its nominal coverage after a shift, a filter that lets a car drive into a stopped lead.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mjadapt.safety.constraints import Halfspace, RoadBand, RoadCurve, build_constraints
+from mjadapt.safety.online import QuantileTracker
+from mjadapt.safety.spec import SafetySpec
+from mjadapt.safety.tubes import TubeModel, online_rate
+from mjadapt.safety.world import SafetyKit, WorldSets
+from mjadapt.schema import TaskError
+from mjadapt.sdp.ellipsoids import minkowski_outer, sample_ellipsoid, sample_surface
+
+
+def _random_shape(rng, n, scale=1.0):
+    A = rng.normal(size=(n, n)) * scale
+    return A @ A.T + 1e-3 * scale ** 2 * np.eye(n)
+
+
+def test_halfspace_on_an_ellipsoid_is_exact_and_catches_a_small_crossing():
+    rng = np.random.default_rng(0)
+    a = np.array([0.0, 0.0, 0.0, -1.0, 0.0])           # -d <= 0  (d >= 0)
+    h = Halfspace("collision", a, 0.0, hard=True)
+    S = _random_shape(rng, 5, 0.5)
+    half = math.sqrt(a @ S @ a)                          # the ellipsoid's half-extent along a
+    for margin, inside in ((1e-3, False), (-1e-3, True)):
+        c = np.zeros(5)
+        c[3] = half - margin                             # crosses d = 0 by `margin` (or stays 1e-3 clear)
+        sup = float(h.sup(c, S))
+        assert (sup <= 0) == inside, (margin, sup)
+        assert sup == pytest.approx(margin, abs=1e-12)
+        pts = sample_surface(c, S, 1.0, 20000, rng)
+        assert h.values(pts).max() <= sup + 1e-12        # sound ...
+        assert h.values(pts).max() >= sup - 0.05 * half  # ... and exact (the samples come close)
+
+
+def test_road_check_is_sound_on_sampled_points():
+    A, L, w = 2.0, 25.0, 1.0
+    k = 2 * math.pi / L
+    road = RoadCurve("x", "y", lambda x: A * (1 - np.cos(k * x)), lambda x: A * k * np.sin(k * x), A * k * k)
+    band = RoadBand("road", 0, 1, road, w, hard=True)
+    rng = np.random.default_rng(1)
+    gaps = []
+    for _ in range(200):
+        scale = rng.choice([0.02, 0.2, 1.0])
+        S = _random_shape(rng, 4, scale)
+        x0 = rng.uniform(0, 25)
+        c = np.array([x0, road.centre(x0) + rng.uniform(-1.5, 1.5), 0.0, 1.0])
+        sup = float(band.sup(c, S))
+        pts = np.vstack([sample_surface(c, S, 1.0, 3000, rng), sample_ellipsoid(c, S, 1.0, 1000, rng)])
+        worst = float(band.values(pts).max())
+        assert worst <= sup + 1e-9, (scale, worst, sup)
+        if scale == 0.02:
+            gaps.append(sup - worst)
+    assert max(gaps) < 0.02     # tight for the small sets a tube holds (K/2 S_xx + sampling)
+
+
+def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5):
+    """A double integrator [p, v] with action a (velocity change), a wall at p <= 1."""
+    def mu(s, a):
+        s = np.atleast_2d(s)
+        a = np.atleast_2d(a)
+        return np.stack([s[:, 0] + s[:, 1] + a[:, 0], s[:, 1] + a[:, 0]], 1)
+    Q = np.stack([np.eye(2) * 1e-4 * (k + 1) for k in range(H)])
+    model = TubeModel(Q, np.ones(H), radius, radius, 0.9)
+    spec = SafetySpec(H, backup, 0.05, search_points, ())
+    wall = Halfspace("wall", np.array([1.0, 0.0]), 1.0, hard=True)
+    kit = SafetyKit(spec, [wall], model)
+    return WorldSets(kit, SimpleNamespace(mu=mu), [-1.0], [1.0], steps=100, safe=True), mu
+
+
+def test_a_violation_the_tube_missed_is_caught():
+    world, mu = _toy_world()
+    s = np.array([0.0, 0.0])
+    margin, _ = world.margins(s, np.array([[0.0]]), world.tube.radius)
+    assert margin[0] < 0                        # standing still far from the wall: certified
+    world.decided(0, s, np.array([0.0]))
+    assert world.certified[0]
+    # the real world does not do what mu predicts: the state lands 1e-3 beyond the wall
+    violated = world.arrived(1, np.array([1.001, 0.0]))
+    assert violated == ["wall"]
+    out = world.summary()
+    assert out["violations_while_certified"] == 1 and out["violations_while_certified_rate"] == 1.0
+    assert out["world_reach_coverage"] == 0.0 and out["world_tube_coverage"]["per_k"][0] == 0.0
+
+
+def test_safe_filter_keeps_a_certified_proposal_and_replaces_an_unsafe_one():
+    world, mu = _toy_world(H=5)
+    s = np.array([0.0, 0.0])
+    a, info = world.filter(s, np.array([0.1]), np.array([0.0]))
+    assert not info["intervened"] and a[0] == pytest.approx(0.1)
+    s = np.array([0.5, 0.3])                      # heading for the wall
+    a, info = world.filter(s, np.array([0.5]), np.array([0.0]))
+    assert info["intervened"] and info["certified"]
+    m, _ = world.margins(s, a[None], world.tube.radius)
+    assert m[0] <= 0 and a[0] < 0.5
+    # minimal intervention: no certified candidate of the grid is closer to the proposal
+    ok = world.margins(s, world.candidates, world.tube.radius)[0] <= 0
+    assert np.min(np.abs(world.candidates[ok, 0] - 0.5)) >= abs(a[0] - 0.5) - 1e-12
+    s = np.array([2.0, 1.0])                      # past saving: the backup action, uncertified
+    a, info = world.filter(s, np.array([0.5]), np.array([0.0]))
+    assert info["intervened"] and not info["certified"] and a[0] == -1.0
+
+
+def test_online_radius_returns_to_nominal_on_a_shifting_stream():
+    rng = np.random.default_rng(2)
+    p, T = 0.9, 2000
+    scores = np.abs(rng.normal(size=T)) * np.where(np.arange(T) < T // 2, 1.0, 2.0)   # shift x2 mid-stream
+    static = float(np.quantile(np.abs(rng.normal(size=5000)), p))                    # calibrated before it
+    tracker = QuantileTracker(static, online_rate(T), p)
+    misses = []
+    for x in scores:
+        misses.append(x > tracker.radius)
+        tracker.update(misses[-1])
+    misses = np.array(misses)
+    static_cov = np.mean(scores[T // 2:] <= static)
+    assert static_cov < p - 0.15                          # the shift breaks the static radius ...
+    assert abs(1 - misses.mean() - p) <= 0.05             # ... the online one keeps the long run at p
+    assert abs(1 - misses[-T // 4:].mean() - p) <= 0.05   # and is back at p after the shift
+    assert tracker.ratio == pytest.approx(2.0, rel=0.35)  # by growing with the scores' scale
+
+
+def test_minkowski_outer_contains_the_sum():
+    rng = np.random.default_rng(3)
+    Q1, Q2 = _random_shape(rng, 3), _random_shape(rng, 3, 0.3)
+    Q = minkowski_outer(Q1, Q2)
+    x = sample_surface(np.zeros(3), Q1, 1.0, 5000, rng) + sample_surface(np.zeros(3), Q2, 1.0, 5000, rng)
+    assert np.max(np.einsum("bi,ij,bj->b", x, np.linalg.inv(Q), x)) <= 1 + 1e-9
+
+
+def test_safety_table_errors_name_the_field(tmp_path):
+    from mjadapt.safety.spec import parse_safety
+    ok = {"horizon": 5, "backup_action": [-3.0],
+          "constraints": {"collision": {"coefficients": {"d_rel": -1.0}, "bound": 0.0}}}
+    spec = parse_safety("t.toml", ok, ["d_rel", "v"], [-3.0], [2.0], has_road=False)
+    assert spec.horizon == 5 and spec.backup_action == (-3.0,) and spec.hard[0].name == "collision"
+    bad = [({"horizon": 0}, "horizon"),
+           ({"backup_action": [5.0]}, "backup_action"),
+           ({"backup_action": "brake"}, "backup_action"),
+           ({"constraints": {"c": {"coefficients": {"gap": 1.0}}}}, "unknown state 'gap'"),
+           ({"constraints": {"c": {"kind": "road", "half_width": 1.0}}}, "declares no road"),
+           ({"constraints": {"c": {"coefficients": {"d_rel": 1.0}, "hard": False}}}, "at least one constraint must be hard")]
+    for change, words in bad:
+        with pytest.raises(TaskError, match=words):
+            parse_safety("t.toml", {**ok, **change}, ["d_rel", "v"], [-3.0], [2.0], has_road=False)
+
+
+def test_every_task_declares_its_safety():
+    from mjadapt.tasks import load_task, task_ids
+    for tid in task_ids():
+        task = load_task(tid)
+        assert task.safety is not None and task.safety.hard, tid
+        cons = build_constraints(task)
+        s0 = np.asarray(task.episode.initial_state, float)
+        assert all(c.values(s0[None])[0] <= 0 for c in cons if c.hard), tid   # the start is safe
