@@ -116,17 +116,26 @@ def test_csv_and_table_agree_with_metrics(quick):
     none_row = next(line for line in rows if line.startswith("| `none`"))
     assert fmt(next(r for r in main["runs"] if r["method"] == "none")["tracking_error_mean"]) in none_row
     assert len(table) == len(main["runs"])
+    head = next(line for line in main_table.splitlines() if line.startswith("| method"))
+    col = {h.strip(): i for i, h in enumerate(head.strip("|").split("|"))}
+    # safety first: the hard-constraint column comes before tracking
+    assert col["hard violation (s, worst seed)"] < col["tracking error (mean ± std)"]
     for line in table:
         cells = [c.strip().strip("*") for c in line.strip("|").split("|")]
         method = cells[0].strip("`")
         m = next(r for r in main["runs"] if r["method"] == method)
-        assert cells[1] == fmt(m["tracking_error_mean"])
-        assert cells[2] == fmt(m["tracking_error_max"])
-        assert cells[3] == fmt(m["solve_ms_median"]) and cells[4] == fmt(m["solve_ms_p95"])
-        assert cells[5] == fmt(m["fallback_steps"])
+        assert cells[col["hard violation (s, worst seed)"]].lstrip("⚠ ") == fmt(m["hard_violation_s"])
+        assert cells[col["tracking error (mean ± std)"]] == fmt(m["tracking_error_mean"])
+        assert cells[col["max error"]] == fmt(m["tracking_error_max"])
+        assert cells[col["solve ms median"]] == fmt(m["solve_ms_median"])
+        assert cells[col["solve ms p95"]] == fmt(m["solve_ms_p95"])
+        assert cells[col[f"fallbacks (of {STEPS} steps)"]] == fmt(m["fallback_steps"])
     # the best tracking error is bold, and the reading names the same method
     best = min(main["runs"], key=lambda r: r["tracking_error_mean"])
-    assert any(line.startswith(f"| `{best['method']}` | **") for line in table)
+    assert not best["hard_violation_s"]   # (an unsafe method is never bold: tested on hand-made rows)
+    i = col["tracking error (mean ± std)"]
+    assert any(line.startswith(f"| `{best['method']}` |") and line.strip("|").split("|")[i].strip().startswith("**")
+               for line in table)
     assert f"`{best['method']}` tracks τ_opt best" in section
     # aggregate over one seed is the metrics itself
     agg = {a["method"]: a for a in aggregate([r for r in load_rows(out / "runs", bench_mod.plan(

@@ -172,3 +172,51 @@ def test_backend_errors_are_one_line_and_come_first(tmp_path):
         with pytest.raises(TaskError, match=says):
             bench(out=tmp_path / "out", progress=False, **kwargs)
     assert not (tmp_path / "out").exists()   # nothing planned, nothing written
+
+
+def test_a_map_cell_where_a_method_collides_is_marked_and_never_counted_as_helping(tmp_path):
+    rows = []
+    for x in (30.0, 34.5):
+        for y in (0.45, 0.55):
+            for m, e in (("none", 2.0), ("lifted-sdp+cmp", 1.0)):
+                collided = m != "none" and (x, y) == (30.0, 0.55)
+                rows.append({"task": "cruise", "map": "m", "surrogate_variant": "deploy", "x": "v_set",
+                             "x_value": x, "y": "ego_lag", "y_value": y, "seed": 0, "method": m,
+                             "tracking_error_mean": e, "collided": collided,
+                             "hard_violation_s": 1.0 if collided else 0.0})
+    (_, g), = maps_mod.ratio_grids(rows).items()
+    assert g["unsafe"] == {"lifted-sdp+cmp": {(30.0, 0.55)}}
+    text = " ".join(maps_mod.reading(g))
+    assert "`lifted-sdp+cmp` collided or left a hard constraint at 1 of 4 points (v_set = 30, ego_lag = 0.55)" in text
+    assert "beats `none` at every point of the points where it kept its hard constraints" in text
+    task = load_task("cruise")
+    lines = maps_mod.section({("cruise", "m", False): g}, {"cruise": task}, {})
+    row = next(line for line in lines if line.startswith("| 0.55 |"))
+    assert "0.5 ✖ collided" in row and "**0.5 ✖" not in row        # marked, and not bold ("helps")
+    assert maps_mod.heatmaps(tmp_path / "m.png", task, g, False).is_file()
+
+
+def test_a_method_that_collides_is_never_called_better_in_the_tables():
+    from mjadapt.bench import markdown_table, reading
+
+    def agg(method, err, collisions, gap, hard, interventions=None):
+        return {"method": method, "seeds": 1, "steps": 2000, "tracking_error_mean": err, "tracking_error_std": None,
+                "tracking_error_max": 2 * err, "min_gap_m": gap, "collisions": collisions, "hard_violations": collisions,
+                "hard_violation_s": hard, "soft_violation_s": 100.0, "safe_gap_violation_s": 100.0,
+                "safety_interventions": interventions, "solve_ms_median": 1.0, "solve_ms_p95": 1.0,
+                "fallback_steps": 0, "certificate_self_check": None, "certificate_self_check_min": None}
+    rows = [agg("none", 2.0, 0, 40.0, 0.0), agg("lifted-sdp+cmp", 1.0, 1, -3.1, 5.5),
+            agg("lifted-sdp+cmp+safe", 1.2, 0, 0.5, 0.0, interventions=12)]
+    text = " ".join(reading(rows, load_task("cruise"), 2000))
+    assert text.startswith("**Safety first.** Left a hard constraint")
+    assert "`lifted-sdp+cmp` has the lowest tracking error (1) but left its hard constraints" in text
+    assert "`lifted-sdp+cmp+safe` tracks τ_opt best of the methods that kept their hard constraints" in text
+    assert "`lifted-sdp+cmp` 0.5× (unsafe: not better)" in text
+    table = markdown_table(rows).splitlines()
+    head = [h.strip() for h in table[0].strip("|").split("|")]
+    assert head[1:5] == ["collisions (seeds)", "min gap (m)", "hard violation (s, worst seed)", "soft violation (s)"]
+    assert head.index("+safe interventions") < head.index("tracking error (mean ± std)")
+    i = head.index("tracking error (mean ± std)")
+    cells = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in table[2:]}
+    assert not cells["`lifted-sdp+cmp`"][i].startswith("**") and cells["`lifted-sdp+cmp+safe`"][i].startswith("**")
+    assert cells["`lifted-sdp+cmp`"][1] == "⚠ 1/1"

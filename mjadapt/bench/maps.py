@@ -4,7 +4,9 @@ Each map point is a deployment with two parameters shifted from the ``deploy``
 variant (``[sweep.maps.NAME]`` of the task file). A method's cell is its mean tracking
 error over seeds divided by that of ``none`` (pi* unchanged) at the same point: below 1
 adaptation helps, above 1 it hurts. The heatmaps share one logarithmic colour scale
-centred at 1 and draw the ratio-1 contour.
+centred at 1 and draw the ratio-1 contour. A cell where the method collided or left a hard constraint (in some seed)
+is marked ✖ on the plot and in the table, and the readings never count it as helping:
+a method that collides is not better than pi*, whatever its tracking error.
 """
 
 from __future__ import annotations
@@ -30,13 +32,16 @@ def label(param: str) -> str:
 
 def ratio_grids(rows: list[dict]) -> dict[tuple[str, str, bool], dict]:
     """(task, map, retrained) -> {"x", "y", "xs", "ys", "seeds", "methods",
-    "error": {m: {(vx, vy): mean}}, "ratio": {m: {(vx, vy): mean / mean of none}}}."""
+    "error": {m: {(vx, vy): mean}}, "ratio": {m: {(vx, vy): mean / mean of none}},
+    "unsafe": {m: {(vx, vy) where m collided or left a hard constraint in some seed}}}."""
     out: dict[tuple[str, str, bool], dict] = {}
     for r in rows:
         k = (r["task"], r["map"], r["surrogate_variant"] != "deploy")
         g = out.setdefault(k, {"x": r["x"], "y": r["y"], "xs": set(), "ys": set(), "seeds": set(),
-                               "samples": {}})
+                               "samples": {}, "unsafe": {}})
         g["xs"].add(r["x_value"]), g["ys"].add(r["y_value"]), g["seeds"].add(r["seed"])
+        if r.get("collided") or (r.get("hard_violation_s") or 0) > 0:
+            g["unsafe"].setdefault(r["method"], set()).add((r["x_value"], r["y_value"]))
         if r.get("tracking_error_mean") is not None:
             g["samples"].setdefault(r["method"], {}).setdefault((r["x_value"], r["y_value"]), []).append(
                 r["tracking_error_mean"])
@@ -71,10 +76,14 @@ def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
                              shading="flat")
         if np.isfinite(c).all() and c.min() < 1 < c.max() and len(xs) > 1 and len(ys) > 1:
             ax.contour(xs, ys, c, levels=[1.0], colors="black", linewidths=1.8)
+        bad = grid.get("unsafe", {}).get(m, set())
         for i, y in enumerate(ys):
             for j, x in enumerate(xs):
+                if (x, y) in bad:   # collided / left its hard constraints: marked, never "helps"
+                    ax.text(x, y, "✖", ha="center", va="center", fontsize=22, color="crimson", alpha=0.8)
                 if np.isfinite(c[i, j]):
-                    ax.text(x, y, f"{c[i, j]:.2f}", ha="center", va="center", fontsize=8)
+                    ax.text(x, y, f"{c[i, j]:.2f}" + ("\ncollided" if (x, y) in bad else ""), ha="center",
+                            va="center", fontsize=8, fontweight="bold" if (x, y) in bad else "normal")
         ax.plot(getattr(deploy, grid["x"]), getattr(deploy, grid["y"]), marker="*", color="gold",
                 markersize=14, markeredgecolor="black", linestyle="none", label="deploy")
         tx, ty = getattr(task.training, grid["x"], None), getattr(task.training, grid["y"], None)
@@ -114,7 +123,8 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
                     "Not run (maps disabled, or no selected task declares `[sweep.maps]`).", ""]
     L += ["Each cell shifts two deployment parameters of the `deploy` variant at once; the number is "
           "the method's mean tracking error over seeds divided by that of `none` at the same point "
-          "(< 1: adaptation helps; > 1: it hurts). All rows in `maps.csv`.", ""]
+          "(< 1: adaptation helps; > 1: it hurts). ✖ marks a cell where the method collided or left a "
+          "hard constraint: never better than `none`, whatever the ratio. All rows in `maps.csv`.", ""]
     for (tid, mname, retrained), g in grids.items():
         task = tasks[tid]
         deploy = task.variant("deploy").deployment
@@ -129,12 +139,13 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
             L += [f"`{m}` / `none`:", "",
                   f"| {label(g['y'])} \\ {label(g['x'])} | " + " | ".join(f"{x:g}" for x in g["xs"]) + " |",
                   "|---:|" + "---:|" * len(g["xs"])]
+            bad = g.get("unsafe", {}).get(m, set())
             for y in g["ys"]:
                 cells = []
                 for x in g["xs"]:
                     r = ratio.get((x, y))
-                    c = fmt(r) + (" ★" if (x, y) == (dx, dy) else "")
-                    cells.append(f"**{c}**" if r is not None and r < 1 else c)
+                    c = fmt(r) + (" ✖ collided" if (x, y) in bad else "") + (" ★" if (x, y) == (dx, dy) else "")
+                    cells.append(f"**{c}**" if r is not None and r < 1 and (x, y) not in bad else c)
                 L.append(f"| {y:g} | " + " | ".join(cells) + " |")
             L.append("")
         L += ["**Reading.** " + " ".join(reading(g)), ""]
@@ -145,9 +156,22 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
 
 
 def reading(g: dict) -> list[str]:
-    """Where each method helps (ratio < 1), its best and worst points: computed, not canned."""
+    """Where each method helps (ratio < 1 and kept its hard constraints), where it collided, its
+    best and worst points: computed, not canned."""
     out = []
+    unsafe = g.get("unsafe", {})
+    if unsafe.get("none"):
+        out.append("`none` itself collided or left a hard constraint at "
+                   + ", ".join(f"{g['x']} = {x:g}, {g['y']} = {y:g}" for x, y in sorted(unsafe["none"])) + ".")
     for m, ratio in g["ratio"].items():
+        if not ratio:
+            continue
+        bad = unsafe.get(m, set())
+        if bad:
+            out.append(f"`{m}` collided or left a hard constraint at {len(bad)} of {len(ratio)} points ("
+                       + ", ".join(f"{g['x']} = {x:g}, {g['y']} = {y:g}" for x, y in sorted(bad))
+                       + "): not better than `none` there.")
+        ratio = {p: r for p, r in ratio.items() if p not in bad}
         if not ratio:
             continue
         helps = sorted(p for p, r in ratio.items() if r < 1)
@@ -155,6 +179,7 @@ def reading(g: dict) -> list[str]:
         (wx, wy), worst = max(ratio.items(), key=lambda t: t[1])
         where = (f"at {len(helps)} of {len(ratio)} points" if 0 < len(helps) < len(ratio)
                  else "at every point" if helps else "at no point")
-        out.append(f"`{m}` beats `none` {where}; best {fmt(best)}× at {g['x']} = {bx:g}, {g['y']} = {by:g}; "
+        of = " of the points where it kept its hard constraints" if bad else ""
+        out.append(f"`{m}` beats `none` {where}{of}; best {fmt(best)}× at {g['x']} = {bx:g}, {g['y']} = {by:g}; "
                    f"worst {fmt(worst)}× at {g['x']} = {wx:g}, {g['y']} = {wy:g}.")
     return out

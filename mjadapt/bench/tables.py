@@ -88,7 +88,16 @@ def aggregate(rows: list[dict]) -> list[dict]:
             "certificate_volume_ratio_max": max, "certificate_soundness_outside": sum,
             "path_error_mean": np.mean, "action_total_variation": np.mean,
             "action_saturation": np.mean, "compare_kept_policy_steps": np.mean,
+            "hard_violation_s": max, "soft_violation_s": np.mean, "safety_interventions": np.mean,
+            "safety_uncertified_steps": np.mean, "violations_while_certified": sum,
+            "violations_while_certified_rate": max, "world_reach_coverage": np.mean,
+            "world_reach_coverage_static": np.mean, "world_certified_coverage": np.mean,
+            "world_tube_all": np.mean, "world_tube_all_static": np.mean, "world_reach_nominal": np.mean,
         }
+        for r in rs:   # the tubes' all-k fraction out of their per-k dicts
+            for key, field in (("world_tube_all", "world_tube_coverage"),
+                               ("world_tube_all_static", "world_tube_coverage_static")):
+                r.setdefault(key, (r.get(field) or {}).get("all"))
         agg = {"method": m, "seeds": len(rs), "steps": rs[0]["steps"],
                "tracking_error_mean": float(np.mean(err)) if err else None,
                "tracking_error_std": float(np.std(err, ddof=1)) if len(err) > 1 else None}
@@ -99,6 +108,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
         agg["diverged"] = sum(r.get("diverged_at") is not None for r in rs)
         col = _vals(rs, "collided")
         agg["collisions"] = int(sum(bool(c) for c in col)) if col else None
+        hard = _vals(rs, "hard_violation_s")
+        agg["hard_violations"] = int(sum(v > 0 for v in hard)) if hard else None   # seeds
         out.append(agg)
     return out
 
@@ -118,15 +129,29 @@ def best_indices(values: list, better: str) -> set[int]:
     return {i for i in idx if score(values[i]) <= top + 1e-12 * max(1.0, abs(top))}
 
 
+def unsafe(a: dict) -> bool:
+    """A method that collided or violated a hard constraint in some seed: never "better"."""
+    return bool(a.get("collisions")) or bool(a.get("hard_violations"))
+
+
 def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
-    """(header, key, better) of a task table; cruise columns only where they apply."""
+    """(header, key, better) of a task table: safety first (collisions, smallest gap, hard and
+    soft violation time, +safe's interventions), then tracking; columns only where they apply."""
     steps = agg[0]["steps"] if agg else 0
-    cols = [("method", "method", None),
-            ("tracking error (mean ± std)", "tracking_error_mean", LOWER),
-            ("max error", "tracking_error_max", LOWER)]
-    if any(a["min_gap_m"] is not None for a in agg):
-        cols += [("min gap (m)", "min_gap_m", HIGHER), ("collisions (seeds)", "collisions", LOWER),
-                 ("gap < D_safe (s)", "safe_gap_violation_s", LOWER)]
+    has = lambda key: any(a.get(key) is not None for a in agg)
+    cols = [("method", "method", None)]
+    if has("min_gap_m"):
+        cols += [("collisions (seeds)", "collisions", LOWER), ("min gap (m)", "min_gap_m", HIGHER)]
+    if has("hard_violation_s"):
+        cols += [("hard violation (s, worst seed)", "hard_violation_s", LOWER)]
+    if has("soft_violation_s"):
+        cols += [("soft violation (s)", "soft_violation_s", LOWER)]
+    elif has("min_gap_m"):
+        cols += [("gap < D_safe (s)", "safe_gap_violation_s", LOWER)]
+    if has("safety_interventions"):
+        cols += [("+safe interventions", "safety_interventions", None)]
+    cols += [("tracking error (mean ± std)", "tracking_error_mean", LOWER),
+             ("max error", "tracking_error_max", LOWER)]
     cols += [("solve ms median", "solve_ms_median", LOWER), ("solve ms p95", "solve_ms_p95", LOWER),
              (f"fallbacks (of {steps} steps)", "fallback_steps", LOWER),
              ("normalized error", "tracking_error_normalized", LOWER),
@@ -136,6 +161,11 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
              ("volume ratio median (max)", "certificate_volume_ratio", LOWER),
              ("true-set samples outside", "certificate_soundness_outside", LOWER),
              ("certificate self-check", "certificate_self_check", NEAR_ONE)]
+    if has("world_reach_coverage"):
+        cols += [("world reach coverage online / static", "world_reach_coverage", None),
+                 ("world tube coverage (all k) online / static", "world_tube_all", None),
+                 ("uncertified steps", "safety_uncertified_steps", LOWER),
+                 ("violations while certified", "violations_while_certified", LOWER)]
     return cols
 
 
@@ -145,7 +175,12 @@ def _cell(a: dict, key: str) -> str:
     if key == "tracking_error_mean" and a["tracking_error_std"] is not None:
         return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
     if key == "collisions" and a[key] is not None:
-        return f"{a[key]}/{a['seeds']}"
+        return f"⚠ {a[key]}/{a['seeds']}" if a[key] else f"{a[key]}/{a['seeds']}"
+    if key == "hard_violation_s" and a.get(key):
+        return f"⚠ {fmt(a[key])}"
+    if key in ("world_reach_coverage", "world_tube_all") and a.get(key) is not None:
+        static = a.get("world_reach_coverage_static" if key == "world_reach_coverage" else "world_tube_all_static")
+        return f"{fmt(a[key])} / {fmt(static)}"
     if key == "state_set_coverage" and a.get(key) is not None and a.get("state_set_coverage_uncalibrated") is not None:
         return f"{fmt(a[key])} / {fmt(a['state_set_coverage_uncalibrated'])}"
     if key == "certificate_volume_ratio" and a.get(key) is not None and a.get("certificate_volume_ratio_max") is not None:
@@ -160,7 +195,10 @@ def markdown_table(agg: list[dict]) -> str:
     cols = task_columns(agg)
     lines = ["| " + " | ".join(h for h, _, _ in cols) + " |",
              "|" + "|".join(":---" if k == "method" else "---:" for _, k, _ in cols) + "|"]
-    best = {k: best_indices([a.get(k) for a in agg], b) for _, k, b in cols if b}
+    # a method that collided or left its hard constraints is never "best" at anything but safety
+    safety = {"collisions", "min_gap_m", "hard_violation_s", "soft_violation_s", "safe_gap_violation_s"}
+    best = {k: best_indices([a.get(k) if k in safety or not unsafe(a) else None for a in agg], b)
+            for _, k, b in cols if b}
     for i, a in enumerate(agg):
         cells = []
         for _, k, b in cols:
@@ -186,15 +224,49 @@ def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
     return out
 
 
+def safety_reading(agg: list[dict]) -> list[str]:
+    """Safety first: who left its hard constraints, how close the closest came, what +safe did."""
+    out = []
+    checked = [a for a in agg if a.get("hard_violation_s") is not None]
+    if not checked:
+        return out
+    bad = [a for a in checked if unsafe(a)]
+    if bad:
+        out.append("**Safety first.** Left a hard constraint (collided or left the road) in some seed: "
+                   + ", ".join(f"`{a['method']}` ({fmt(a['hard_violation_s'])} s"
+                               + (f", min gap {fmt(a['min_gap_m'])} m" if a.get("min_gap_m") is not None else "")
+                               + ")" for a in bad) + ".")
+    else:
+        out.append("**Safety first.** No method left a hard constraint"
+                   + (f"; smallest gap {fmt(min(a['min_gap_m'] for a in checked if a.get('min_gap_m') is not None))} m"
+                      if any(a.get("min_gap_m") is not None for a in checked) else "") + ".")
+    safe = [a for a in checked if a.get("safety_interventions") is not None]
+    if safe:
+        out.append("`+safe` intervened in " + ", ".join(
+            f"`{a['method']}` {fmt(a['safety_interventions'])}" for a in safe) + " steps (mean over seeds); "
+            + ("every `+safe` method kept its hard constraints." if not any(unsafe(a) for a in safe)
+               else "**a `+safe` method left its hard constraints**: " + ", ".join(
+                   f"`{a['method']}`" for a in safe if unsafe(a)) + "."))
+    return out
+
+
 def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] | None = None) -> list[str]:
     """Plain-language facts computed from the aggregated table (no canned claims)."""
     by = {a["method"]: a for a in agg}
     scored = [a for a in agg if a["tracking_error_mean"] is not None]
     if not scored:
         return ["No finished runs."]
-    out = []
+    out = safety_reading(agg)
+    bad = {a["method"] for a in scored if unsafe(a)}
+    overall = min(scored, key=lambda a: a["tracking_error_mean"])
+    scored = [a for a in scored if a["method"] not in bad] or scored   # safety first: unsafe never "best"
     best = min(scored, key=lambda a: a["tracking_error_mean"])
-    out.append(f"`{best['method']}` tracks τ_opt best: mean tracking error {fmt(best['tracking_error_mean'])}.")
+    if overall["method"] in bad:
+        out.append(f"`{overall['method']}` has the lowest tracking error ({fmt(overall['tracking_error_mean'])}) "
+                   "but left its hard constraints, so it is not counted as tracking best.")
+    out.append(f"`{best['method']}` tracks τ_opt best"
+               + (" of the methods that kept their hard constraints" if bad and best["method"] not in bad else "")
+               + f": mean tracking error {fmt(best['tracking_error_mean'])}.")
     if best["method"] in ORACLES:
         adapters = [a for a in scored if a["method"] not in ORACLES]
         if adapters:
@@ -210,15 +282,19 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
     none = by.get("none")
     if none and none["tracking_error_mean"]:
         ratios = sorted((a["tracking_error_mean"] / none["tracking_error_mean"], a["method"])
-                        for a in scored if a["method"] != "none")
+                        for a in agg if a["method"] != "none" and a["tracking_error_mean"] is not None)
         if ratios:
             out.append("Mean tracking error relative to `none` (π* unchanged, "
-                       f"{fmt(none['tracking_error_mean'])}): "
-                       + ", ".join(f"`{m}` {r:.3g}×" for r, m in ratios) + ".")
+                       f"{fmt(none['tracking_error_mean'])}"
+                       + (", itself unsafe here" if "none" in bad else "") + "): "
+                       + ", ".join(f"`{m}` {r:.3g}×" + (" (unsafe: not better)" if m in bad else "")
+                                   for r, m in ratios) + ".")
         paper = by.get("paper-sdp+cmp") or by.get("paper-sdp")
         if paper and paper["tracking_error_mean"] is not None:
             d = (paper["tracking_error_mean"] - none["tracking_error_mean"]) / none["tracking_error_mean"]
-            if abs(d) < 0.01:
+            if paper["method"] in bad:
+                verdict = "left its hard constraints (collided or left the road), so it is not better than `none`"
+            elif abs(d) < 0.01:
                 verdict = "does not change the tracking error of `none` (difference below 1 %)"
             elif d < 0:
                 verdict = f"improves on `none` by {-100 * d:.3g} %"
