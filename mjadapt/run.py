@@ -1,7 +1,7 @@
 """One benchmark run: a task variant, an environment, several methods, one seed.
 
 All methods share tau_opt and the seed and go into one metrics file and one
-recording. Methods are specs ``OPTIMISER[@H][+cmp]`` (mjadapt.methods), parsed
+recording. Methods are specs ``OPTIMISER[@H][+cmp][+safe]`` (mjadapt.methods), parsed
 once at the door; none given means the factorial default roster. A method whose
 optimiser takes its budget from another's measured decision times (``pso-p95``:
 paper-sdp's p95) gets it from the runner (:func:`measured_budget_ms`); the

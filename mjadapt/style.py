@@ -2,9 +2,9 @@
 
 The colour names the optimiser, from a fixed qualitative palette (matplotlib's
 tab10, colour-blind-safer than hash-picked hues); the components of a spec
-``OPTIMISER[@H][+cmp]`` change the line, never the colour: ``+cmp`` is dashed,
-a lookahead ``@H`` (H > 1, or the ``-lookahead`` ids) adds a marker and a
-thicker line. τ_opt is black and dotted. Unknown optimisers get a stable colour
+``OPTIMISER[@H][+cmp][+safe]`` change the line, never the colour: ``+cmp`` is dashed,
+``+safe`` dash-dotted (dash-dot-dotted with ``+cmp``), a lookahead ``@H`` (H > 1, or
+the ``-lookahead`` ids) adds a marker and a thicker line. τ_opt is black and dotted. Unknown optimisers get a stable colour
 from the palette's spare entries.
 """
 
@@ -32,13 +32,13 @@ OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
 SPARE_COLORS = ((0, 0, 128), (128, 0, 0), (0, 100, 0), (255, 215, 0))
 REFERENCE_RGB = (0, 0, 0)
 LOOKAHEAD_SUFFIX = "-lookahead"
-_SPEC = re.compile(r"^(?P<opt>[^@+]+)(?:@(?P<h>\d+))?(?P<cmp>\+cmp)?$")
+_SPEC = re.compile(r"^(?P<opt>[^@+]+)(?:@(?P<h>\d+))?(?P<cmp>\+cmp)?(?P<safe>\+safe)?$")
 
 
 @dataclass(frozen=True)
 class Style:
     rgb: tuple[int, int, int]
-    linestyle: str
+    linestyle: str | tuple       # a matplotlib line style (a dash tuple for +cmp+safe)
     linewidth: float
     marker: str | None
 
@@ -79,7 +79,10 @@ def style(method: str) -> Style:
     if method == "reference":
         return REFERENCE
     opt, h, cmp = components(method)
-    return Style(rgb(method), "--" if cmp else "-", 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
+    line = "--" if cmp else "-"
+    if method.endswith("+safe"):
+        line = (0, (3, 1, 1, 1, 1, 1)) if cmp else "-."
+    return Style(rgb(method), line, 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
 
 
 REFERENCE = Style(REFERENCE_RGB, ":", 2.2, None)

@@ -223,8 +223,15 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     quick = bench_mod.plan(methods=["none"], quick=True, sweep=False, maps=False)
     assert {j.steps for j in quick.main if j.task == "toy-bench"} == {7}
     full = bench_mod.plan(methods=["none"], maps=False)
-    seeds = {t: sorted(j.seed for j in full.main if j.task == t) for t in {j.task for j in full.main}}
+    seeds = {t: sorted(j.seed for j in full.main if j.task == t and j.variant == "deploy")
+             for t in {j.task for j in full.main}}
     assert seeds["toy-bench"] == [0, 1] and seeds["cruise"] == [0] and seeds["linear-car"] == [0, 1, 2]
+    # the [bench] safety_variants: main jobs of their own, seed 0, the safety methods
+    safety = {(j.task, j.variant): j for j in full.main if j.variant != "deploy"}
+    assert set(safety) == {("cruise", "lead-brakes"), ("cruise", "cut-in"), ("cruise", "brake-hard"),
+                           ("car", "off-road")}
+    assert all(j.seed == 0 and "lifted-sdp+cmp+safe" in j.methods and "none" in j.methods
+               and j.steps == load_task(j.task).episode.steps for j in safety.values())
     assert {j.task for j in full.sweep} == {"car", "linear-car"}   # car2, cruise and the toy say no
     assert "The `toy-bench` shift sweep is left out: a toy." in full.notes
 

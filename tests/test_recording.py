@@ -578,3 +578,71 @@ def test_real_run_marks_every_kept_policy_step(tmp_path):
     assert info["application_id"] == "mjadapt-car" and info["complete"] is True
     assert info["components"]["paper-sdp+cmp"] == row["components"]
     assert info["metrics"] == json.loads((out / "metrics.json").read_text())
+
+
+def test_every_set_is_kept_whole_and_read_back(tmp_path):
+    """State sets, certificates, world sets and tubes: centre + shape per step, exactly as logged,
+    and drawn as Ellipsoids3D in the 3-D state-space view with the declared constraints."""
+    from mjadapt.recording import read_sets, read_tubes
+    from mjadapt.safety.constraints import Halfspace
+
+    rng = np.random.default_rng(7)
+    names, H, T = ["int_v_err", "v_ego", "a_ego", "d_rel", "v_rel", "a_lead", "j_lead"], 4, 9
+    n = len(names)
+
+    def shape():
+        A = rng.normal(size=(n, n))
+        return A @ A.T + 0.1 * np.eye(n)
+
+    Q = np.stack([shape() for _ in range(H)])
+    wall = Halfspace("collision", np.eye(n)[3] * -1.0, 0.0, hard=True)
+    path = tmp_path / "sets.rrd"
+    logged = {kind: {} for kind in ("state_set", "reach_set", "world_set", "certified_world")}
+    tubes = {}
+    with Recorder(path, task="cruise", variant="deploy", env="deployment", seed=0, methods=["grid+safe"],
+                  state_names=names, action_names=["u"], dt=0.1, scene=scene_named("cruise"),
+                  constraints=[wall], tube_shapes=Q) as rec:
+        rec.log_reference(rng.normal(size=(T + 1, n)) + 40.0)
+        for k in range(T):
+            sets = {kind: (rng.normal(size=n), shape()) for kind in logged}
+            if k % 3 == 2:                    # a step without a certificate: an empty row, not a stale one
+                sets["reach_set"] = sets["certified_world"] = None
+            radii = rng.uniform(0.5, 2.0, size=H)
+            world = {"reach": sets["world_set"], "certified_world": sets["certified_world"],
+                     "tube": (rng.normal(size=(H, n)), radii)}
+            state = rng.normal(size=n)
+            rec.log_step("grid+safe", k, state, np.zeros(1), 0.0, state_set=sets["state_set"],
+                         reach_set=sets["reach_set"], world=world)
+            for kind, v in sets.items():
+                if v is not None:
+                    logged[kind][k] = v
+            tubes[k] = (world["tube"][0], (radii ** 2)[:, None, None] * Q)
+    for kind, want in logged.items():
+        got = read_sets(path, "grid+safe", kind)
+        assert set(got) == set(want), kind
+        for k, (c, S) in want.items():
+            np.testing.assert_array_equal(got[k][0], c)
+            np.testing.assert_array_equal(got[k][1], S)
+    got = read_tubes(path, "grid+safe")
+    assert set(got) == set(tubes)
+    for k, (C, S) in tubes.items():
+        np.testing.assert_array_equal(got[k][0], C)
+        np.testing.assert_allclose(got[k][1], S, rtol=1e-12)
+    ents = inspect_recording(path)["entities"]
+    e = method_entity("grid+safe")
+    for kind in logged:
+        assert "Ellipsoids3D:half_sizes" in ents[f"state_space_3d/{e}/{kind}"]
+    assert "Ellipsoids3D:half_sizes" in ents[f"state_space_3d/{e}/tube"]
+    assert "state_space_3d/constraints/collision" in ents and "state_space/constraints/collision" in ents
+
+
+def test_3d_ellipsoid_axes_are_the_projection():
+    from mjadapt.recording.sets import ellipsoid_axes
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(3, 3))
+    S = A @ A.T + 0.01 * np.eye(3)
+    half, quat = ellipsoid_axes(S[None])
+    R = Rotation.from_quat(quat[0]).as_matrix()
+    np.testing.assert_allclose(R @ np.diag(half[0] ** 2) @ R.T, S, atol=1e-10)

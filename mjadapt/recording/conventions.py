@@ -73,7 +73,7 @@ def method_color(method: str) -> tuple[int, int, int]:
     if method in METHOD_COLORS:
         return METHOD_COLORS[method]
     h = int.from_bytes(hashlib.sha1(method.encode()).digest()[:4], "big")
-    base = re.split(r"[@+]", method, maxsplit=1)[0]
+    base = re.split(r"[@+]", method, maxsplit=1)[0]   # grid@10+cmp+safe: near grid
     if base in METHOD_COLORS and base != method:
         hue, light, sat = colorsys.rgb_to_hls(*(c / 255 for c in METHOD_COLORS[base]))
         light = min(0.85, max(0.2, light + ((h % 5) - 2) * 0.08))
