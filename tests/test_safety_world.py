@@ -48,10 +48,11 @@ def _drive(task, params, pi, propose, world=None, steps=120):
 
 
 def test_safe_brakes_on_a_scripted_collision_course(cruise):
-    """A car cuts in 14 m ahead, 8 m/s slower, 2 s into the episode, and the method would
-    accelerate flat out: without +safe it collides, with +safe it brakes in time."""
+    """A car cuts in 25 m ahead, 8 m/s slower, 2 s into the episode, and the method would
+    accelerate flat out: without +safe it collides, with +safe it brakes in time. (At 14 m
+    even full braking from the cut-in collides, at -3.3 m: +safe reached exactly that.)"""
     task, pi, sur, tubes = cruise
-    params = dataclasses.replace(task.variant("deploy").deployment, cut_in_time=2.0, cut_in_gap=14.0,
+    params = dataclasses.replace(task.variant("deploy").deployment, cut_in_time=2.0, cut_in_gap=25.0,
                                  cut_in_speed=-8.0)
     floor_it = lambda k, s, pa: np.array([2.0])
     gap, _ = _drive(task, params, pi, floor_it)

@@ -162,6 +162,9 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
             continue
         agg = aggregate(rows)
         L += [markdown_table(agg), "",
+              "Safety first: collisions (⚠: in some seed), smallest gap, seconds in which a hard / "
+              "soft `[safety]` constraint was violated (real states), `+safe`'s interventions; a method "
+              "that collided or left a hard constraint is never bold. "
               "Mean ± std over seeds of the per-run mean error; max error, min gap: worst seed; "
               "gap < D_safe, fallbacks, coverages: mean over seeds; solve ms: median of per-seed "
               "medians, largest per-seed p95. State-set coverage: fraction of steps whose real next "
@@ -172,7 +175,11 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
               "minimum-volume ellipsoid of sampled residuals (1 is tight). True-set samples outside: "
               "samples of the true state set pushed through embedder and μ_NN that left the "
               "certificate (soundness; must be 0). Self-check: samples of the SDP's own input set "
-              "inside its ellipsoid (solver sanity; must be 1).", ""]
+              "inside its ellipsoid (solver sanity; must be 1). World reach / tube coverage: fraction of "
+              "steps whose real next state (whole real H_s-step future) lay in the world reach set "
+              "(tube) of the applied actions, online / static radius, nominal p; uncertified steps: "
+              "steps whose action's plan [a, backup, ...] left the hard constraints; violations while "
+              "certified: certified steps whose real future violated one (docs/truth.md).", ""]
         L += ["**Factorial tables** (one row per optimiser, one column per horizon H and "
               "comparison step `+cmp`; mean over seeds, in brackets the ratio to `none`, π* unchanged; "
               "— : not in the roster, see the methods section of the repository README):", ""]
@@ -197,7 +204,8 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
               "**The surrogates stay those trained on the `deploy` variant**, so away from the deploy "
               "value the surrogate-based adapters face a model mismatch (that is the point: how does "
               "adaptation degrade when the learned model is wrong?); the MuJoCo environment, and hence "
-              "`sim-oracle`, uses the swept value. Cells: mean tracking error; bold: best per row. "
+              "`sim-oracle`, uses the swept value. Cells: mean tracking error; bold: best per row of "
+              "the methods that kept their hard constraints (✖: collided or left one). "
               "All rows in `sweep.csv`.", ""]
         for (tid, param), rows in _group_sweep(sweep_rows).items():
             task = load_task(tid)
@@ -209,12 +217,15 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
                   "|---:|" + "---:|" * len(methods)]
             best_at = {}
             for v in values:
-                errs = [next((r["tracking_error_mean"] for r in rows if r["value"] == v and r["method"] == m),
-                             None) for m in methods]
-                b = best_indices(errs, LOWER)
-                cells = [f"**{fmt(e)}**" if i in b else fmt(e) for i, e in enumerate(errs)]
+                here = {r["method"]: r for r in rows if r["value"] == v}
+                errs = [here.get(m, {}).get("tracking_error_mean") for m in methods]
+                bad = [bool(here.get(m, {}).get("collided")) or (here.get(m, {}).get("hard_violation_s") or 0) > 0
+                       for m in methods]
+                b = best_indices([None if x else e for e, x in zip(errs, bad)], LOWER)   # unsafe: never best
+                cells = [(f"**{fmt(e)}**" if i in b else fmt(e)) + (" ✖" if bad[i] else "")
+                         for i, e in enumerate(errs)]
                 L.append(f"| {v:g}{' (deploy)' if v == dv else ''} | " + " | ".join(cells) + " |")
-                scored = [(e, m) for e, m in zip(errs, methods) if e is not None]
+                scored = [(e, m) for e, m, x in zip(errs, methods, bad) if e is not None and not x]
                 if scored:
                     best_at[v] = min(scored)[1]
             L.append("")

@@ -57,8 +57,8 @@ def summary_text(info: dict, path: Path | str | None = None) -> str:
     if runs:
         names = [r.get("method", "?") for r in runs]
         lines.append("metrics:")
-        lines += ["  " + s for s in _table(["metric", *names],
-                                           [[k, *(_fmt(r.get(k)) for r in runs)] for k in _metric_rows(runs)])]
+        shown = [k for k in _metric_rows(runs) if any(r.get(k) is not None for r in runs)]   # null everywhere: left out
+        lines += ["  " + s for s in _table(["metric", *names], [[k, *(_fmt(r.get(k)) for r in runs)] for k in shown])]
         for k in _metric_rows(runs, dicts=True):
             lines.append(f"  {k}:")
             lines += [f"    {n}: {_fmt(r.get(k))}" for n, r in zip(names, runs) if r.get(k)]

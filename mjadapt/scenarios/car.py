@@ -41,6 +41,7 @@ import torch
 from dm_control import mjcf
 
 from mjadapt.geometry import quat_yaw_wxyz, rotate_z
+from mjadapt.safety.constraints import RoadCurve
 from mjadapt.scenarios import base
 from mjadapt.scenarios.car_scene import CarScene
 from mjadapt.schema import require
@@ -148,8 +149,6 @@ def road_heading(objective: ObjectiveParams, x: np.ndarray) -> np.ndarray:
 
 def safety_road(task):
     """The road of the ``[safety]`` "road" constraint: y_r(x), its slope and sup |y_r''| = A (2π/L)²."""
-    from mjadapt.safety.constraints import RoadCurve   # lazy: the safety layer imports the scenarios
-
     obj = task.objective
     k = 2.0 * math.pi / obj.road_wavelength
     return RoadCurve("x", "y", lambda x: road_centerline(obj, x),
