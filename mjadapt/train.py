@@ -1,4 +1,5 @@
-"""``mjadapt train``: pi* and the three surrogates of a variant, and their report.
+"""``mjadapt train``: pi* and the three surrogates of a variant, their world-tube
+calibration (tasks with ``[safety]``), and their report.
 
 Artifacts are cached (keyed by a hash of what they depend on); ``--force``
 retrains, ``--ship`` copies the result into the package's ``artifacts/`` so a
@@ -14,6 +15,7 @@ from pathlib import Path
 from mjadapt import cache
 from mjadapt import policy as policy_mod
 from mjadapt import surrogates as sur_mod
+from mjadapt.safety import tubes as tubes_mod
 from mjadapt.tasks import load_task
 from mjadapt.threads import pinned
 
@@ -33,6 +35,11 @@ def _train(task_id, variant, out, force, progress, ship) -> tuple[Path, dict]:
     pi = policy_mod.load_or_train(task, progress=progress, force=force)
     sur = sur_mod.load_or_train(task, v.name, pi, progress=progress, force=force)
     report = sur_mod.train_report(task, v.name, pi, sur)
+    if task.safety is not None:
+        tubes = tubes_mod.load_or_calibrate(task, sur_mod.resolve_variant(task, v.name), pi, sur,
+                                            progress=progress, force=force)
+        report["tubes"] = {"reach_radius": tubes.reach_radius, "tube_radius": tubes.tube_radius,
+                           "horizon": tubes.horizon, **tubes.info}
     report["task"], report["variant"] = task.id, v.name
     report["wall_s"] = time.perf_counter() - t0
     out = Path(out) if out else Path.cwd() / "runs" / f"train-{task.id}-{v.name}"
@@ -46,6 +53,8 @@ def ship_artifacts(task, variant: str) -> list[Path]:
     """Copy the valid cached artifacts of a variant into mjadapt/artifacts/."""
     pairs = [("policy", "training", policy_mod.policy_key(task)),
              ("surrogates", variant, sur_mod.surrogate_key(task, variant))]
+    if task.safety is not None:
+        pairs.append((tubes_mod.KIND, variant, tubes_mod.tube_key(task, sur_mod.surrogate_key(task, variant))))
     shipped = []
     for kind, name, key in pairs:
         src = cache.artifact_path(kind, task.id, name, key)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import pytest
 
 from mjadapt import cache, policy, surrogates
+from mjadapt.safety import tubes as tubes_mod
 from mjadapt.tasks import DEFAULT_VARIANT, load_task, task_ids
 
 
@@ -20,3 +21,7 @@ def test_shipped_artifacts_match_their_task_file(task_id):
     sur = cache.shipped_path("surrogates", task.id, DEFAULT_VARIANT)
     assert cache.load(sur, surrogates.surrogate_key(task, DEFAULT_VARIANT)) is not None, \
         f"{sur} is missing or stale for tasks/{task_id}.toml: run `mjadapt train {task_id} --force --ship`"
+    tubes = cache.shipped_path(tubes_mod.KIND, task.id, DEFAULT_VARIANT)
+    key = tubes_mod.tube_key(task, surrogates.surrogate_key(task, DEFAULT_VARIANT))
+    assert cache.load(tubes, key) is not None, \
+        f"{tubes} is missing or stale for tasks/{task_id}.toml: run `mjadapt train {task_id} --ship`"

@@ -216,11 +216,13 @@ def tube_key(task, surrogate_key: str) -> str:
                             task.adapter.probability, CALIBRATION_TRANSITIONS, PERTURBATIONS, EXPLORATION)
 
 
-def load_or_calibrate(task, variant, policy, surrogates, progress: bool = False, seed: int = 0) -> TubeModel:
+def load_or_calibrate(task, variant, policy, surrogates, progress: bool = False, seed: int = 0,
+                      force: bool = False) -> TubeModel:
     """The variant's tube calibration from the cache (or the shipped artifact), else collected
-    in its MuJoCo deployment and cached (cruise ~30 s, car ~20 s, linear car ~7 s on 2 cores)."""
+    in its MuJoCo deployment and cached (cruise ~30 s, car ~20-30 s, linear car ~7-20 s on 2
+    cores); ``force``: recalibrate (the surrogates were retrained under the same key)."""
     key = tube_key(task, surrogates.key)
-    found = cache.load_any(KIND, task.id, variant.name, key)
+    found = None if force else cache.load_any(KIND, task.id, variant.name, key)
     if found is not None:
         try:
             return TubeModel.from_arrays(found[0], found[1].get("info", {}))
