@@ -105,7 +105,9 @@ def user_module(tmp_path, monkeypatch):
 def test_a_plugin_composes_like_a_builtin(user_module):
     spec = parse_spec("user_opts:Good@10+cmp")
     assert spec.text == "user_opts:Good@10+cmp" and spec.optimiser == "user_opts:Good"
-    assert spec.components == {"optimiser": "user_opts:Good", "model": "mu", "horizon": 10, "compare": True}
+    assert spec.components == {"optimiser": "user_opts:Good", "model": "mu", "horizon": 10, "compare": True,
+                               "safe": False}
+    assert parse_spec("user_opts:Good@10+cmp+safe").text == "user_opts:Good@10+cmp+safe"   # +safe too
     with pytest.raises(TaskError, match="horizon > 20 not supported by user_opts:Good"):
         parse_spec("user_opts:Good@21")
     # tables: built-ins in registry order, then plug-ins
