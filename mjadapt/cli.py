@@ -24,7 +24,7 @@ from mjadapt import __version__, envvars, outputs  # noqa: E402
 from mjadapt.schema import IMPORT_PATH, TaskError, check_method_name, check_name  # noqa: E402
 from mjadapt.tasks import MAX_SEED, MAX_STEPS, check_model, is_task_path, load_task, task_files  # noqa: E402
 
-SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
+SPEC_GRAMMAR = "OPTIMISER[@H][+cmp][+safe]"
 
 
 class _Lazy(str):

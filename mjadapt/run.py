@@ -1,7 +1,7 @@
 """One benchmark run: a task variant, an environment, several methods, one seed.
 
 All methods share tau_opt and the seed and go into one metrics file and one
-recording. Methods are specs ``OPTIMISER[@H][+cmp]`` (mjadapt.methods), parsed
+recording. Methods are specs ``OPTIMISER[@H][+cmp][+safe]`` (mjadapt.methods), parsed
 once at the door; none given means the factorial default roster. A method whose
 optimiser takes its budget from another's measured decision times (``pso-p95``:
 paper-sdp's p95) gets it from the runner (:func:`measured_budget_ms`); the
@@ -10,6 +10,7 @@ parse orders such a source before it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -22,6 +23,8 @@ from mjadapt import surrogates as sur_mod
 from mjadapt.adapters import OPTIMISERS, Context, optimiser_class
 from mjadapt.episode import RecordingObserver, metrics, run_method
 from mjadapt.methods import Method, MethodSpec, resolve
+from mjadapt.safety import tubes as tubes_mod
+from mjadapt.safety.world import SafetyKit
 from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.scenarios.scene import scene_of
 from mjadapt.schema import TaskError, as_dict
@@ -114,16 +117,19 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     outputs.check_folder(out, "run")
 
     pi = policy_mod.load(task, policy, progress=progress)
-    sur = None
+    sur = tubes = None
     if env == "deployment":
-        sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
+        sur_variant = sur_mod.resolve_variant(task, surrogate_variant or v.name)
+        sur = sur_mod.load_or_train(task, sur_variant, pi, progress=progress)
+        if task.safety is not None:   # the world tubes of these surrogates, calibrated where they were trained
+            tubes = tubes_mod.load_or_calibrate(task, sur_variant, pi, sur, progress=progress)
 
     def new_env():
         if params is not None:
             return make_deployment_env(task, seed=seed, steps=steps, params=params)
         return make_env(task, env, v.name, seed=seed, steps=steps)
 
-    context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
+    context = Context(task=task, policy=pi, surrogates=sur, seed=seed, safety=SafetyKit.of(task, tubes))
     check_plugins_start(context, specs)
     folder = outputs.claim(out, "run")   # made, marked and locked only now that everything loaded
     cache.remove_stale_temporaries(out, FINAL + PARTIAL)
@@ -132,7 +138,10 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     if record:
         from mjadapt.recording import Recorder  # lazy: rerun is heavy, only a recording run needs it
 
-        recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods))
+        kit = context.safety
+        recorder = Recorder(out / "recording.rrd", **recorder_layout(task, v.name, env, seed, methods),
+                            constraints=kit.constraints if kit is not None else (),
+                            tube_shapes=tubes.shapes if tubes is not None else None)
         recorder.log_reference(pi.tau_opt[: steps + 1])
     observers = [RecordingObserver(recorder)] if recorder is not None else []
     runs = []
@@ -207,7 +216,7 @@ def check_plugins_start(context: Context, specs: Sequence[MethodSpec]) -> None:
         if spec.optimiser in OPTIMISERS:
             continue
         try:
-            Method(context, spec).reset()
+            Method(context, dataclasses.replace(spec, safe=False)).reset()   # the optimiser is what starts
         except Exception as err:  # noqa: BLE001 - the plug-in's code: one line naming it
             raise TaskError(f"method {spec.text!r}: the optimiser plug-in failed to start: "
                             f"{err.__class__.__name__}: {cache.one_line(err)}") from None

@@ -1,6 +1,6 @@
 """The one small interface every optimiser implements.
 
-A method is a spec ``OPTIMISER[@H][+cmp]`` (mjadapt/methods.py). The
+A method is a spec ``OPTIMISER[@H][+cmp][+safe]`` (mjadapt/methods.py). The
 optimiser part sees, at each step, the observed state, pi*'s action, the
 predicted state set of Algorithm 1 and an :class:`Objective` whose horizon H
 is a parameter, and proposes a candidate action. Horizon and the comparison
@@ -31,6 +31,7 @@ class Context:
     policy: Any                # mjadapt.policy.Policy: pi* and tau_opt
     surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
     seed: int = 0
+    safety: Any = None         # mjadapt.safety.world.SafetyKit of the task's [safety] table, or None
 
     @property
     def low(self) -> np.ndarray:

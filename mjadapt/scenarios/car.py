@@ -41,6 +41,7 @@ import torch
 from dm_control import mjcf
 
 from mjadapt.geometry import quat_yaw_wxyz, rotate_z
+from mjadapt.safety.constraints import RoadCurve
 from mjadapt.scenarios import base
 from mjadapt.scenarios.car_scene import CarScene
 from mjadapt.schema import require
@@ -159,6 +160,15 @@ def road_centerline(objective: ObjectiveParams, x: np.ndarray) -> np.ndarray:
 def road_heading(objective: ObjectiveParams, x: np.ndarray) -> np.ndarray:
     """Heading angle (rad) of the road tangent at ``x``."""
     return np.arctan(_road(objective, np.asarray(x, dtype=np.float64), np)[1])
+
+
+def safety_road(task):
+    """The road of the ``[safety]`` "road" constraint: y_r(x), its slope and sup |y_r''| = A (2π/L)²."""
+    obj = task.objective
+    k = 2.0 * math.pi / obj.road_wavelength
+    return RoadCurve("x", "y", lambda x: road_centerline(obj, x),
+                     lambda x: _road(obj, np.asarray(x, dtype=np.float64), np)[1],
+                     float(abs(obj.road_amplitude) * k * k))
 
 
 def road_errors(objective: ObjectiveParams, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
