@@ -18,6 +18,7 @@ episode loop. Metrics and recordings name a method by its resolved spec
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ from typing import Iterable
 import numpy as np
 
 from mjadapt.adapters import OPTIMISERS, optimiser_class
-from mjadapt.adapters.base import Context, Decision, Objective, StepInput, compare_with_policy
+from mjadapt.adapters.base import Context, Decision, Objective, StepInput, compare_with_policy, step_box
 from mjadapt.schema import TaskError
 
 #: Preset names -> specs (the only table of them). Metrics show the resolved spec.
@@ -123,6 +124,8 @@ ROSTER_EXCLUDED = {
     ("lifted-sdp-seq", 1): "a one-action sequence is lifted-sdp",
     ("cem-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
     ("mppi-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
+    ("icem", 1): "a one-action sequence has no smoothness to sample: cem's problem",
+    ("smppi", 1): "a one-action sequence has no smoothness to sample: mppi's problem",
     # H > 1: decision times that rule out a 2000-step cruise episode in a benchmark
     ("paper-sdp", "H"): "Theorem 1 on the 10-step net: ~100 s per decision",
     ("lifted-sdp-seq", "H"): "a 10-action box cannot be split finely enough: > 1.8 s per decision on the car",
@@ -195,21 +198,29 @@ class Method:
             targets = np.asarray(step.future[:h], float)
         else:
             targets = np.asarray(step.target, float)[None]
+        path = self.context.path     # None: time tracking (the task's [objective] tracking)
         return Objective(np.asarray(step.state, float), targets,
                          None if step.prev_action is None else np.asarray(step.prev_action, float),
-                         self.rate_weight or 0.0)
+                         self.rate_weight or 0.0,
+                         None if path is None else path.terms(step.k + 1, len(targets)))
 
     def act(self, step: StepInput) -> Decision:
+        """The optimiser's proposal in the step's search box, then eq. (12) with its objective."""
         start = time.perf_counter()
-        d = self.optimiser.propose(step, self.objective(step))
+        searches = self.optimiser.searches
+        if searches:
+            step = dataclasses.replace(step, box=step_box(self.context, step))
+        objective = self.objective(step)
+        d = self.optimiser.propose(step, objective)
         if d.fallback:
             d.action = np.asarray(step.policy_action, float)
         elif self.spec.compare and d.rule is None:
-            candidate = np.clip(np.asarray(d.action, float).reshape(-1), self.context.low,
-                                self.context.high)
-            d.action, used = compare_with_policy(self.context, step, candidate)
+            candidate = step.box.clip(np.asarray(d.action, float).reshape(-1))
+            d.action, used = compare_with_policy(self.context, step, candidate, objective)
             d.kept_policy = not used
             d.info["candidate"] = candidate
+        if searches:   # every applied action of an optimiser lies in its box (pi*'s fallback too)
+            d.action = step.box.clip(np.asarray(d.action, float).reshape(-1))
         d.solve_ms = (time.perf_counter() - start) * 1e3 if self.optimiser.timed else None
         return d
 

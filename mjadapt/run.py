@@ -78,6 +78,7 @@ def execute(task: Task | str | Path, variant: str | None = None, env: str = "dep
 def _execute(task: Task, variant, env, methods, seed, steps, out, record, progress, params, on_trace,
              surrogate_variant) -> tuple[Path, dict]:
     v = task.variant(variant)
+    task = task.with_variant(v)          # its tracking kind (objective.tracking); same physics
     if env not in ENVIRONMENTS:
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
     specs = resolve(methods, task)       # the one parse of the specs
@@ -98,7 +99,7 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     pi = policy_mod.load_or_train(task, progress=progress)
     sur = None
     if env == "deployment":
-        sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
+        sur = sur_mod.load_or_train(task, surrogate_variant or v, pi, progress=progress)   # of v's physics
 
     def new_env():
         if params is not None:

@@ -25,6 +25,8 @@ OPTIMISERS = {
     "cem-deep": "planners:CemDeepPlanner",
     "mppi": "planners:MppiPlanner",
     "mppi-deep": "planners:MppiDeepPlanner",
+    "icem": "planners:IcemPlanner",
+    "smppi": "planners:SmoothMppiPlanner",
     "sim-oracle": "sim_oracle:SimOracleAdapter",
 }
 

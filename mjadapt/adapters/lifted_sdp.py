@@ -15,8 +15,9 @@ mean of the anchors, which is the program's one anchored term.
 run the same relaxation on mu_NN unrolled H times (mjadapt.sdp.unroll), with
 the Objective's cost: hold ||tau_opt(t+H) - s_{t+H}||^2 + w||a - a_{t-1}||^2,
 sequence (1/H) sum_k ||tau_opt(t+k) - s_{t+k}||^2 + w sum_k ||a_k - a_{k-1}||^2.
-The action box is pi*(s_t) +- ``horizon_box`` x range (shifted inside the
-bounds). The state is the observed one. Each step's program is assembled
+The action box is the step's search box (adapters.base.step_box: the task's
+``action_box``, the whole box by default, and the slew-rate limit), in box
+coordinates a = c + d·ã around the action box's centre. The state is the observed one. Each step's program is assembled
 straight into Clarabel (no cvxpy compilation per stability pattern), with
 symbolic pre-activation bounds, on a partition of the box into pieces of at most
 SPLIT_UNSTABLE unstable neurons (sdp.lifted.solve_pieces: the min of the pieces'
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
+from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput, local_targets
 from mjadapt.adapters.paper_sdp import sdp_decision
 from mjadapt.schema import TaskError
 from mjadapt.sdp.lifted import LiftedSDP, solve_pieces
@@ -63,7 +64,7 @@ class LiftedSdpAdapter(Optimiser):
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         if self.horizon > 1 or self.sequence:
-            return self.horizon_program.propose(step, objective)
+            return self.horizon_program.propose(step, objective, self.box(step))
         spec, sur = self.context.task.adapter, self.context.surrogates
         if spec.lifted_state == "observed":
             mean, cov = sur.embed(step.state[None])[0], None
@@ -71,9 +72,12 @@ class LiftedSdpAdapter(Optimiser):
             mean, cov = step.sdp_state_set
         weight, anchor = merged_anchor([(spec.trust_weight, step.policy_action),
                                         (objective.rate_weight, objective.prev_action)])
-        res = self.program.solve(mean, cov, self.context.rho, objective.target,
-                                 anchor=anchor, trust_weight=weight)
-        return sdp_decision(self.context, step, res)
+        targets, residual_weights = local_targets(objective, self.predictor(), step.state, step.policy_action)
+        box = self.box(step)
+        res = self.program.solve(mean, cov, self.context.rho, targets[-1], anchor=anchor, trust_weight=weight,
+                                 weight=None if residual_weights is None else residual_weights[-1],
+                                 box=(box.low, box.high))
+        return sdp_decision(self.context, step, res, box)
 
 
 class LiftedSdpSeqAdapter(LiftedSdpAdapter):
@@ -95,7 +99,9 @@ class HorizonLiftedSDP:
     def __init__(self, context, form: str):
         self.context, self.form = context, form
         low, high = context.low, context.high
-        self.half = np.minimum(context.task.adapter.horizon_box * (high - low), (high - low) / 2)
+        choice = context.task.adapter.action_box      # the half-width of every step's action box
+        self.half = (high - low) / 2 if choice == "full" else np.minimum(float(choice) * (high - low),
+                                                                        (high - low) / 2)
         self.nets = HorizonNets(context.surrogates, low, high)
         self.programs: dict[int, LiftedSDP] = {}
 
@@ -109,27 +115,34 @@ class HorizonLiftedSDP:
                                          state_mode="observed", direct=True)
         return self.programs[h]
 
-    def propose(self, step: StepInput, objective: Objective) -> Decision:
+    def propose(self, step: StepInput, objective: Objective, box) -> Decision:
         ctx, sur = self.context, self.context.surrogates
         h, m = objective.horizon, len(ctx.low)
         reps = 1 if self.form == "hold" else h
         prog = self.program(h)
-        c = np.tile(self.nets.centre(np.asarray(step.policy_action, float), self.half), reps)
-        d = np.tile(self.half, reps)
+        centre = 0.5 * (box.plan_low + box.plan_high)     # the action box (every step's half-width)
+        c, d = np.tile(centre, reps), np.tile(self.half, reps)
+        # the first action's box (rate limit included) in box coordinates; later actions: [-1, 1]
+        lo_t, hi_t = -np.ones(reps * m), np.ones(reps * m)
+        lo_t[:m], hi_t[:m] = (box.low - centre) / self.half, (box.high - centre) / self.half
+        targets, weights = local_targets(objective, sur.mu, step.state, step.policy_action)
         if self.form == "hold":
-            target, scale = objective.target, 1.0
+            target, scale = targets[-1], 1.0
+            W = None if weights is None else weights[-1]
         else:  # (1/h) sum_k ||.||^2: the program minimises h times the Objective
-            target, scale = objective.targets.reshape(-1), float(h)
+            target, scale = targets.reshape(-1), float(h)
+            W = None if weights is None else _block_diagonal(weights)
         Q, q = action_form(objective, m, reps, scale, ctx.task.adapter.trust_weight, step.policy_action)
         # in box coordinates: aᵀQa − 2qᵀa = ãᵀ(DQD)ã − 2 ãᵀD(q − Qc) + const
         Qt, qt = d[:, None] * Q * d[None, :], d * (q - Q @ c)
         state = np.concatenate([sur.embed(step.state[None])[0], c])
-        res = solve_pieces(prog, state, target, (Qt, qt), SPLIT_UNSTABLE, MAX_PIECES)
-        decision = sdp_decision(ctx, step, _first(res, c, d, m))
+        res = solve_pieces(prog, state, target, (Qt, qt), SPLIT_UNSTABLE, MAX_PIECES, weight=W,
+                           box=(lo_t, hi_t))
+        decision = sdp_decision(ctx, step, _first(res, c, d, m), box)
         if res.ok and res.action is not None:
             at = np.asarray(res.action, float)
-            pred = prog.net.forward(state[None], at[None])[0]
-            value = float(np.sum((pred - target) ** 2) + at @ Qt @ at - 2 * qt @ at)
+            r = prog.net.forward(state[None], at[None])[0] - target
+            value = float((r @ r if W is None else r @ W @ r) + at @ Qt @ at - 2 * qt @ at)
             if np.isfinite(res.extra["relaxed_objective"]):   # NaN: a piece failed, no bound
                 decision.info["relaxation_gap"] = value - res.extra["relaxed_objective"]
             decision.info["relaxed_objective"] = res.extra["relaxed_objective"]
@@ -137,6 +150,15 @@ class HorizonLiftedSDP:
             decision.info["box_pieces"] = res.extra["pieces"]
             decision.info["plan"] = (c + d * at).reshape(reps, m)
         return decision
+
+
+def _block_diagonal(blocks: np.ndarray) -> np.ndarray:
+    """(h, n, n) -> (h n, h n) block-diagonal (the stacked outputs of the sequence net)."""
+    h, n, _ = blocks.shape
+    out = np.zeros((h * n, h * n))
+    for k in range(h):
+        out[k * n:(k + 1) * n, k * n:(k + 1) * n] = blocks[k]
+    return out
 
 
 def _first(res, c, d, m):

@@ -13,6 +13,7 @@ class NoAdaptation(Optimiser):
     rate_penalty = False
     timed = False
     needs_surrogates = False
+    searches = False
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         return Decision(step.policy_action)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mjadapt.adapters.base import Decision, Objective, Optimiser, StepInput
+from mjadapt.adapters.base import Decision, Objective, Optimiser, SearchBox, StepInput, local_targets
 from mjadapt.sdp.theorem1 import PaperSDP
 from mjadapt.sdp.unroll import HorizonNets
 
@@ -50,17 +50,23 @@ class PaperSdpAdapter(Optimiser):
         if step.k == 0:
             return Decision(step.policy_action, rule="Algorithm 1: step 1 uses pi*")
         mean, cov = step.sdp_state_set
-        res = self.program_for(objective.horizon).solve(mean, cov, self.context.rho, objective.target)
-        decision = sdp_decision(self.context, step, res)
+        # the path objective enters through its target: log det Omega is invariant under an
+        # invertible residual weighting W = L'L (log det L'Omega L = log det Omega + const)
+        targets, _ = local_targets(objective, self.predictor(), step.state, step.policy_action)
+        box = self.box(step)
+        res = self.program_for(objective.horizon).solve(mean, cov, self.context.rho, targets[-1],
+                                                        box=(box.low, box.high))
+        decision = sdp_decision(self.context, step, res, box)
         if res.ok and res.action is not None:
             decision.info["a_c_norm"] = float(np.linalg.norm(res.action))
         return decision
 
 
-def sdp_decision(context, step: StepInput, res) -> Decision:
-    """Shared tail of the SDP optimisers: failure -> pi* (counted), else the clipped candidate."""
+def sdp_decision(context, step: StepInput, res, box: SearchBox | None = None) -> Decision:
+    """Shared tail of the SDP optimisers: failure -> pi* (counted), else the candidate clipped
+    into the step's box (the bounds without one)."""
     if not res.ok or res.action is None or not np.all(np.isfinite(res.action)):
         reason = f"solver: {res.status}" if not res.ok or res.action is None else "non-finite action"
         return Decision(step.policy_action, fallback=True, reason=reason, solver_ms=res.solver_ms)
-    return Decision(np.clip(np.asarray(res.action, float), context.low, context.high),
-                    solver_ms=res.solver_ms)
+    low, high = (context.low, context.high) if box is None else (box.low, box.high)
+    return Decision(np.clip(np.asarray(res.action, float), low, high), solver_ms=res.solver_ms)

@@ -27,10 +27,9 @@ class PsoAdapter(Optimiser):
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         spec = self.context.task.adapter
-        predict = self.predictor()
+        predict, box = self.predictor(), self.box(step)
         rng = np.random.default_rng([self.context.seed, step.k])
-        res = particle_swarm(lambda a: objective.held(predict, a),
-                             self.context.low, self.context.high, rng,
+        res = particle_swarm(lambda a: objective.held(predict, a), box.low, box.high, rng,
                              particles=spec.pso_particles, iterations=spec.pso_iterations,
                              budget_s=self.budget_s(), seed_points=step.policy_action)
         return Decision(res.action, info={"iterations": res.iterations, "budget_hit": res.budget_hit})

@@ -38,7 +38,8 @@ class SimOracleAdapter(Optimiser):
             cost = stepping_cost(env, objective, len(step.state))
 
         points = max(11, self.context.task.adapter.grid_points // 5)
-        res = grid_search(cost, self.context.low, self.context.high, points,
+        box = self.box(step)
+        res = grid_search(cost, box.low, box.high, points,
                           refine_rounds=2, refine_points=7, max_points=2_000)
         return Decision(res.action, info={"evaluations": res.evaluations})
 

@@ -235,7 +235,12 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
     for task in task_list:
         n = steps_for(task, quick, steps)
         task_seeds = seed_list(per_task[task.id], quick) if task.id in per_task else seeds_
-        for vname in variants or [DEFAULT_VARIANT]:
+        # the full bench also runs the task's [bench] variants (path objective, slew limit)
+        extra = [] if quick else [v for v in task.bench.variants if v != DEFAULT_VARIANT]
+        if quick and task.bench.variants and not variants:
+            notes.append(f"Quick mode: `{task.id}` runs only `{DEFAULT_VARIANT}`, not its [bench] variants "
+                         + ", ".join(f"`{v}`" for v in task.bench.variants) + ".")
+        for vname in variants or [DEFAULT_VARIANT, *extra]:
             task.variant(vname)  # validates
             for i, s in enumerate(task_seeds):
                 main.append(Job(task.id, vname, s, n, tuple(rosters[task.id]),

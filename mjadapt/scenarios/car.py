@@ -88,6 +88,9 @@ class DeploymentParams:
     drive_kv: float = 1000.0          # drive velocity servo gain (N m s / rad on the mean wheel speed)
     noise_std: float = 1e-3           # per step: x, y (m) and heading (rad)
     physics_timestep: float = 0.002   # the 0.01 s control step is split into substeps
+    # the steering rack's slew limit (rad/s of each front wheel's servo target; 0: none): the
+    # servos' targets are then MuJoCo activations driven at a rate clamped to +-limit (build_model)
+    steer_rate_limit: float = field(default=0.0, metadata={"late": True})
 
     def check(self) -> None:
         for name in ("wheelbase", "speed", "wheel_radius", "track", "chassis_mass", "wheel_mass",
@@ -97,6 +100,8 @@ class DeploymentParams:
         require(self.physics_timestep <= 0.005, "physics_timestep", self.physics_timestep,
                 "must be <= 0.005 s (stiff tyre contact and steering servo)")
         require(self.track < 2 * self.wheelbase, "track", self.track, "must be < 2 * wheelbase")
+        require(0 <= self.steer_rate_limit <= 1000, "steer_rate_limit", self.steer_rate_limit,
+                "must be in [0, 1000] rad/s (0: no limit)")
 
 
 @dataclass(frozen=True)
@@ -291,7 +296,26 @@ def build_model(task, params: DeploymentParams) -> mjcf.RootElement:
         servo.kp = params.steer_kp
         servo.dampratio = params.steer_dampratio
     root.find("actuator", "drive").kv = params.drive_kv
+    if params.steer_rate_limit > 0:
+        _slew_limited_steering(root, params)
     return root
+
+
+def _slew_limited_steering(root: mjcf.RootElement, params: DeploymentParams) -> None:
+    """Replace the steering position servos by servos whose target is an activation that
+    integrates a rate command clamped by MuJoCo to +-steer_rate_limit (ctrlrange): the
+    same kp and damping ratio, the target now slews at most limit x dt per control step.
+    The task writes the rate that reaches the Ackermann angle in one control step
+    (DeploymentTask._write_controls); the physics clamps it."""
+    for i, name in enumerate(STEER_JOINTS):
+        old = root.find("actuator", name)
+        lo, hi = old.ctrlrange
+        old.remove()
+        r = params.steer_rate_limit
+        root.actuator.insert("general", i, name=name, joint=name, dyntype="integrator", actearly=True,
+                             gainprm=[params.steer_kp], biastype="affine",
+                             biasprm=[0.0, -params.steer_kp, params.steer_dampratio],
+                             actlimited=True, actrange=[lo, hi], ctrllimited=True, ctrlrange=[-r, r])
 
 
 class Physics(base.Physics):
@@ -442,8 +466,14 @@ class DeploymentTask(base.DeploymentTask):
 
     def _write_controls(self, physics: Physics, phi: float, speed: float | None = None) -> None:
         left, right = ackermann(phi, self.params.wheelbase, self.params.track)
-        physics.named.data.ctrl["steer_left"] = left
-        physics.named.data.ctrl["steer_right"] = right
+        if self.params.steer_rate_limit > 0:   # rate-driven targets: the rate that gets there this step
+            dt, model = self.task.episode.dt, physics.model
+            for name, angle in (("steer_left", left), ("steer_right", right)):
+                target = physics.data.act[model.actuator_actadr[model.name2id(name, "actuator")]]
+                physics.named.data.ctrl[name] = (angle - target) / dt
+        else:
+            physics.named.data.ctrl["steer_left"] = left
+            physics.named.data.ctrl["steer_right"] = right
         physics.named.data.ctrl["drive"] = self._wheel_rate(speed)
 
     def apply_action(self, action, physics: Physics) -> None:

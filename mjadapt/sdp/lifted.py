@@ -12,8 +12,6 @@ One compiled program per stability pattern (quadratic.Lift); DPP within it.
 """
 from __future__ import annotations
 
-import copy
-
 import clarabel
 import cvxpy as cp
 import numpy as np
@@ -27,18 +25,33 @@ from .solve import (OK_STATUSES, Compiled, ProgramCache, SdpResult, Stopwatch, f
                     over_cov_ladder, variable)
 
 
-def _box_products(Paa, pa, low, high) -> list[cp.Constraint]:
-    """Lifted (a_i − ℓ_i)(a_j − ℓ_j), (u_i − a_i)(u_j − a_j), (a_i − ℓ_i)(u_j − a_j) ≥ 0."""
-    m = len(low)
-    pc = cp.reshape(pa, (m, 1), order="C")
-    l, u = low[None, :], high[None, :]
-    return [Paa - pc @ l - l.T @ pc.T + low[:, None] * l >= 0,
-            Paa - pc @ u - u.T @ pc.T + high[:, None] * u >= 0,
-            -Paa + pc @ u + l.T @ pc.T - low[:, None] * u >= 0]
+class _ActionBox:
+    """The action box as parameters (each step's search box, adapters.base.step_box), with the
+    outer products the lifted box constraints need (a product of parameters is not DPP)."""
+
+    def __init__(self, m: int):
+        self.low, self.high = cp.Parameter(m, name="box_low"), cp.Parameter(m, name="box_high")
+        self.ll = cp.Parameter((m, m), name="box_ll")
+        self.uu = cp.Parameter((m, m), name="box_uu")
+        self.lu = cp.Parameter((m, m), name="box_lu")
+
+    def update(self, low: np.ndarray, high: np.ndarray) -> None:
+        self.low.value, self.high.value = low, high
+        self.ll.value, self.uu.value, self.lu.value = np.outer(low, low), np.outer(high, high), np.outer(low, high)
+
+    def constraints(self, Paa, pa) -> list[cp.Constraint]:
+        """ℓ ≤ a ≤ u and the lifted (a_i − ℓ_i)(a_j − ℓ_j), (u_i − a_i)(u_j − a_j), (a_i − ℓ_i)(u_j − a_j) ≥ 0."""
+        m = self.low.shape[0]
+        pc = cp.reshape(pa, (m, 1), order="C")
+        l, u = cp.reshape(self.low, (1, m), order="C"), cp.reshape(self.high, (1, m), order="C")
+        return [pa >= self.low, pa <= self.high,
+                Paa - pc @ l - l.T @ pc.T + self.ll >= 0,
+                Paa - pc @ u - u.T @ pc.T + self.uu >= 0,
+                -Paa + pc @ u + l.T @ pc.T - self.lu >= 0]
 
 
 class _LiftedProgram:
-    def __init__(self, net: ReluNet, pattern, scale, low, high, state_mode: str, families):
+    def __init__(self, net: ReluNet, pattern, scale, state_mode: str, families, weighted: bool = False):
         with_state = state_mode == "set"
         lift = self.lift = Lift(net, pattern, with_state=with_state, with_action=True, state_scale=scale)
         self.relu = ReluQC(lift, families)
@@ -47,8 +60,9 @@ class _LiftedProgram:
         self.P, cons = variable((N, N), psd=True, name="P")
         p = self.p = self.P[:, lift.last]
         pa, Paa = p[lift.idx_a], self.P[np.ix_(lift.idx_a, lift.idx_a)]
-        cons += [self.P[lift.last, lift.last] == 1, pa >= low, pa <= high]
-        cons += _box_products(Paa, pa, low, high)
+        self.box = _ActionBox(m)
+        cons += [self.P[lift.last, lift.last] == 1]
+        cons += self.box.constraints(Paa, pa)
         cons += self.relu.lifted_constraints(self.P, p)
         if with_state:
             self.Qs = cp.Parameter((net.n_state + 1, net.n_state + 1), name="Qs")
@@ -58,8 +72,9 @@ class _LiftedProgram:
         # action terms aᵀQa − 2qᵀa (trust region, action rate), scaled by 1/σ² too
         self.Q_s = cp.Parameter((m, m), name="action_form_scaled")  # Q/σ²
         self.wa_s = cp.Parameter(m, name="trust_anchor_scaled")  # q/σ²
-        obj = (cp.trace(self.out.form(np.eye(net.n_out)) @ self.P)
-               + cp.trace(self.Q_s @ Paa) - 2 * self.wa_s @ pa)
+        self.weighted = weighted   # residual weight W as a parameter (the path objective)
+        form = self.out.weighted() if weighted else self.out.form(np.eye(net.n_out))
+        obj = cp.trace(form @ self.P) + cp.trace(self.Q_s @ Paa) - 2 * self.wa_s @ pa
         self.problem = cp.Problem(cp.Minimize(obj), cons)
         self.compiled = Compiled(self.problem)
 
@@ -174,7 +189,7 @@ class LiftedSDP:
         self.low = np.atleast_1d(np.asarray(low, float))
         self.high = np.atleast_1d(np.asarray(high, float))
         self.programs = ProgramCache(
-            lambda pat, sc: _LiftedProgram(net, pat, sc, self.low, self.high, state_mode, families),
+            lambda pat, sc, **options: _LiftedProgram(net, pat, sc, state_mode, families, **options),
             max_programs)
         self.last = None
         self.max_union, self._unions = max_union, []
@@ -199,11 +214,15 @@ class LiftedSDP:
         return merged
 
     def solve(self, state_mean, state_cov=None, rho: float = 1.0, target=None,
-              anchor=None, trust_weight: float = 0.0, action_form=None) -> SdpResult:
+              anchor=None, trust_weight: float = 0.0, action_form=None, weight=None,
+              box=None) -> SdpResult:
         """Relaxed residual minimiser; never raises (ok=False with a reason).
 
         The action terms are trust_weight·‖a − anchor‖², or, given action_form = (Q, q),
-        aᵀQa − 2qᵀa (Q ⪰ 0: e.g. the action-rate penalty of a sequence).
+        aᵀQa − 2qᵀa (Q ⪰ 0: e.g. the action-rate penalty of a sequence). weight: W ⪰ 0 of
+        the residual (μ_NN − target)ᵀW(μ_NN − target) (the path objective's local model;
+        None: the plain squared residual). box: (low, high) of this step's search box
+        (None: the program's own box).
         """
         n, m = self.net.n_state, self.net.n_action
         w = float(trust_weight)
@@ -211,40 +230,48 @@ class LiftedSDP:
             anchor = np.zeros(m) if anchor is None else np.atleast_1d(np.asarray(anchor, float))
             action_form = (w * np.eye(m), w * anchor)
         Q, q = (np.asarray(x, float) for x in action_form)
+        low, high = (self.low, self.high) if box is None else (np.atleast_1d(np.asarray(b, float)) for b in box)
+        W = None if weight is None else np.atleast_2d(np.asarray(weight, float))
         return guarded(
             lambda: self._solve(
                 np.asarray(state_mean, float).reshape(-1),
                 np.zeros((n, n)) if state_cov is None else np.atleast_2d(np.asarray(state_cov, float)),
-                float(rho), np.asarray(target, float).reshape(-1), Q.reshape(m, m), q.reshape(m), w),
+                float(rho), np.asarray(target, float).reshape(-1), Q.reshape(m, m), q.reshape(m), w,
+                W, low, high),
             lambda why: SdpResult(None, None, "exception", False, 0.0, float("nan"), why))
 
-    def _solve(self, mean, cov, rho, target, Q, q, w) -> SdpResult:
-        if not (finite(mean, cov, target, Q, q) and np.isfinite(rho) and rho > 0 and np.isfinite(w) and w >= 0):
+    def _solve(self, mean, cov, rho, target, Q, q, w, W, low, high) -> SdpResult:
+        if not (finite(mean, cov, target, Q, q, low, high) and np.isfinite(rho) and rho > 0
+                and np.isfinite(w) and w >= 0 and (W is None or finite(W))):
             return SdpResult(None, None, "bad_input", False, 0.0, float("nan"), "non-finite input")
         if self.state_mode == "observed":
-            return self._attempt(mean, cov, rho, target, Q, q)
-        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, Q, q),
+            return self._attempt(mean, cov, rho, target, Q, q, W, low, high)
+        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, Q, q, W, low, high),
                                cov, COV_EPS_LADDER)
 
-    def _attempt(self, mean, cov, rho, target, Q, q) -> SdpResult:
+    def _attempt(self, mean, cov, rho, target, Q, q, W, low, high) -> SdpResult:
         observed = self.state_mode == "observed"
         bounds = preactivation_bounds(self.net, mean, np.zeros_like(cov) if observed else cov,
-                                      rho, self.low, self.high)
+                                      rho, low, high)
         if self.direct:
             if self.symbolic:   # tighter, and cheap for the observed state's small input box
-                bounds = symbolic_bounds(self.net, np.r_[mean, self.low], np.r_[mean, self.high])
-            return self._attempt_direct(mean, bounds, target, Q, q)
+                bounds = symbolic_bounds(self.net, np.r_[mean, low], np.r_[mean, high])
+            return self._attempt_direct(mean, bounds, target, Q, q, W, low, high)
         pattern = self._cover(stability(bounds))
         sbin, sc = (0, 1.0) if observed else state_scale(cov, rho)
-        prog = self.last = self.programs.get(pattern, sbin, sc)
+        options = {"weighted": True} if W is not None else {}
+        prog = self.last = self.programs.get(pattern, sbin, sc, **options)
         c, d0 = prog.lift.offsets(mean)
         lo, hi = unstable_bounds(bounds, pattern)
         pad = 1e-3 * np.maximum(hi - lo, 1e-9)   # covered-but-stable neurons: straddle 0
         prog.relu.update(c, np.minimum(lo, -pad), np.maximum(hi, pad))
+        prog.box.update(low, high)
         if not observed:
             prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
         scale = residual_scale(self.net, bounds, target)
         prog.out.update(d0 - target, scale)
+        if W is not None:
+            prog.out.update_weight(W, d0 - target, scale)
         prog.Q_s.value = Q / scale ** 2
         prog.wa_s.value = q / scale ** 2
         out = prog.compiled.run(self.solver_opts)
@@ -254,15 +281,15 @@ class LiftedSDP:
         P = prog.P.value
         if not finite(P):
             return fail("non-finite solution")
-        CtC = prog.out.form_value(np.eye(self.net.n_out), d0 - target)
-        res = self._result(P, prog.lift, CtC, Q, q, out.status, out.solver_ms)
+        CtC = prog.out.form_value(np.eye(self.net.n_out) if W is None else W, d0 - target)
+        res = self._result(P, prog.lift, CtC, Q, q, out.status, out.solver_ms, low, high)
         if not observed:
             res.extra["relaxed_state"] = mean + sc * P[prog.lift.idx_s, prog.lift.last]
         return res
 
-    def _attempt_direct(self, mean, bounds, target, Q, q) -> SdpResult:
+    def _attempt_direct(self, mean, bounds, target, Q, q, W, low, high) -> SdpResult:
         pattern = stability(bounds)
-        prog = self.last = _DirectProgram(self.net, pattern, self.low, self.high, self.families)
+        prog = self.last = _DirectProgram(self.net, pattern, low, high, self.families)
         lift = prog.lift
         c, d0 = lift.offsets(mean)
         lo, hi = unstable_bounds(bounds, pattern)
@@ -270,7 +297,7 @@ class LiftedSDP:
         scale = residual_scale(self.net, bounds, target)
         C = lift.C0.copy()
         C[:, lift.last] += d0 - target
-        CtC = C.T @ C
+        CtC = C.T @ C if W is None else C.T @ W @ C
         obj = CtC / scale ** 2  # the objective scaled by 1/σ² as in _LiftedProgram
         ia = lift.idx_a
         obj[np.ix_(ia, ia)] += Q / scale ** 2
@@ -280,13 +307,13 @@ class LiftedSDP:
         if P is None or not finite(P):
             why = f"solver status {status}" if P is None else "non-finite solution"
             return SdpResult(None, None, status, False, 0.0, solver_ms, why)
-        return self._result(P, lift, CtC, Q, q, status, solver_ms)
+        return self._result(P, lift, CtC, Q, q, status, solver_ms, low, high)
 
-    def _result(self, P, lift, CtC, Q, q, status, solver_ms) -> SdpResult:
+    def _result(self, P, lift, CtC, Q, q, status, solver_ms, low, high) -> SdpResult:
         """The action (a-block of p, clipped), the relaxation's bounds and P's rank-one ratio."""
         p = P[:, lift.last]
         raw = p[lift.idx_a]
-        action = np.clip(raw, self.low, self.high)
+        action = np.clip(raw, low, high)
         eig = np.linalg.eigvalsh(0.5 * (P + P.T))
         Paa = P[np.ix_(lift.idx_a, lift.idx_a)]
         extra = {"raw_action": raw,
@@ -320,22 +347,25 @@ def box_pieces(net: ReluNet, state: np.ndarray, low: np.ndarray, high: np.ndarra
 
 
 def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int = 8,
-                 max_pieces: int = 16, refuse_above: int = 30) -> SdpResult:
-    """The relaxation on each piece of a partition of prog's action box (`box_pieces`).
+                 max_pieces: int = 16, refuse_above: int = 30, weight=None, box=None) -> SdpResult:
+    """The relaxation on each piece of a partition of the action box (`box_pieces`): ``box``
+    (low, high), or prog's own box.
 
     min over pieces of their lower bounds is a lower bound of the whole box's objective
     (each piece's relaxation is valid on it), and a tighter one; the interior-point cost
     of a piece falls steeply with its unstable neurons (a 29 x 29 moment matrix: ~200 ms,
     three of ~10 x 10: ~15 ms). The action is the extracted one with the lowest objective
-    (net output and action terms); relaxed_objective is the min over pieces, NaN when a
+    (net output and action terms; the residual weighted by ``weight`` if given); relaxed_objective is the min over pieces, NaN when a
     piece failed (no valid bound then). Direct (observed-state) programs only. A piece still
     above refuse_above unstable neurons is not solved (its moment matrix would take
     seconds and gigabytes): the result is then a failure, and the caller falls back.
     """
     Q, q = (np.asarray(x, float) for x in action_form)
     state, target = np.asarray(state, float).reshape(-1), np.asarray(target, float).reshape(-1)
+    W = np.eye(len(target)) if weight is None else np.asarray(weight, float)
+    low, high = (prog.low, prog.high) if box is None else (np.asarray(b, float) for b in box)
     best, best_value, bound, solver_ms, first, failed = None, np.inf, np.inf, 0.0, None, False
-    parts = box_pieces(prog.net, state, prog.low, prog.high, max_unstable, max_pieces)
+    parts = box_pieces(prog.net, state, low, high, max_unstable, max_pieces)
     worst = max(n for *_, n in parts)
     if worst > refuse_above:
         return SdpResult(None, None, "too_large", False, 0.0, 0.0,
@@ -343,9 +373,7 @@ def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int 
                          {"pieces": len(parts)})
     with Stopwatch() as sw:
         for lo, hi, _ in parts:
-            piece = copy.copy(prog)
-            piece.low, piece.high = lo, hi
-            res = piece.solve(state, None, 1.0, target, action_form=(Q, q))
+            res = prog.solve(state, None, 1.0, target, action_form=(Q, q), weight=weight, box=(lo, hi))
             first = first or res
             solver_ms += res.solver_ms if np.isfinite(res.solver_ms) else 0.0
             if not res.ok or res.action is None:
@@ -353,8 +381,8 @@ def solve_pieces(prog: LiftedSDP, state, target, action_form, max_unstable: int 
                 continue
             bound = min(bound, res.extra["relaxed_objective"])
             a = np.asarray(res.action, float)
-            value = float(np.sum((prog.net.forward(state[None], a[None])[0] - target) ** 2)
-                          + a @ Q @ a - 2 * q @ a)
+            r = prog.net.forward(state[None], a[None])[0] - target
+            value = float(r @ W @ r + a @ Q @ a - 2 * q @ a)
             if value < best_value:
                 best, best_value = res, value
     out = best if best is not None else first

@@ -361,6 +361,22 @@ class OutputForm:
     def omega(self, omega_t: np.ndarray) -> np.ndarray:
         return omega_t / self.scale ** 2
 
+    def weighted(self) -> cp.Expression:
+        """CᵀWC/σ² with the residual weight W a parameter (the path objective's local model),
+        DPP: its parameters are W/σ², Wd/σ² and dᵀWd/σ² (set by :meth:`update_weight`)."""
+        lift, k = self.lift, self.lift.net.n_out
+        self.W_s = cp.Parameter((k, k), name="weight_scaled")
+        self.Wd_s = cp.Parameter(k, name="weight_d_scaled")
+        self.dWd_s = cp.Parameter(name="d_weight_d_scaled")
+        e = lift.e[:, None]
+        cross = lift.C0.T @ cp.reshape(self.Wd_s, (k, 1), order="C")
+        return lift.C0.T @ self.W_s @ lift.C0 + cross @ e.T + e @ cross.T + self.dWd_s * (e @ e.T)
+
+    def update_weight(self, weight: np.ndarray, d: np.ndarray, scale: float) -> None:
+        self.W_s.value = weight / scale ** 2
+        self.Wd_s.value = weight @ d / scale ** 2
+        self.dWd_s.value = float(d @ weight @ d) / scale ** 2
+
     def form_value(self, omega: np.ndarray, d: np.ndarray) -> np.ndarray:
         """CᵀΩC computed directly from C = [C0 | d] (an independent check of `form`)."""
         C = self.lift.C0.copy()

@@ -29,7 +29,7 @@ from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_
 
 
 class _Theorem1Program:
-    def __init__(self, net: ReluNet, pattern, scale, low, high, delta, families, convex_concave: bool,
+    def __init__(self, net: ReluNet, pattern, scale, delta, families, convex_concave: bool,
                  flat_reg: float):
         lift = self.lift = Lift(net, pattern, with_state=True, with_action=True, state_scale=scale)
         self.relu = ReluQC(lift, families)
@@ -55,8 +55,9 @@ class _Theorem1Program:
             self.mumu = cp.Parameter((m, m), name="mu_k_outer")
             self.mu.value, self.mumu.value = np.zeros(m), np.zeros((m, m))
             G = G + (2 * self.mu @ self.V - cp.trace(self.mumu @ self.U)) * ee
-        low, high = np.asarray(low, float), np.asarray(high, float)
-        cons += [self.out.lmi(G, self.omega_t), self.U @ low <= self.V, self.V <= self.U @ high,
+        # the step's action box as parameters (adapters.base.step_box): U ℓ is DPP (U a variable)
+        self.low, self.high = cp.Parameter(m, name="box_low"), cp.Parameter(m, name="box_high")
+        cons += [self.out.lmi(G, self.omega_t), self.U @ self.low <= self.V, self.V <= self.U @ self.high,
                 cp.trace(self.U) * delta <= self.tau2]
         obj = cp.log_det(self.omega_t) - flat_reg * cp.trace(self.omega_t) if flat_reg else cp.log_det(self.omega_t)
         self.problem = cp.Problem(cp.Maximize(obj), cons)
@@ -79,8 +80,7 @@ class PaperSDP:
         self.low = np.atleast_1d(np.asarray(low, float))
         self.high = np.atleast_1d(np.asarray(high, float))
         self.programs = ProgramCache(
-            lambda pat, sc: _Theorem1Program(net, pat, sc, self.low, self.high, delta, families,
-                                            convex_concave, flat_reg),
+            lambda pat, sc: _Theorem1Program(net, pat, sc, delta, families, convex_concave, flat_reg),
             max_programs)
         self.last = None
 
@@ -88,30 +88,34 @@ class PaperSDP:
     def problem(self) -> cp.Problem | None:
         return self.last.problem if self.last is not None else None
 
-    def solve(self, state_mean, state_cov, rho, target, linearise_at=None) -> SdpResult:
+    def solve(self, state_mean, state_cov, rho, target, linearise_at=None, box=None) -> SdpResult:
         """a^c = U⁻¹V and the certified Ω; never raises (ok=False with a reason).
 
         linearise_at: μ_k of the convex–concave experiment (needs convex_concave=True).
+        box: (low, high) of this step's action box (None: the program's own).
         """
+        low, high = (self.low, self.high) if box is None else (np.atleast_1d(np.asarray(b, float)) for b in box)
         return guarded(
             lambda: self._solve(np.asarray(state_mean, float).reshape(-1),
                                 np.atleast_2d(np.asarray(state_cov, float)), float(rho),
-                                np.asarray(target, float).reshape(-1), linearise_at),
+                                np.asarray(target, float).reshape(-1), linearise_at, low, high),
             lambda why: SdpResult(None, None, "exception", False, 0.0, float("nan"), why))
 
-    def _solve(self, mean, cov, rho, target, mu) -> SdpResult:
-        if not (finite(mean, cov, target) and np.isfinite(rho) and rho > 0):
+    def _solve(self, mean, cov, rho, target, mu, low, high) -> SdpResult:
+        if not (finite(mean, cov, target, low, high) and np.isfinite(rho) and rho > 0):
             return SdpResult(None, None, "bad_input", False, 0.0, float("nan"), "non-finite input")
-        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, mu), cov, COV_EPS_LADDER)
+        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, mu, low, high), cov,
+                               COV_EPS_LADDER)
 
-    def _attempt(self, mean, cov, rho, target, mu) -> SdpResult:
-        bounds = preactivation_bounds(self.net, mean, cov, rho, self.low, self.high)
+    def _attempt(self, mean, cov, rho, target, mu, low, high) -> SdpResult:
+        bounds = preactivation_bounds(self.net, mean, cov, rho, low, high)
         pattern = stability(bounds)
         sbin, sc = state_scale(cov, rho)
         prog = self.last = self.programs.get(pattern, sbin, sc)
         c, d0 = prog.lift.offsets(mean)
         prog.relu.update(c, *unstable_bounds(bounds, pattern))
         prog.Qs.value = state_qc(np.zeros_like(mean), cov / sc ** 2, rho, eps=0.0)
+        prog.low.value, prog.high.value = low, high
         prog.out.update(d0 - target, residual_scale(self.net, bounds, target))
         if mu is not None:
             mu = np.atleast_1d(np.asarray(mu, float))
@@ -135,7 +139,7 @@ class PaperSDP:
                  # the relaxed action set is {a : −aᵀUa + 2aᵀV + τ₂ ≥ 0}; at a = 0 it reads τ₂ ≥ 0
                  "zero_action_margin": tau2,
                  # Uℓ ≤ V ≤ Uu bounds U⁻¹V to the box only for diagonal U (always for m = 1)
-                 "in_box": bool(np.all(action >= self.low - 1e-9) and np.all(action <= self.high + 1e-9)),
+                 "in_box": bool(np.all(action >= low - 1e-9) and np.all(action <= high + 1e-9)),
                  "log_det_omega": float(np.linalg.slogdet(omega)[1])}
         return SdpResult(action, omega, out.status, True, 0.0, out.solver_ms, "", extra)
 

@@ -70,7 +70,10 @@ class Dataset:
 
 
 def resolve_variant(task, variant: str | Variant | None) -> Variant:
-    return variant if isinstance(variant, Variant) else task.variant(variant)
+    """The variant whose physics the surrogates model: a variant with an objective part
+    (``deploy+tracking=path``) has the surrogates of its physics (``deploy``)."""
+    v = variant if isinstance(variant, Variant) else task.variant(variant)
+    return v if v.physics == v.name else Variant(v.physics, v.deployment)
 
 
 def action_bounds(task) -> tuple[np.ndarray, np.ndarray]:

@@ -18,8 +18,8 @@ from typing import Any
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, build, check_name
 from mjadapt.tasks.files import TASK_PATH_VAR, is_task_path, resolve_mjcf, task_ids, task_path
-from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task
-from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
+from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task, check_tracking
+from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec, TrackingSpec
 
 
 def load_task(task_id: str | Path) -> Task:
@@ -81,7 +81,16 @@ def load_task_file(path: Path) -> Task:
     if getattr(deployment, "physics_timestep", 0) > episode.dt:
         raise TaskError(f"{name}: [deployment] physics_timestep = {deployment.physics_timestep!r}: "
                         f"must be <= the control step [episode] dt = {episode.dt!r}")
-    objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
+    raw_objective = data.get("objective", {})
+    if not isinstance(raw_objective, dict):
+        raise TaskError(f"{name}: [objective] = {raw_objective!r}: expected a table")
+    tracking_keys = {f.name for f in dataclasses.fields(TrackingSpec)}
+    tracking = build(TrackingSpec, {k: v for k, v in raw_objective.items() if k in tracking_keys},
+                     f"{name}: [objective]")
+    check_tracking(scenario, tracking.tracking, f"{name}: [objective] tracking")
+    objective = build(scenario.ObjectiveParams,
+                      {k: v for k, v in raw_objective.items() if k not in tracking_keys},
+                      f"{name}: [objective]")
     policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
     adapter = build(AdapterSpec, data.get("adapter", {}), f"{name}: [adapter]")
@@ -126,10 +135,17 @@ def load_task_file(path: Path) -> Task:
         sweep.append((param, tuple(float(v) for v in values)))
     maps = _shift_maps(name, raw_maps, dict(sweep), scenario, deployment_table)
 
-    return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
+    task = Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
-                variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench)
+                variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench,
+                tracking=tracking)
+    for vname in bench.variants:
+        try:
+            task.variant(vname)
+        except TaskError as err:
+            raise TaskError(f"{name}: [bench] variants: {err}") from None
+    return task
 
 
 def _check_table_name(file: str, table: str, kind: str, value: str) -> None:

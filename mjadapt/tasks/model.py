@@ -15,17 +15,31 @@ from typing import Any
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, as_dict, build
 from mjadapt.tasks.files import resolve_mjcf
-from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
+from mjadapt.tasks.specs import (TRACKING_KINDS, AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec,
+                                 TrackingSpec)
 
 DEFAULT_VARIANT = "deploy"
 
 
 @dataclass(frozen=True)
 class Variant:
-    """A named deployment setting: the deployment parameters it resolves to."""
+    """A named deployment setting: the deployment parameters it resolves to, and optionally
+    the adapters' tracking kind (``--set objective.tracking=path``). ``physics`` names the
+    variant without the objective part: its surrogates (the objective changes no physics)."""
 
     name: str
     deployment: Any
+    tracking: str | None = None
+    physics: str = ""
+
+    def __post_init__(self):
+        if not self.physics:
+            object.__setattr__(self, "physics", self.name)
+
+
+#: ``--set`` keys outside [deployment] that a variant may carry: they change what the adapters
+#: compute, not the physics, so the variant keeps its deployment's surrogates and pi*.
+OBJECTIVE_KEYS = ("tracking",)
 
 
 @dataclass(frozen=True)
@@ -59,6 +73,7 @@ class Task:
     raw: dict = field(repr=False, compare=False, hash=False)
     maps: tuple[ShiftMap, ...] = ()
     bench: BenchSpec = BenchSpec()
+    tracking: TrackingSpec = TrackingSpec()
 
     @property
     def variant_names(self) -> list[str]:
@@ -79,27 +94,45 @@ class Task:
                 key, eq, value = pair.partition("=")
                 if not eq:
                     raise TaskError(f"variant {name!r}: {pair!r} is not key=value")
-                sets.append(f"deployment.{key}={value}")
+                table = "objective" if key in OBJECTIVE_KEYS else "deployment"
+                sets.append(f"{table}.{key}={value}")
             v = self.derive(base, sets)
         return v
 
+    def with_variant(self, variant: Variant) -> "Task":
+        """This task as a run of ``variant`` computes it: its tracking kind applied."""
+        if variant.tracking is None or variant.tracking == self.tracking.tracking:
+            return self
+        return dataclasses.replace(self, tracking=dataclasses.replace(self.tracking, tracking=variant.tracking))
+
     def derive(self, variant: str | None, sets: list[str]) -> Variant:
-        """The variant with ``--set deployment.KEY=VALUE`` overrides applied, validated like a
-        ``[variants.NAME]`` table; named ``BASE+key=value+...`` (keys sorted, values canonical),
-        a file-name-safe name that :meth:`variant` reads back, so caches key on it."""
+        """The variant with ``--set deployment.KEY=VALUE`` overrides (and ``objective.tracking``)
+        applied, validated like a ``[variants.NAME]`` table; named ``BASE+key=value+...`` (keys
+        sorted, values canonical), a file-name-safe name that :meth:`variant` reads back, so
+        caches key on it. The objective key changes no physics: ``physics`` names the variant
+        without it, whose surrogates the run uses (pi* and the surrogates do not depend on it)."""
         base = self.variant(variant)
         overrides: dict[str, Any] = {}
+        tracking = base.tracking      # None: the task file's
         for item in sets:
             key, eq, raw = item.partition("=")
             table, dot, field_name = key.strip().partition(".")
             if not eq or not dot or not field_name:
                 raise TaskError(f"--set {item!r}: expected TABLE.KEY=VALUE, e.g. deployment.speed=5.4")
+            if table == "objective" and field_name in OBJECTIVE_KEYS:
+                tracking = str(_parse_value(raw.strip()))
+                continue
             if table != "deployment":
-                raise TaskError(f"--set {item!r}: only deployment parameters can be set "
-                                f"(they define a variant); edit a copy of the task file for [{table}]")
+                raise TaskError(f"--set {item!r}: only deployment parameters and objective.tracking can "
+                                f"be set (they define a variant); edit a copy of the task file for [{table}]")
             if field_name == "mjcf":
                 raise TaskError(f"--set {item!r}: a variant changes parameters, not the model file")
             overrides[field_name] = _parse_value(raw.strip())
+        if tracking is not None and tracking != base.tracking:
+            if tracking not in TRACKING_KINDS:
+                raise TaskError(f"--set objective.tracking={tracking!r}: must be one of "
+                                f"{', '.join(repr(k) for k in TRACKING_KINDS)}")
+            check_tracking(scenario_module(self.scenario), tracking, "--set objective.tracking")
         where = f"{self.path.name}: --set deployment"
         try:
             params = build(scenario_module(self.scenario).DeploymentParams,
@@ -113,8 +146,11 @@ class Task:
                 raise TaskError(f"--set deployment.{key}={overrides[key]!r}: values of a variant "
                                 f"name may use only letters, digits and . _ -")
             pairs.append(f"{key}={text}")
-        name = OVERRIDE_SEP.join([base.name, *pairs]) if pairs else base.name
-        return Variant(name, params)
+        physics = OVERRIDE_SEP.join([base.physics, *pairs])
+        if tracking != base.tracking:
+            pairs.append(f"tracking={tracking}")
+        name = OVERRIDE_SEP.join([base.name, *sorted(pairs)])
+        return Variant(name, params, tracking, physics)
 
     def sweep_variant(self, parameter: str, value: float) -> Variant:
         """The default variant with one swept parameter set to ``value``."""
@@ -146,9 +182,16 @@ class Task:
             "episode": as_dict(self.episode),
             "training": as_dict(self.training),
             "deployment": as_dict(v.deployment),
-            "objective": as_dict(self.objective),
+            "objective": {**as_dict(self.objective), **as_dict(self.with_variant(v).tracking)},
             "sweep": {k: list(vals) for k, vals in self.sweep},
         }
+
+
+def check_tracking(scenario, kind: str, where: str) -> None:
+    """``tracking = "path"`` needs a scenario with a path (``PATH_INDICES``): one line otherwise."""
+    if kind == "path" and getattr(scenario, "PATH_INDICES", None) is None:
+        raise TaskError(f"{where} = 'path': scenario {scenario.__name__.rsplit('.', 1)[-1]!r} has no "
+                        f"path to follow (it declares no PATH_INDICES); use 'time'")
 
 
 def _fingerprint_fields(obj: Any) -> Any:

@@ -5,7 +5,7 @@ objective tables). Each ``check()`` rejects impossible values with a one-line me
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from mjadapt.schema import require, require_layers, require_range
 
@@ -25,6 +25,9 @@ class EpisodeSpec:
     state_names: tuple[str, ...]
     action_names: tuple[str, ...]
     policy_inputs: tuple[int, ...] = ()
+    # the actuators' slew-rate limit (action units per second, one per action; inf: none):
+    # every optimiser searches |a_t - a_{t-1}| <= limit * dt (adapters.base.step_box)
+    action_rate_limit: tuple[float, ...] = field(default=(), metadata={"late": True, "allow_inf": True})
 
     @property
     def policy_indices(self) -> list[int]:
@@ -46,6 +49,10 @@ class EpisodeSpec:
         require(len(self.action_high) == m, "action_high", self.action_high, f"needs {m} entries")
         require(all(lo < hi for lo, hi in zip(self.action_low, self.action_high)),
                 "action_high", self.action_high, "bounds are empty (each high must exceed its low)")
+        require(len(self.action_rate_limit) in (0, m), "action_rate_limit", self.action_rate_limit,
+                f"needs {m} entries (one per action, in units per second) or none")
+        require(all(r > 0 for r in self.action_rate_limit), "action_rate_limit", self.action_rate_limit,
+                "limits must be > 0 (inf: no limit on that action)")
 
 
 @dataclass(frozen=True)
@@ -131,12 +138,17 @@ class AdapterSpec:
     certify_every: int = 1
     lookahead_steps: int = 10      # H of the default roster's lookahead combinations (@H)
     action_rate_weight: float = 0.0   # w in every optimiser's w ||a_t - a_{t-1}||^2 (Objective)
-    horizon_box: float = 0.1       # lifted-sdp@H: action box half-width around pi*, fraction of range
+    # the action box EVERY optimiser searches: "full" (the bounds) or a fraction f: pi*(s_t) +-
+    # f x range, shifted inside the bounds (adapters.base.step_box); before #31 only lifted-sdp@H
+    # searched pi* +- 0.1 x range (then `horizon_box`)
+    action_box: float | str = "full"
     cem_population: int = 64       # CEM: sequences per iteration
     cem_elites: int = 8
     cem_iterations: int = 4
     cem_init_std: float = 0.25     # x the action box width (PETS: width / 4)
     cem_smoothing: float = 0.1     # new = a * old + (1 - a) * elite fit
+    icem_beta: float = 2.0         # iCEM: power-law exponent of its coloured noise (0 = white)
+    icem_keep_elites: float = 0.3  # iCEM: fraction of the elites kept for the next iteration / step
     mppi_samples: int = 64
     mppi_iterations: int = 4
     mppi_noise_std: float = 0.1    # x the action box width
@@ -156,7 +168,8 @@ class AdapterSpec:
         require(self.trust_weight >= 0, "trust_weight", self.trust_weight, "must be >= 0")
         require_range(self, "certify_every", 1, MAX_STEPS)
         require_range(self, "lookahead_steps", 1, MAX_STEPS)
-        require(0 < self.horizon_box <= 0.5, "horizon_box", self.horizon_box, "must be in (0, 0.5]")
+        require(self.action_box == "full" or (not isinstance(self.action_box, str) and 0 < self.action_box <= 0.5),
+                "action_box", self.action_box, "must be \"full\" or a fraction of the range in (0, 0.5]")
         require(self.action_rate_weight >= 0, "action_rate_weight", self.action_rate_weight,
                 "must be >= 0")
         require_range(self, "cem_population", 2, 100_000)
@@ -165,6 +178,9 @@ class AdapterSpec:
         require_range(self, "cem_iterations", 1, 100_000)
         require(self.cem_init_std > 0, "cem_init_std", self.cem_init_std, "must be positive")
         require(0 <= self.cem_smoothing < 1, "cem_smoothing", self.cem_smoothing, "must be in [0, 1)")
+        require(0 <= self.icem_beta <= 4, "icem_beta", self.icem_beta, "must be in [0, 4]")
+        require(0 <= self.icem_keep_elites <= 1, "icem_keep_elites", self.icem_keep_elites,
+                "must be in [0, 1]")
         require_range(self, "mppi_samples", 2, 100_000)
         require_range(self, "mppi_iterations", 1, 100_000)
         require(self.mppi_noise_std > 0, "mppi_noise_std", self.mppi_noise_std, "must be positive")
@@ -172,6 +188,31 @@ class AdapterSpec:
                 "must be positive")
         require(self.state_set in ("calibrated", "paper"), "state_set", self.state_set,
                 "must be 'calibrated' or 'paper'")
+
+
+#: What the adapters' objective tracks (``[objective] tracking``): tau_opt(t+k) itself, or its path.
+TRACKING_KINDS = ("time", "path")
+
+
+@dataclass(frozen=True)
+class TrackingSpec:
+    """What every optimiser's objective (and eq. 12) tracks: ``[objective] tracking`` and
+    ``path_progress_weight``. Not pi*'s objective, so neither pi* nor the surrogates depend
+    on it (their keys do not hash it); ``--set objective.tracking=path`` names a variant.
+
+    "time": ||tau_opt(t+k) - s_{t+k}||^2 (the paper's eq. mainopt). "path" (scenarios with a
+    path, the car): the squared distance of the position to tau_opt's path (nearest point),
+    the heading error to tau_opt's heading there, and path_progress_weight x the arc-length
+    difference to tau_opt(t+k) (adapters.base.PathTerms)."""
+
+    tracking: str = "time"
+    path_progress_weight: float = 0.1
+
+    def check(self) -> None:
+        require(self.tracking in TRACKING_KINDS, "tracking", self.tracking,
+                f"must be one of {', '.join(repr(k) for k in TRACKING_KINDS)}")
+        require(0 <= self.path_progress_weight <= 100, "path_progress_weight", self.path_progress_weight,
+                "must be in [0, 100]")
 
 
 @dataclass(frozen=True)
@@ -184,9 +225,14 @@ class BenchSpec:
     sweep: bool = True             # the full bench runs this task's one-parameter [sweep]
     sweep_skip_reason: str = ""    # with sweep = false: why (a note in the results README)
     paper_collision_s: float | None = None   # the paper's collision time without adaptation (s)
+    # variants the full bench also runs the whole roster on (main jobs beside deploy), e.g.
+    # "deploy+tracking=path" (the path objective) or "slew-limited" (a physical rate limit)
+    variants: tuple[str, ...] = ()
 
     def check(self) -> None:
         require_range(self, "quick_steps", 1, MAX_STEPS)
+        require(len(set(self.variants)) == len(self.variants), "variants", self.variants,
+                "names a variant twice")
         require_range(self, "seeds", 1, 1000)
         if self.sweep:
             require(not self.sweep_skip_reason, "sweep_skip_reason", self.sweep_skip_reason,
