@@ -250,7 +250,9 @@ def parser() -> argparse.ArgumentParser:
         q.add_argument("--set", action="append", metavar="deployment.KEY=VALUE",
                        help="override one deployment parameter (repeatable), validated like the task "
                             "file; names a derived variant such as deploy+speed=5.4+wheelbase=1.9 "
-                            "whose surrogates are trained and cached like any other")
+                            "whose surrogates are trained and cached like any other. "
+                            "objective.tracking=path|time sets what the adapters track (the car "
+                            "tasks: tau_opt's path); it names a variant too but retrains nothing")
 
     add("list", "task ids and their variants",
         "Print every task id (built-in and on $MJADAPT_TASK_PATH), then its variants indented."

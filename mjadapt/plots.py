@@ -320,6 +320,37 @@ class _RecordingView:
         return read_boxes(self.rrd, entity) if entity in self.entities else {}
 
 
+def pareto(path: Path, task, agg: list[dict], fronts: dict[str, list[str]]) -> Path:
+    """Error against action total variation per method (mean over seeds), one panel per error
+    (tracking; path where the task has one): the front of ``fronts[key]`` (methods on the
+    learned surrogates and π*) joined, oracles hollow and named as such."""
+    keys = [k for k in ("tracking_error_mean", "path_error_mean") if any(a.get(k) is not None for a in agg)]
+    names = {"tracking_error_mean": ERROR_LABEL, "path_error_mean": "path error: distance to τ_opt's path (m)"}
+    fig, axes = plt.subplots(1, len(keys), figsize=(6.2 * len(keys), 5.0), squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        pts = [(a["action_total_variation"], a[key], a["method"]) for a in agg
+               if a.get(key) is not None and a.get("action_total_variation") is not None]
+        for x, y, m in pts:
+            oracle = _style.style(m).rgb == _style.OPTIMISER_COLORS["sim-oracle"]
+            ax.scatter([x], [y], s=46, marker="s" if oracle else "o", color=color(m),
+                       facecolors="none" if oracle else color(m), linewidths=1.5, zorder=3)
+            ax.annotate(m + (" (oracle)" if oracle else ""), (x, y), fontsize=6.5, xytext=(3, 3),
+                        textcoords="offset points", color="dimgray")
+        front = sorted((x, y) for x, y, m in pts if m in fronts.get(key, []))
+        if front:
+            fx, fy = zip(*front)
+            ax.step(fx, fy, where="post", color="black", linewidth=1.0, alpha=0.6, zorder=2,
+                    label="front (non-oracle)")
+            ax.legend(fontsize=8, frameon=False)
+        ax.set_xlabel("action total variation Σ‖a_t − a_{t−1}‖ (action units)")
+        ax.set_ylabel(names[key])
+        _log_if_decades(ax, [p[0] for p in pts], axis="x", decades=1.0)
+        _log_if_decades(ax, [p[1] for p in pts], decades=1.0)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{task.id}: tracking against smoothness (mean over seeds)")
+    return _save(fig, path)
+
+
 def recording_preview(rrd: Path, out: Path, snapshots: int = 6) -> Path:
     """The default blueprint's views, drawn from a recording's own data with matplotlib.
 

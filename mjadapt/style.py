@@ -28,6 +28,8 @@ OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
     "cem-deep": (140, 109, 49),     # dark olive-brown (tab20b)
     "mppi": (127, 127, 127),        # grey
     "mppi-deep": (82, 84, 163),     # indigo (tab20b)
+    "icem": (181, 207, 107),        # light olive (tab20b): cem with coloured noise
+    "smppi": (107, 110, 207),       # light indigo (tab20b): mppi in action-rate space
 }
 SPARE_COLORS = ((0, 0, 128), (128, 0, 0), (0, 100, 0), (255, 215, 0))
 REFERENCE_RGB = (0, 0, 0)

@@ -122,8 +122,10 @@ def test_csv_and_table_agree_with_metrics(quick):
         m = next(r for r in main["runs"] if r["method"] == method)
         assert cells[1] == fmt(m["tracking_error_mean"])
         assert cells[2] == fmt(m["tracking_error_max"])
-        assert cells[3] == fmt(m["solve_ms_median"]) and cells[4] == fmt(m["solve_ms_p95"])
-        assert cells[5] == fmt(m["fallback_steps"])
+        # smoothness beside tracking (the linear car has no path: no path-error column)
+        assert cells[3] == fmt(m["action_total_variation"]) and cells[4] == fmt(m["action_saturation"])
+        assert cells[5] == fmt(m["solve_ms_median"]) and cells[6] == fmt(m["solve_ms_p95"])
+        assert cells[7] == fmt(m["fallback_steps"])
     # the best tracking error is bold, and the reading names the same method
     best = min(main["runs"], key=lambda r: r["tracking_error_mean"])
     assert any(line.startswith(f"| `{best['method']}` | **") for line in table)

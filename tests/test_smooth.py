@@ -249,3 +249,34 @@ def test_without_a_limit_the_car_model_is_unchanged():
     # the new (default-off) parameter leaves the keys of the shipped artifacts as they were
     assert cache.load(cache.shipped_path("surrogates", "car", "deploy"), surrogate_key(task, "deploy"))
     assert 'dyntype="integrator"' in build_model(task, task.variant("slew-limited").deployment).to_xml_string()
+
+
+# ---- the convex programs: the weighted residual and the per-step box --------------------------
+
+def test_the_lifted_programs_minimise_the_weighted_residual_in_the_steps_box():
+    """cvxpy (compiled, the weight and the box as parameters) and direct programs agree on the
+    weighted residual's relaxation; the action lies in the step's box; W = I is the plain program."""
+    from mjadapt.sdp.lifted import LiftedSDP
+    from mjadapt.sdp.network import random_relu_net
+
+    rng = np.random.default_rng(3)
+    net = random_relu_net(rng, (5, 8, 4), n_state=4, scale=0.6)
+    ref = LiftedSDP(net, [-1.0], [1.0], state_mode="observed")
+    fast = LiftedSDP(net, [-1.0], [1.0], state_mode="observed", direct=True, symbolic=False)
+    for k in range(3):
+        s = rng.normal(size=4)
+        target = net.forward(s[None], rng.uniform(-1, 1, (1, 1)))[0] + 0.05 * rng.normal(size=4)
+        L = rng.normal(size=(4, 4))
+        W = L @ L.T / 4
+        box = (np.array([-0.3 + 0.2 * k]), np.array([0.1 + 0.2 * k]))
+        a = ref.solve(s, None, 1.0, target, weight=W, box=box)
+        b = fast.solve(s, None, 1.0, target, weight=W, box=box)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(b.extra["relaxed_objective"], a.extra["relaxed_objective"], rtol=1e-5, atol=1e-7)
+        for res in (a, b):
+            assert box[0][0] - 1e-9 <= res.action[0] <= box[1][0] + 1e-9
+            r = net.forward(s[None], res.action[None])[0] - target
+            assert res.extra["relaxed_objective"] <= r @ W @ r + 1e-6       # a lower bound
+        plain, unit = ref.solve(s, None, 1.0, target), ref.solve(s, None, 1.0, target, weight=np.eye(4))
+        np.testing.assert_allclose(unit.extra["relaxed_objective"], plain.extra["relaxed_objective"],
+                                   rtol=1e-5, atol=1e-7)

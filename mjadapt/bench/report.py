@@ -12,8 +12,8 @@ from mjadapt import cache, plots
 from mjadapt.bench import maps as maps_mod
 from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished, method_order
 from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, component_effects,
-                                  factorial_table, first_collisions, fmt, load_rows, markdown_table, reading,
-                                  write_csv)
+                                  factorial_table, first_collisions, fmt, front_reading, load_rows,
+                                  markdown_table, pareto_front, reading, write_csv)
 from mjadapt.bench.work import read_trajectories
 from mjadapt.tasks import DEFAULT_VARIANT, load_task
 
@@ -69,6 +69,10 @@ def _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result):
             attempt(group, f"gap and relative speed with D_safe (seed {min(trajs)})", plots.cruise_gap,
                     pdir / f"{stem}-gap.png", task, first)
         attempt(group, "tracking error over time", plots.tracking_error, pdir / f"{stem}-error.png", task, trajs)
+        agg = aggregate([r for r in main_rows if r["task"] == tid and r["variant"] == variant])
+        fronts = {k: pareto_front(agg, k) for k in ("tracking_error_mean", "path_error_mean")}
+        attempt(group, "tracking against smoothness (Pareto front)", plots.pareto, pdir / f"{stem}-pareto.png",
+                task, agg, fronts)
         attempt(group, "per-step solve time", plots.solve_times, pdir / f"{stem}-solve-ms.png", task, trajs)
     for (tid, param), rows in _group_sweep(sweep_rows).items():
         task = load_task(tid)
@@ -185,6 +189,7 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
             L += ["**Components.** Path error: " + " ".join(component_effects(agg, "path_error_mean")), ""]
         hits = first_collisions(out / "runs", jobs) if any(a["collisions"] for a in agg) else {}
         L += ["**Reading.** " + " ".join(reading(agg, task, steps, hits)), ""]
+        L += ["**Tracking against smoothness.** " + " ".join(front_reading(agg)), ""]
         for title, rel in figures.get(f"{tid}/{variant}", []):
             L.append(f"* [{title}]({rel})")
         L.append("")

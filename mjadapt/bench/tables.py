@@ -124,6 +124,10 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
     cols = [("method", "method", None),
             ("tracking error (mean ± std)", "tracking_error_mean", LOWER),
             ("max error", "tracking_error_max", LOWER)]
+    if any(a.get("path_error_mean") is not None for a in agg):
+        cols += [("path error (m)", "path_error_mean", LOWER)]
+    cols += [("action TV Σ‖Δa‖", "action_total_variation", LOWER),
+             ("saturation", "action_saturation", LOWER)]
     if any(a["min_gap_m"] is not None for a in agg):
         cols += [("min gap (m)", "min_gap_m", HIGHER), ("collisions (seeds)", "collisions", LOWER),
                  ("gap < D_safe (s)", "safe_gap_violation_s", LOWER)]
@@ -183,6 +187,44 @@ def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
             if gap is not None and (gap <= 0).any():
                 t = float(np.argmax(gap <= 0) * tr["dt"])
                 out[m] = min(out.get(m, t), t)
+    return out
+
+
+def is_oracle(method: str) -> bool:
+    """Reads the real deployment model (a physical limit, not an adapter)."""
+    try:
+        return parse_spec(method).model == "sim"
+    except Exception:   # a spec this checkout no longer knows
+        return method in ORACLES
+
+
+def pareto_front(agg: list[dict], error: str, smooth: str = "action_total_variation") -> list[str]:
+    """The methods (oracles excluded) that no other non-oracle method beats on both ``error``
+    and ``smooth`` (lower is better on both; ties keep both), by increasing ``smooth``."""
+    pts = [(a[smooth], a[error], a["method"]) for a in agg
+           if a.get(error) is not None and a.get(smooth) is not None and not is_oracle(a["method"])]
+    front = [(x, y, m) for x, y, m in pts
+             if not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for x2, y2, _ in pts)]
+    return [m for _, _, m in sorted(front)]
+
+
+def front_reading(agg: list[dict]) -> list[str]:
+    """Sentences naming the methods on the tracking-vs-smoothness fronts (the Pareto plot)."""
+    out = []
+    by = {a["method"]: a for a in agg}
+    none = by.get("none")
+    for key, what in (("tracking_error_mean", "tracking error"), ("path_error_mean", "path error")):
+        front = pareto_front(agg, key)
+        if not front:
+            continue
+
+        def cell(m):
+            a = by[m]
+            rel = "" if not none or not none.get(key) or not none.get("action_total_variation") else \
+                f" ({a[key] / none[key]:.2f}× π*'s error at {a['action_total_variation'] / none['action_total_variation']:.2f}× its TV)"
+            return f"`{m}`{rel}"
+        out.append(f"Front of {what} against action total variation (methods on the learned surrogates "
+                   f"and π*; no other such method is better on both): " + ", ".join(cell(m) for m in front) + ".")
     return out
 
 

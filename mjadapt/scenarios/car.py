@@ -46,8 +46,10 @@ from mjadapt.scenarios.car_scene import CarScene
 from mjadapt.schema import require
 
 STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
-#: State components of the position, for path_error_mean (distance to tau_opt's path).
+#: State components of the position, for path_error_mean (distance to tau_opt's path) and the
+#: path objective; of the heading vector (sin, cos), compared there with tau_opt's heading.
 PATH_INDICES = (0, 1)
+HEADING_INDICES = (2, 3)
 ACTION_NAMES = ("steering",)      # car2 adds "speed" (see the module doc)
 
 SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")
