@@ -105,8 +105,15 @@ def test_tracking_is_a_task_setting_that_names_a_variant_and_retrains_nothing():
     for bad, says in (("cruise", "has no path to follow"), ("linear-car", "has no path to follow")):
         with pytest.raises(TaskError, match=says):
             load_task(bad).derive(None, ["objective.tracking=path"])
-    with pytest.raises(TaskError, match="must be one of 'time', 'path'"):
+    with pytest.raises(TaskError, match="objective.tracking = 'road': must be one of 'time', 'path'"):
         car.derive(None, ["objective.tracking=road"])
+    box = car.derive(None, ["adapter.action_box=full"])           # the other box: a run setting too
+    assert box.name == "deploy+action_box=full" and box.physics == "deploy"
+    assert car.with_variant(box).adapter.action_box == "full"
+    with pytest.raises(TaskError, match="action_box = 0.9"):
+        car.derive(None, ["adapter.action_box=0.9"])
+    with pytest.raises(TaskError, match="only deployment parameters"):
+        car.derive(None, ["adapter.pso_particles=3"])
 
 
 def test_a_path_task_file_is_validated_at_load(tmp_path):

@@ -94,12 +94,18 @@ BASE = (TASKS_DIR / "linear-car.toml").read_text()
     ("[variants.nominal]     # MuJoCo with the training lag: the physics-only gap\nlag = 0.5",
      "[variants.other]\nlag = 0.5", "missing variant 'nominal'"),
     ("lag = [0.3, 0.4, 0.5, 0.6, 0.7]", "mass = [1.0]", "at least two numbers"),
-    ("[policy]", "[bench]\nseeds = 0\n[policy]", "[bench] seeds = 0: must be in [1, 1000]"),
-    ("[policy]", "[bench]\nquick_steps = 1.5\n[policy]", "[bench] quick_steps = 1.5: expected an integer"),
-    ("[policy]", "[bench]\nsweep = false\n[policy]", "[bench] sweep = False: needs sweep_skip_reason"),
-    ("[policy]", "[bench]\nsweep_skip_reason = \"x\"\n[policy]", "sweep_skip_reason = 'x': only with sweep = false"),
-    ("[policy]", "[bench]\npaper_collision_s = -1.0\n[policy]", "paper_collision_s = -1.0: must be positive"),
-    ("[policy]", "[bench]\nseed = 2\n[policy]", "[bench]: unknown key 'seed'"),
+    ("[bench]", "[bench]\nseeds = 0\n#", "[bench] seeds = 0: must be in [1, 1000]"),
+    ("[bench]", "[bench]\nquick_steps = 1.5\n#", "[bench] quick_steps = 1.5: expected an integer"),
+    ("[bench]", "[bench]\nsweep = false\n#", "[bench] sweep = False: needs sweep_skip_reason"),
+    ("[bench]", "[bench]\nsweep_skip_reason = \"x\"\n#", "sweep_skip_reason = 'x': only with sweep = false"),
+    ("[bench]", "[bench]\npaper_collision_s = -1.0\n#", "paper_collision_s = -1.0: must be positive"),
+    ("[bench]", "[bench]\nseed = 2\n#", "[bench]: unknown key 'seed'"),
+    ("[bench]", "[bench]\nvariants = [\"nope\"]\n#", "[bench] variants: unknown variant 'nope'"),
+    ("[bench]", "[bench]\nvariants = [\"deploy+tracking=path\"]\n#", "has no path to follow"),
+    ("[objective]", "[objective]\ntracking = \"path\"", "[objective] tracking = 'path'"),
+    ("dt = 0.1", "dt = 0.1\naction_rate_limit = [0.0]", "action_rate_limit = (0.0,): limits must be > 0"),
+    ("dt = 0.1", "dt = 0.1\naction_rate_limit = [1.0, 2.0]", "action_rate_limit = (1.0, 2.0): needs 1 entries"),
+    ("action_box = \"full\"", "action_box = 0.9", "action_box = 0.9: must be"),
 ])
 def test_loader_rejects_bad_fields_in_one_line(tmp_path, old, new, expect):
     assert old in BASE
@@ -148,8 +154,9 @@ def test_scenario_state_names_are_enforced(tmp_path):
 
 def test_bench_tables_say_how_the_bench_treats_each_task():
     """The bench's per-task settings live in the task files ([bench]), defaults elsewhere."""
-    assert load_task("linear-car").bench == BenchSpec()
+    assert load_task("linear-car").bench == BenchSpec(option_variants=("deploy+action_box=0.1",))
     assert load_task("car").bench.quick_steps == 150
+    assert load_task("car").bench.variants == ("deploy+tracking=path", "slew-limited")
     cruise = load_task("cruise").bench
     assert (cruise.quick_steps, cruise.seeds, cruise.paper_collision_s) == (400, 1, 183.0)
     for tid in ("car2", "cruise"):

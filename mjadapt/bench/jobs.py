@@ -239,14 +239,16 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
     for task in task_list:
         n = steps_for(task, quick, steps)
         task_seeds = seed_list(per_task[task.id], quick) if task.id in per_task else seeds_
-        # the full bench also runs the task's [bench] variants (path objective, slew limit)
-        extra = [] if quick else [v for v in task.bench.variants if v != DEFAULT_VARIANT]
-        if quick and task.bench.variants and not variants:
+        # the full bench also runs the task's [bench] variants (path objective, slew limit) on its
+        # seeds and its option_variants (the other action box) on the first seed
+        extra = [] if quick or variants else [v for v in task.bench.variants if v != DEFAULT_VARIANT]
+        options = [] if quick or variants else list(task.bench.option_variants)
+        if quick and not variants and (task.bench.variants or task.bench.option_variants):
             notes.append(f"Quick mode: `{task.id}` runs only `{DEFAULT_VARIANT}`, not its [bench] variants "
-                         + ", ".join(f"`{v}`" for v in task.bench.variants) + ".")
-        for vname in variants or [DEFAULT_VARIANT, *extra]:
+                         + ", ".join(f"`{v}`" for v in task.bench.variants + task.bench.option_variants) + ".")
+        for vname in variants or [DEFAULT_VARIANT, *extra, *options]:
             task.variant(vname)  # validates
-            for i, s in enumerate(task_seeds):
+            for i, s in enumerate(task_seeds[:1] if vname in options else task_seeds):
                 main.append(Job(task.id, vname, s, n, tuple(rosters[task.id]),
                                 record=record_first_seed and i == 0))
 

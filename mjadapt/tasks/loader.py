@@ -140,11 +140,12 @@ def load_task_file(path: Path) -> Task:
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
                 variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench,
                 tracking=tracking)
-    for vname in bench.variants:
-        try:
-            task.variant(vname)
-        except TaskError as err:
-            raise TaskError(f"{name}: [bench] variants: {err}") from None
+    for field_name in ("variants", "option_variants"):
+        for vname in getattr(bench, field_name):
+            try:
+                task.variant(vname)
+            except TaskError as err:
+                raise TaskError(f"{name}: [bench] {field_name}: {err}") from None
     return task
 
 

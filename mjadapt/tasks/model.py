@@ -15,8 +15,7 @@ from typing import Any
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, as_dict, build
 from mjadapt.tasks.files import resolve_mjcf
-from mjadapt.tasks.specs import (TRACKING_KINDS, AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec,
-                                 TrackingSpec)
+from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec, TrackingSpec
 
 DEFAULT_VARIANT = "deploy"
 
@@ -24,22 +23,29 @@ DEFAULT_VARIANT = "deploy"
 @dataclass(frozen=True)
 class Variant:
     """A named deployment setting: the deployment parameters it resolves to, and optionally
-    the adapters' tracking kind (``--set objective.tracking=path``). ``physics`` names the
-    variant without the objective part: its surrogates (the objective changes no physics)."""
+    run settings of the adapters (``--set objective.tracking=path``, ``--set
+    adapter.action_box=full``; :data:`RUN_SETTINGS`). ``physics`` names the variant without
+    them: its surrogates (run settings change no physics)."""
 
     name: str
     deployment: Any
-    tracking: str | None = None
+    settings: tuple[tuple[str, Any], ...] = ()
     physics: str = ""
 
     def __post_init__(self):
         if not self.physics:
             object.__setattr__(self, "physics", self.name)
 
+    @property
+    def tracking(self) -> str | None:
+        """The tracking kind this variant sets (None: the task file's)."""
+        return dict(self.settings).get("tracking")
 
-#: ``--set`` keys outside [deployment] that a variant may carry: they change what the adapters
-#: compute, not the physics, so the variant keeps its deployment's surrogates and pi*.
-OBJECTIVE_KEYS = ("tracking",)
+
+#: ``--set`` keys outside [deployment] that a variant may carry, key -> table: they change what
+#: the adapters compute, not the physics, so the variant keeps its deployment's surrogates and
+#: pi*. ``tracking``: the objective (time or path); ``action_box``: the box every optimiser searches.
+RUN_SETTINGS = {"tracking": "objective", "action_box": "adapter"}
 
 
 @dataclass(frozen=True)
@@ -94,45 +100,46 @@ class Task:
                 key, eq, value = pair.partition("=")
                 if not eq:
                     raise TaskError(f"variant {name!r}: {pair!r} is not key=value")
-                table = "objective" if key in OBJECTIVE_KEYS else "deployment"
+                table = RUN_SETTINGS.get(key, "deployment")
                 sets.append(f"{table}.{key}={value}")
             v = self.derive(base, sets)
         return v
 
     def with_variant(self, variant: Variant) -> "Task":
-        """This task as a run of ``variant`` computes it: its tracking kind applied."""
-        if variant.tracking is None or variant.tracking == self.tracking.tracking:
-            return self
-        return dataclasses.replace(self, tracking=dataclasses.replace(self.tracking, tracking=variant.tracking))
+        """This task as a run of ``variant`` computes it: its run settings applied."""
+        task = self
+        for key, value in variant.settings:
+            if RUN_SETTINGS[key] == "objective":
+                task = dataclasses.replace(task, tracking=dataclasses.replace(task.tracking, **{key: value}))
+            else:
+                task = dataclasses.replace(task, adapter=dataclasses.replace(task.adapter, **{key: value}))
+        return task
 
     def derive(self, variant: str | None, sets: list[str]) -> Variant:
-        """The variant with ``--set deployment.KEY=VALUE`` overrides (and ``objective.tracking``)
-        applied, validated like a ``[variants.NAME]`` table; named ``BASE+key=value+...`` (keys
-        sorted, values canonical), a file-name-safe name that :meth:`variant` reads back, so
-        caches key on it. The objective key changes no physics: ``physics`` names the variant
-        without it, whose surrogates the run uses (pi* and the surrogates do not depend on it)."""
+        """The variant with ``--set deployment.KEY=VALUE`` overrides (and the run settings of
+        :data:`RUN_SETTINGS`) applied, validated like a ``[variants.NAME]`` table; named
+        ``BASE+key=value+...`` (keys sorted, values canonical), a file-name-safe name that
+        :meth:`variant` reads back, so caches key on it. Run settings change no physics:
+        ``physics`` names the variant without them, whose surrogates the run uses (pi* and the
+        surrogates do not depend on them)."""
         base = self.variant(variant)
         overrides: dict[str, Any] = {}
-        tracking = base.tracking      # None: the task file's
+        settings = dict(base.settings)
         for item in sets:
             key, eq, raw = item.partition("=")
             table, dot, field_name = key.strip().partition(".")
             if not eq or not dot or not field_name:
                 raise TaskError(f"--set {item!r}: expected TABLE.KEY=VALUE, e.g. deployment.speed=5.4")
-            if table == "objective" and field_name in OBJECTIVE_KEYS:
-                tracking = str(_parse_value(raw.strip()))
+            if RUN_SETTINGS.get(field_name) == table:
+                settings[field_name] = self._run_setting(table, field_name, _parse_value(raw.strip()))
                 continue
             if table != "deployment":
-                raise TaskError(f"--set {item!r}: only deployment parameters and objective.tracking can "
-                                f"be set (they define a variant); edit a copy of the task file for [{table}]")
+                known = ", ".join(f"{t}.{k}" for k, t in RUN_SETTINGS.items())
+                raise TaskError(f"--set {item!r}: only deployment parameters and {known} can be set "
+                                f"(they define a variant); edit a copy of the task file for [{table}]")
             if field_name == "mjcf":
                 raise TaskError(f"--set {item!r}: a variant changes parameters, not the model file")
             overrides[field_name] = _parse_value(raw.strip())
-        if tracking is not None and tracking != base.tracking:
-            if tracking not in TRACKING_KINDS:
-                raise TaskError(f"--set objective.tracking={tracking!r}: must be one of "
-                                f"{', '.join(repr(k) for k in TRACKING_KINDS)}")
-            check_tracking(scenario_module(self.scenario), tracking, "--set objective.tracking")
         where = f"{self.path.name}: --set deployment"
         try:
             params = build(scenario_module(self.scenario).DeploymentParams,
@@ -147,10 +154,28 @@ class Task:
                                 f"name may use only letters, digits and . _ -")
             pairs.append(f"{key}={text}")
         physics = OVERRIDE_SEP.join([base.physics, *pairs])
-        if tracking != base.tracking:
-            pairs.append(f"tracking={tracking}")
+        own = self.with_variant(Variant(base.name, base.deployment))   # the task file's settings
+        settings = {k: v for k, v in settings.items() if v != _run_value(own, k)}   # one name per run
+        old = dict(base.settings)
+        pairs += [f"{k}={_canonical(v)}" for k, v in settings.items() if old.get(k) != v]
         name = OVERRIDE_SEP.join([base.name, *sorted(pairs)])
-        return Variant(name, params, tracking, physics)
+        return Variant(name, params, tuple(sorted(settings.items())), physics)
+
+    def _run_setting(self, table: str, key: str, value: Any) -> Any:
+        """A run setting's value, validated like the task file's table (one-line TaskError)."""
+        where = f"--set {table}"
+        spec = self.tracking if table == "objective" else self.adapter
+        try:
+            built = build(type(spec), {**as_dict(spec), key: value}, where)
+        except TaskError as err:   # "--set objective tracking = .." -> "--set objective.tracking = .."
+            raise TaskError(str(err).replace(f"{where} ", f"{where}.", 1)) from None
+        if key == "tracking":
+            check_tracking(scenario_module(self.scenario), built.tracking, "--set objective.tracking")
+        value = getattr(built, key)
+        if not _SAFE_VALUE.fullmatch(_canonical(value)):
+            raise TaskError(f"--set {table}.{key}={value!r}: values of a variant name may use only "
+                            f"letters, digits and . _ -")
+        return value
 
     def sweep_variant(self, parameter: str, value: float) -> Variant:
         """The default variant with one swept parameter set to ``value``."""
@@ -185,6 +210,11 @@ class Task:
             "objective": {**as_dict(self.objective), **as_dict(self.with_variant(v).tracking)},
             "sweep": {k: list(vals) for k, vals in self.sweep},
         }
+
+
+def _run_value(task: "Task", key: str) -> Any:
+    """The task's own value of a run setting (:data:`RUN_SETTINGS`)."""
+    return getattr(task.tracking if RUN_SETTINGS[key] == "objective" else task.adapter, key)
 
 
 def check_tracking(scenario, kind: str, where: str) -> None:

@@ -225,14 +225,17 @@ class BenchSpec:
     sweep: bool = True             # the full bench runs this task's one-parameter [sweep]
     sweep_skip_reason: str = ""    # with sweep = false: why (a note in the results README)
     paper_collision_s: float | None = None   # the paper's collision time without adaptation (s)
-    # variants the full bench also runs the whole roster on (main jobs beside deploy), e.g.
-    # "deploy+tracking=path" (the path objective) or "slew-limited" (a physical rate limit)
+    # variants the full bench also runs the whole roster on (main jobs beside deploy, the
+    # task's seeds), e.g. "deploy+tracking=path" (the path objective), "slew-limited" (a rate limit)
     variants: tuple[str, ...] = ()
+    # the same on the first seed only: stated options of a setting, e.g. "deploy+action_box=full"
+    option_variants: tuple[str, ...] = ()
 
     def check(self) -> None:
         require_range(self, "quick_steps", 1, MAX_STEPS)
-        require(len(set(self.variants)) == len(self.variants), "variants", self.variants,
-                "names a variant twice")
+        both = self.variants + self.option_variants
+        require(len(set(both)) == len(both), "option_variants" if self.option_variants else "variants",
+                both, "names a variant twice (variants and option_variants together)")
         require_range(self, "seeds", 1, 1000)
         if self.sweep:
             require(not self.sweep_skip_reason, "sweep_skip_reason", self.sweep_skip_reason,
