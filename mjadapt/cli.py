@@ -279,7 +279,9 @@ def parser() -> argparse.ArgumentParser:
         q.add_argument("--set", action="append", metavar="deployment.KEY=VALUE",
                        help="override one deployment parameter (repeatable), validated like the task "
                             "file; names a derived variant such as deploy+speed=5.4+wheelbase=1.9 "
-                            "whose surrogates are trained and cached like any other")
+                            "whose surrogates are trained and cached like any other. "
+                            "objective.tracking=path|time sets what the adapters track (the car "
+                            "tasks: tau_opt's path); it names a variant too but retrains nothing")
 
     def policy_arg(q):
         q.add_argument("--policy", metavar="FILE|module:callable",

@@ -93,6 +93,7 @@ def execute(task: Task | str | Path, variant: str | None = None, env: str = "dep
 def _execute(task: Task, variant, env, methods, seed, steps, out, record, progress, params, on_trace,
              surrogate_variant, policy=None) -> tuple[Path, dict]:
     v = task.variant(variant)
+    task = task.with_variant(v)          # its tracking kind (objective.tracking); same physics
     if env not in ENVIRONMENTS:
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
     specs = resolve(methods, task)       # the one parse of the specs
@@ -119,7 +120,7 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     pi = policy_mod.load(task, policy, progress=progress)
     sur = tubes = None
     if env == "deployment":
-        sur_variant = sur_mod.resolve_variant(task, surrogate_variant or v.name)
+        sur_variant = sur_mod.resolve_variant(task, surrogate_variant or v)   # of v's physics
         sur = sur_mod.load_or_train(task, sur_variant, pi, progress=progress)
         if task.safety is not None:   # the world tubes of these surrogates, calibrated where they were trained
             tubes = tubes_mod.load_or_calibrate(task, sur_variant, pi, sur, progress=progress)

@@ -4,6 +4,7 @@ bench's jobs, and pool workers that die with their parent."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import signal
 import subprocess
@@ -123,6 +124,7 @@ def test_quick_map_bench_writes_ratios_and_heatmap(tmp_path):
 
 def test_jobs_run_longest_first(tmp_path):
     p = plan_mod.plan(tasks=["linear-car"], methods=["none", "grid"], sweep=False, maps=False, seeds=3)
+    p = dataclasses.replace(p, main=[j for j in p.main if j.variant == "deploy"])   # not the option variant
     assert [j.seed for j in plan_mod.order(p.main)] == [0, 1, 2]        # equal estimates: stable
     (tmp_path / p.main[2].name).mkdir()
     (tmp_path / p.main[2].name / "bench_config.json").write_text('{"wall_s": 99.0}')

@@ -395,7 +395,7 @@ def test_refused_horizons_are_retried_once_the_horizon_has_halved(monkeypatch):
 
     from mjadapt import policy, surrogates
     from mjadapt.adapters import Context, lifted_sdp
-    from mjadapt.adapters.base import Objective, StepInput
+    from mjadapt.adapters.base import Objective, StepInput, step_box
     from mjadapt.sdp.solve import SdpResult
 
     task = _task("linear-car")
@@ -412,7 +412,7 @@ def test_refused_horizons_are_retried_once_the_horizon_has_halved(monkeypatch):
     for k, h in enumerate(range(40, 0, -1)):
         s = pi.tau_opt[k]
         step = StepInput(k, s, pi(s), pi.tau_opt[k + 1], None, future=pi.tau_opt[k + 1:k + 1 + h])
-        hold.propose(step, Objective(s, np.asarray(pi.tau_opt[k + 1:k + 1 + h])))
+        hold.propose(step, Objective(s, np.asarray(pi.tau_opt[k + 1:k + 1 + h])), step_box(context, step))
     assert tried == [40, 39, 38, 19, 18, 17, *range(8, 0, -1)]
 
 

@@ -179,7 +179,7 @@ def test_direct_program_on_real_car_states_matches_cvxpy():
     pi = policy.load_or_train(task, progress=False)
     sur = surrogates.load_or_train(task, "deploy", pi, progress=False)
     low, high = np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float)
-    half = np.minimum(task.adapter.horizon_box * (high - low), (high - low) / 2)
+    half = np.minimum(0.1 * (high - low), (high - low) / 2)   # a box of pi* +- 10 % of the range
     nets = HorizonNets(sur, low, high)
     net = nets.box_net(10, "hold", "terminal", half)
     box = (-np.ones(net.n_action), np.ones(net.n_action))

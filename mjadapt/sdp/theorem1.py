@@ -30,7 +30,7 @@ from .solve import Compiled, ProgramCache, SdpResult, finite, guarded, over_cov_
 
 
 class _Theorem1Program:
-    def __init__(self, net: ReluNet, pattern, scale, low, high, delta, families, convex_concave: bool,
+    def __init__(self, net: ReluNet, pattern, scale, delta, families, convex_concave: bool,
                  flat_reg: float):
         lift = self.lift = Lift(net, pattern, with_state=True, with_action=True, state_scale=scale)
         self.relu = ReluQC(lift, families)
@@ -56,8 +56,9 @@ class _Theorem1Program:
             self.mumu = cp.Parameter((m, m), name="mu_k_outer")
             self.mu.value, self.mumu.value = np.zeros(m), np.zeros((m, m))
             G = G + (2 * self.mu @ self.V - cp.trace(self.mumu @ self.U)) * ee
-        low, high = np.asarray(low, float), np.asarray(high, float)
-        cons += [self.out.lmi(G, self.omega_t), self.U @ low <= self.V, self.V <= self.U @ high,
+        # the step's action box as parameters (adapters.base.step_box): U ℓ is DPP (U a variable)
+        self.low, self.high = cp.Parameter(m, name="box_low"), cp.Parameter(m, name="box_high")
+        cons += [self.out.lmi(G, self.omega_t), self.U @ self.low <= self.V, self.V <= self.U @ self.high,
                 cp.trace(self.U) * delta <= self.tau2]
         obj = cp.log_det(self.omega_t) - flat_reg * cp.trace(self.omega_t) if flat_reg else cp.log_det(self.omega_t)
         self.problem = cp.Problem(cp.Maximize(obj), cons)
@@ -73,12 +74,13 @@ class _DirectTheorem1:
     form below OutputForm.SCHUR_FROM unstable neurons, its Schur complement from there on).
     """
 
-    def __init__(self, lift: Lift, families, low, high, delta, flat_reg: float):
+    def __init__(self, lift: Lift, families, delta, flat_reg: float):
         self.lift, self.relu = lift, ReluQC(lift, families, parameters=False)
-        self.low, self.high, self.delta, self.flat_reg = low, high, delta, flat_reg
+        self.delta, self.flat_reg = delta, flat_reg
 
-    def build(self, Qs, coef, d, frame, mu=None) -> tuple[ConeProgram, dict]:
-        """frame: B⁻¹ (k×k) of the output's frame r = B r̃, Ω = B⁻ᵀΩ̃B⁻¹ (σ⁻¹I: the residual scale)."""
+    def build(self, Qs, coef, d, frame, low, high, mu=None) -> tuple[ConeProgram, dict]:
+        """frame: B⁻¹ (k×k) of the output's frame r = B r̃, Ω = B⁻ᵀΩ̃B⁻¹ (σ⁻¹I: the residual scale);
+        low, high: the step's action box."""
         lift, m, k = self.lift, self.lift.net.n_action, self.lift.net.n_out
         N, E_a = lift.N, lift.E_a
         prog = ConeProgram()
@@ -118,7 +120,7 @@ class _DirectTheorem1:
         for c, I in ineq:
             prog.linear("nonneg", [(c, I)], 0.0, lift.H)
         # Uℓ ≤ V ≤ Uu and tr(U)δ ≤ τ₂
-        Ul, Uh = np.einsum("pab,b->pa", BU, self.low), np.einsum("pab,b->pa", BU, self.high)
+        Ul, Uh = np.einsum("pab,b->pa", BU, low), np.einsum("pab,b->pa", BU, high)
         prog.linear("nonneg", [(v["V"], np.eye(m)), (v["U"], -Ul)], 0.0, m)
         prog.linear("nonneg", [(v["V"], -np.eye(m)), (v["U"], Uh)], 0.0, m)
         trU = np.einsum("paa->p", BU)[:, None]
@@ -154,13 +156,12 @@ class PaperSDP:
         self.low = np.atleast_1d(np.asarray(low, float))
         self.high = np.atleast_1d(np.asarray(high, float))
         self.programs = ProgramCache(
-            lambda pat, sc: _Theorem1Program(net, pat, sc, self.low, self.high, delta, families,
-                                            convex_concave, flat_reg),
+            lambda pat, sc: _Theorem1Program(net, pat, sc, delta, families, convex_concave, flat_reg),
             max_programs)
         # direct programs: their layouts (Lift, families) per pattern; building one is no compilation
         self.layouts = ProgramCache(
             lambda pat, sc: _DirectTheorem1(Lift(net, pat, with_state=True, with_action=True, state_scale=sc),
-                                            families, self.low, self.high, delta, flat_reg),
+                                            families, delta, flat_reg),
             max_programs)
         self._settings = {}   # per LMI size class (direct.reusable_settings)
         self.solvers = SolverCache()
@@ -170,24 +171,27 @@ class PaperSDP:
     def problem(self) -> cp.Problem | None:
         return getattr(self.last, "problem", None)
 
-    def solve(self, state_mean, state_cov, rho, target, linearise_at=None) -> SdpResult:
+    def solve(self, state_mean, state_cov, rho, target, linearise_at=None, box=None) -> SdpResult:
         """a^c = U⁻¹V and the certified Ω; never raises (ok=False with a reason).
 
         linearise_at: μ_k of the convex–concave experiment (needs convex_concave=True).
+        box: (low, high) of this step's action box (None: the program's own).
         """
+        low, high = (self.low, self.high) if box is None else (np.atleast_1d(np.asarray(b, float)) for b in box)
         return guarded(
             lambda: self._solve(np.asarray(state_mean, float).reshape(-1),
                                 np.atleast_2d(np.asarray(state_cov, float)), float(rho),
-                                np.asarray(target, float).reshape(-1), linearise_at),
+                                np.asarray(target, float).reshape(-1), linearise_at, low, high),
             lambda why: SdpResult(None, None, "exception", False, 0.0, float("nan"), why))
 
-    def _solve(self, mean, cov, rho, target, mu) -> SdpResult:
-        if not (finite(mean, cov, target) and np.isfinite(rho) and rho > 0):
+    def _solve(self, mean, cov, rho, target, mu, low, high) -> SdpResult:
+        if not (finite(mean, cov, target, low, high) and np.isfinite(rho) and rho > 0):
             return SdpResult(None, None, "bad_input", False, 0.0, float("nan"), "non-finite input")
-        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, mu), cov, COV_EPS_LADDER)
+        return over_cov_ladder(lambda c: self._attempt(mean, c, rho, target, mu, low, high), cov,
+                               COV_EPS_LADDER)
 
-    def _attempt(self, mean, cov, rho, target, mu) -> SdpResult:
-        bounds = preactivation_bounds(self.net, mean, cov, rho, self.low, self.high)
+    def _attempt(self, mean, cov, rho, target, mu, low, high) -> SdpResult:
+        bounds = preactivation_bounds(self.net, mean, cov, rho, low, high)
         pattern = stability(bounds)
         sbin, sc = state_scale(cov, rho)
         mu = None if mu is None else np.atleast_1d(np.asarray(mu, float))
@@ -198,11 +202,12 @@ class PaperSDP:
                 raise ValueError("linearise_at needs convex_concave=True")
             frame = np.eye(self.net.n_out) / scale   # Ω̃ = σ²Ω, as the compiled program
             return self._attempt_direct(self.layouts.get(pattern, sbin, sc), mean, bounds, pattern, Qs,
-                                        target, frame, mu)
+                                        target, frame, mu, low, high)
         prog = self.last = self.programs.get(pattern, sbin, sc)
         c, d0 = prog.lift.offsets(mean)
         prog.relu.update(c, *unstable_bounds(bounds, pattern))
         prog.Qs.value = Qs
+        prog.low.value, prog.high.value = low, high
         prog.out.update(d0 - target, scale)
         if mu is not None:
             prog.mu.value, prog.mumu.value = mu, np.outer(mu, mu)
@@ -210,14 +215,14 @@ class PaperSDP:
         if not out.ok:
             return SdpResult(None, None, out.status, False, 0.0, out.solver_ms, out.reason)
         return self._result(prog.U.value, prog.V.value, prog.omega_t.value, prog.tau1.value, prog.tau2.value,
-                            np.eye(self.net.n_out) / scale, out.status, out.solver_ms)
+                            np.eye(self.net.n_out) / scale, out.status, out.solver_ms, low, high)
 
-    def _attempt_direct(self, layout, mean, bounds, pattern, Qs, target, frame, mu) -> SdpResult:
+    def _attempt_direct(self, layout, mean, bounds, pattern, Qs, target, frame, mu, low, high) -> SdpResult:
         self.last = layout
         lift, m, k = layout.lift, self.net.n_action, self.net.n_out
         c, d0 = lift.offsets(mean)
         coef = layout.relu.coefficients(c, *unstable_bounds(bounds, pattern)) if layout.relu.families else None
-        prog, v = layout.build(Qs, coef, d0 - target, frame, mu)
+        prog, v = layout.build(Qs, coef, d0 - target, frame, low, high, mu)
         large = lift.H >= OutputForm.SCHUR_FROM
         if large not in self._settings:
             self._settings[large] = reusable_settings(large, **(self.solver_opts or {}))
@@ -229,9 +234,9 @@ class PaperSDP:
             return SdpResult(None, None, sol.status, False, 0.0, sol.solver_ms, f"solver status {sol.status}")
         x = sol.x
         return self._result(sym_value(x[v["U"]], m), x[v["V"]], sym_value(x[v["om"]], k), x[v["tau1"]][0],
-                            x[v["tau2"]][0], frame, sol.status, sol.solver_ms)
+                            x[v["tau2"]][0], frame, sol.status, sol.solver_ms, low, high)
 
-    def _result(self, U, V, om_t, tau1, tau2, frame, status, solver_ms) -> SdpResult:
+    def _result(self, U, V, om_t, tau1, tau2, frame, status, solver_ms, low, high) -> SdpResult:
         """a^c = U⁻¹V and Ω = B⁻ᵀΩ̃B⁻¹ (frame = B⁻¹) from the solver's values, or the failure
         that prevents them."""
         fail = lambda why: SdpResult(None, None, status, False, 0.0, solver_ms, why)
@@ -250,7 +255,7 @@ class PaperSDP:
                  # the relaxed action set is {a : −aᵀUa + 2aᵀV + τ₂ ≥ 0}; at a = 0 it reads τ₂ ≥ 0
                  "zero_action_margin": tau2,
                  # Uℓ ≤ V ≤ Uu bounds U⁻¹V to the box only for diagonal U (always for m = 1)
-                 "in_box": bool(np.all(action >= self.low - 1e-9) and np.all(action <= self.high + 1e-9)),
+                 "in_box": bool(np.all(action >= low - 1e-9) and np.all(action <= high + 1e-9)),
                  "log_det_omega": float(np.linalg.slogdet(omega)[1])}
         return SdpResult(action, omega, status, True, 0.0, solver_ms, "", extra)
 

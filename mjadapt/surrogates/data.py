@@ -73,8 +73,11 @@ class Dataset:
 
 
 def resolve_variant(task, variant: str | Variant | None) -> Variant:
-    """The variant whose surrogates these are: without its events (Task.dynamics_variant)."""
-    return task.dynamics_variant(variant if isinstance(variant, Variant) else task.variant(variant))
+    """The variant whose surrogates these are: its physics without its run settings
+    (``deploy+tracking=path`` -> ``deploy``) and without its events (Task.dynamics_variant)."""
+    v = variant if isinstance(variant, Variant) else task.variant(variant)
+    v = v if v.physics == v.name else Variant(v.physics, v.deployment)
+    return task.dynamics_variant(v)
 
 
 def action_bounds(task) -> tuple[np.ndarray, np.ndarray]:

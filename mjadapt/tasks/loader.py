@@ -19,9 +19,9 @@ from mjadapt.safety.spec import parse_safety
 from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, build, check_name, show
 from mjadapt.tasks.files import TASK_PATH_VAR, find_task_file, is_task_path, resolve_mjcf, task_ids
-from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task
+from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task, check_tracking
 from mjadapt.tasks.physics import check_physics
-from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
+from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec, TrackingSpec
 
 
 def load_task(task_id: str | Path) -> Task:
@@ -90,7 +90,16 @@ def load_task_file(path: Path) -> Task:
 
     deployment = deployment_params(data["deployment"], f"{name}: [deployment]")
     resolve_mjcf(path, deployment.mjcf)
-    objective = build(scenario.ObjectiveParams, data.get("objective", {}), f"{name}: [objective]")
+    raw_objective = data.get("objective", {})
+    if not isinstance(raw_objective, dict):
+        raise TaskError(f"{name}: [objective] = {show(raw_objective)}: expected a table")
+    tracking_keys = {f.name for f in dataclasses.fields(TrackingSpec)}
+    tracking = build(TrackingSpec, {k: v for k, v in raw_objective.items() if k in tracking_keys},
+                     f"{name}: [objective]")
+    check_tracking(scenario, tracking.tracking, f"{name}: [objective] tracking")
+    objective = build(scenario.ObjectiveParams,
+                      {k: v for k, v in raw_objective.items() if k not in tracking_keys},
+                      f"{name}: [objective]")
     policy = build(PolicySpec, data.get("policy", {}), f"{name}: [policy]")
     surrogate = build(SurrogateSpec, data["surrogate"], f"{name}: [surrogate]")
     adapter = build(AdapterSpec, data.get("adapter", {}), f"{name}: [adapter]")
@@ -143,11 +152,18 @@ def load_task_file(path: Path) -> Task:
         sweep.append((param, tuple(float(v) for v in values)))
     maps = _shift_maps(name, raw_maps, dict(sweep), deployment_params, deployment_table)
 
-    return Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
+    task = Task(id=task_id, scenario=data["scenario"], title=str(data.get("title", task_id)),
                 path=path, episode=episode, training=training, deployment=deployment,
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
                 variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench,
-                safety=safety)
+                safety=safety, tracking=tracking)
+    for field_name in ("variants", "option_variants"):
+        for vname in getattr(bench, field_name):
+            try:
+                task.variant(vname)
+            except TaskError as err:
+                raise TaskError(f"{name}: [bench] {field_name}: {err}") from None
+    return task
 
 
 def _check_table_name(file: str, table: str, kind: str, value: str) -> None:

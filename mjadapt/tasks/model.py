@@ -16,17 +16,37 @@ from mjadapt.scenarios import scenario_module
 from mjadapt.schema import TaskError, as_dict, build, show
 from mjadapt.tasks.files import resolve_mjcf
 from mjadapt.tasks.physics import check_physics
-from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
+from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec, TrackingSpec
 
 DEFAULT_VARIANT = "deploy"
 
 
 @dataclass(frozen=True)
 class Variant:
-    """A named deployment setting: the deployment parameters it resolves to."""
+    """A named deployment setting: the deployment parameters it resolves to, and optionally
+    run settings of the adapters (``--set objective.tracking=path``, ``--set
+    adapter.action_box=full``; :data:`RUN_SETTINGS`). ``physics`` names the variant without
+    them: its surrogates (run settings change no physics)."""
 
     name: str
     deployment: Any
+    settings: tuple[tuple[str, Any], ...] = ()
+    physics: str = ""
+
+    def __post_init__(self):
+        if not self.physics:
+            object.__setattr__(self, "physics", self.name)
+
+    @property
+    def tracking(self) -> str | None:
+        """The tracking kind this variant sets (None: the task file's)."""
+        return dict(self.settings).get("tracking")
+
+
+#: ``--set`` keys outside [deployment] that a variant may carry, key -> table: they change what
+#: the adapters compute, not the physics, so the variant keeps its deployment's surrogates and
+#: pi*. ``tracking``: the objective (time or path); ``action_box``: the box every optimiser searches.
+RUN_SETTINGS = {"tracking": "objective", "action_box": "adapter"}
 
 
 @dataclass(frozen=True)
@@ -61,6 +81,7 @@ class Task:
     maps: tuple[ShiftMap, ...] = ()
     bench: BenchSpec = BenchSpec()
     safety: Any = None     # mjadapt.safety.spec.SafetySpec of the [safety] table, or None
+    tracking: TrackingSpec = TrackingSpec()
 
     @property
     def variant_names(self) -> list[str]:
@@ -81,23 +102,42 @@ class Task:
                 key, eq, value = pair.partition("=")
                 if not eq:
                     raise TaskError(f"variant {show(name)}: {show(pair)} is not key=value")
-                sets.append(f"deployment.{key}={value}")
+                table = RUN_SETTINGS.get(key, "deployment")
+                sets.append(f"{table}.{key}={value}")
             v = self.derive(base, sets)
         return v
 
+    def with_variant(self, variant: Variant) -> "Task":
+        """This task as a run of ``variant`` computes it: its run settings applied."""
+        task = self
+        for key, value in variant.settings:
+            if RUN_SETTINGS[key] == "objective":
+                task = dataclasses.replace(task, tracking=dataclasses.replace(task.tracking, **{key: value}))
+            else:
+                task = dataclasses.replace(task, adapter=dataclasses.replace(task.adapter, **{key: value}))
+        return task
+
     def derive(self, variant: str | None, sets: list[str]) -> Variant:
-        """The variant with ``--set deployment.KEY=VALUE`` overrides applied, validated like a
-        ``[variants.NAME]`` table; named ``BASE+key=value+...`` (keys sorted, values canonical),
-        a file-name-safe name that :meth:`variant` reads back, so caches key on it."""
+        """The variant with ``--set deployment.KEY=VALUE`` overrides (and the run settings of
+        :data:`RUN_SETTINGS`) applied, validated like a ``[variants.NAME]`` table; named
+        ``BASE+key=value+...`` (keys sorted, values canonical), a file-name-safe name that
+        :meth:`variant` reads back, so caches key on it. Run settings change no physics:
+        ``physics`` names the variant without them, whose surrogates the run uses (pi* and the
+        surrogates do not depend on them)."""
         base = self.variant(variant)
         overrides: dict[str, Any] = {}
+        settings = dict(base.settings)
         for item in sets:
             key, eq, raw = item.partition("=")
             table, dot, field_name = key.strip().partition(".")
             if not eq or not dot or not field_name:
                 raise TaskError(f"--set {show(item)}: expected TABLE.KEY=VALUE, e.g. deployment.speed=5.4")
+            if RUN_SETTINGS.get(field_name) == table:
+                settings[field_name] = self._run_setting(table, field_name, _parse_value(raw.strip(), item))
+                continue
             if table != "deployment":
-                raise TaskError(f"--set {show(item)}: only deployment parameters can be set "
+                known = ", ".join(f"{t}.{k}" for k, t in RUN_SETTINGS.items())
+                raise TaskError(f"--set {show(item)}: only deployment parameters and {known} can be set "
                                 f"(they define a variant); edit a copy of the task file for [{table}]")
             if field_name == "mjcf":
                 raise TaskError(f"--set {show(item)}: a variant changes parameters, not the model file")
@@ -116,8 +156,29 @@ class Task:
                 raise TaskError(f"--set deployment.{key}={show(overrides[key])}: values of a variant "
                                 f"name may use only letters, digits and . _ -")
             pairs.append(f"{key}={text}")
-        name = OVERRIDE_SEP.join([base.name, *pairs]) if pairs else base.name
-        return Variant(name, params)
+        physics = OVERRIDE_SEP.join([base.physics, *pairs])
+        own = self.with_variant(Variant(base.name, base.deployment))   # the task file's settings
+        settings = {k: v for k, v in settings.items() if v != _run_value(own, k)}   # one name per run
+        old = dict(base.settings)
+        pairs += [f"{k}={_canonical(v)}" for k, v in settings.items() if old.get(k) != v]
+        name = OVERRIDE_SEP.join([base.name, *sorted(pairs)])
+        return Variant(name, params, tuple(sorted(settings.items())), physics)
+
+    def _run_setting(self, table: str, key: str, value: Any) -> Any:
+        """A run setting's value, validated like the task file's table (one-line TaskError)."""
+        where = f"--set {table}"
+        spec = self.tracking if table == "objective" else self.adapter
+        try:
+            built = build(type(spec), {**as_dict(spec), key: value}, where)
+        except TaskError as err:   # "--set objective tracking = .." -> "--set objective.tracking = .."
+            raise TaskError(str(err).replace(f"{where} ", f"{where}.", 1)) from None
+        if key == "tracking":
+            check_tracking(scenario_module(self.scenario), built.tracking, "--set objective.tracking")
+        value = getattr(built, key)
+        if not _SAFE_VALUE.fullmatch(_canonical(value)):
+            raise TaskError(f"--set {table}.{key}={value!r}: values of a variant name may use only "
+                            f"letters, digits and . _ -")
+        return value
 
     def dynamics_variant(self, v: Variant) -> Variant:
         """The variant whose surrogates ``v`` uses: ``v`` without its events (deployment fields
@@ -164,9 +225,21 @@ class Task:
             "episode": as_dict(self.episode),
             "training": as_dict(self.training),
             "deployment": as_dict(v.deployment),
-            "objective": as_dict(self.objective),
+            "objective": {**as_dict(self.objective), **as_dict(self.with_variant(v).tracking)},
             "sweep": {k: list(vals) for k, vals in self.sweep},
         }
+
+
+def _run_value(task: "Task", key: str) -> Any:
+    """The task's own value of a run setting (:data:`RUN_SETTINGS`)."""
+    return getattr(task.tracking if RUN_SETTINGS[key] == "objective" else task.adapter, key)
+
+
+def check_tracking(scenario, kind: str, where: str) -> None:
+    """``tracking = "path"`` needs a scenario with a path (``PATH_INDICES``): one line otherwise."""
+    if kind == "path" and getattr(scenario, "PATH_INDICES", None) is None:
+        raise TaskError(f"{where} = 'path': scenario {scenario.__name__.rsplit('.', 1)[-1]!r} has no "
+                        f"path to follow (it declares no PATH_INDICES); use 'time'")
 
 
 def _fingerprint_fields(obj: Any) -> Any:
