@@ -1,4 +1,4 @@
-"""Method specs ``OPTIMISER[@H][+cmp]`` and the one path that composes them.
+"""Method specs ``OPTIMISER[@H][~online][+cmp]`` and the one path that composes them.
 
 A method is a composition, not a class: an optimiser (one file in
 ``mjadapt/adapters/``, one registry line) proposes a candidate for an
@@ -6,8 +6,10 @@ A method is a composition, not a class: an optimiser (one file in
 ``+cmp`` wraps any optimiser in Algorithm 1's comparison step, eq. (12):
 keep the candidate only if mu*_NN predicts it tracks tau_opt(t+1) better than
 pi*. ``@1`` (the default) is the paper's eq. (mainopt); the paper's Algorithm 1
-is ``paper-sdp+cmp``. Every component applies to every optimiser that can
-honour it; the parser rejects what an optimiser cannot honour in one line,
+is ``paper-sdp+cmp``. ``~online`` swaps the fixed surrogates for ones that start from
+the ``nominal`` variant's and learn from the episode's own transitions
+(:mod:`mjadapt.surrogates.online`), for the optimiser's model and +cmp's mu*_NN alike.
+Every component applies to every optimiser that can honour it; the parser rejects what an optimiser cannot honour in one line,
 so that any difference in a table is the effect of one named component.
 
 Specs are parsed once, where they enter (:func:`resolve`: the CLI's strings, a bench
@@ -39,7 +41,7 @@ ALIASES = {
 #: (a task's own is its ``[adapter] lookahead_steps``).
 ROSTER_HORIZON = 10
 
-_SUFFIX = re.compile(r"([@+])([^@+]*)")
+_SUFFIX = re.compile(r"([@+~])([^@+~]*)")
 
 
 @dataclass(frozen=True)
@@ -49,18 +51,20 @@ class MethodSpec:
     optimiser: str
     horizon: int = 1
     compare: bool = False
+    online: bool = False                # surrogates learn from the episode (surrogates/online.py)
     model: str | None = "mu"            # what the optimiser's objective rolls through
     given: str = field(default="", compare=False)   # as typed (may be an alias)
 
     @property
     def text(self) -> str:
-        """The canonical spec: ``OPTIMISER[@H][+cmp]`` with @1 omitted."""
+        """The canonical spec: ``OPTIMISER[@H][~online][+cmp]`` with @1 omitted."""
         return self.optimiser + (f"@{self.horizon}" if self.horizon != 1 else "") + \
-            ("+cmp" if self.compare else "")
+            ("~online" if self.online else "") + ("+cmp" if self.compare else "")
 
     @property
     def components(self) -> dict:
-        return {"optimiser": self.optimiser, "model": self.model, "horizon": self.horizon,
+        model = f"{self.model}~online" if self.online else self.model
+        return {"optimiser": self.optimiser, "model": model, "horizon": self.horizon,
                 "compare": self.compare}
 
     @property
@@ -73,12 +77,12 @@ class MethodSpec:
 
 
 def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
-    """``OPTIMISER[@H][+cmp]`` -> MethodSpec; a bad spec raises a one-line TaskError."""
+    """``OPTIMISER[@H][~online][+cmp]`` -> MethodSpec; a bad spec raises a one-line TaskError."""
     if isinstance(text, MethodSpec):
         return text
     given = _given or str(text).strip()
     where = f"method {given!r}"
-    m = re.match(r"[^@+]*", str(text).strip())
+    m = re.match(r"[^@+~]*", str(text).strip())
     name, rest = m.group(0), str(text).strip()[m.end():]
     if name in ALIASES and _given is None:
         return parse_spec(ALIASES[name] + rest, given)
@@ -87,7 +91,7 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     if name not in OPTIMISERS:
         raise TaskError(f"{where}: unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)}; "
                         f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")
-    horizon, compare, pos = None, False, 0
+    horizon, compare, online, pos = None, False, False, 0
     for sm in _SUFFIX.finditer(rest):
         if sm.start() != pos:
             break
@@ -99,21 +103,29 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
             if not re.fullmatch(r"[0-9]+", word) or int(word) < 1:
                 raise TaskError(f"{where}: horizon '@{word}' must be an integer >= 1")
             horizon = int(word)
+        elif sign == "~":
+            if word != "online":
+                raise TaskError(f"{where}: unknown suffix '~{word}' (known: ~online)")
+            if online:
+                raise TaskError(f"{where}: duplicate suffix '~online'")
+            online = True
         elif word == "cmp":
             if compare:
                 raise TaskError(f"{where}: duplicate suffix '+cmp'")
             compare = True
         else:
-            raise TaskError(f"{where}: unknown suffix '+{word}' (known: @H, +cmp)")
+            raise TaskError(f"{where}: unknown suffix '+{word}' (known: @H, ~online, +cmp)")
     if pos != len(rest):
-        raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][+cmp])")
+        raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][~online][+cmp])")
     horizon = 1 if horizon is None else horizon
     cls = optimiser_class(name)
     if cls.max_horizon is not None and horizon > cls.max_horizon:
         raise TaskError(f"{where}: horizon > {cls.max_horizon} not supported by {name}")
     if compare and not cls.comparable:
         raise TaskError(f"{where}: +cmp does not apply to {name} (it proposes pi* itself)")
-    return MethodSpec(name, horizon, compare, cls.model, given)
+    if online and not (cls.needs_surrogates and cls.model in ("mu", "deep")):
+        raise TaskError(f"{where}: ~online does not apply to {name} (it reads no learned surrogate)")
+    return MethodSpec(name, horizon, compare, online=online, model=cls.model, given=given)
 
 
 #: What the default roster leaves out of the full factorial grid, and why (measured on the
@@ -133,10 +145,18 @@ ROSTER_EXCLUDED = {
 }
 
 
+#: The ``~online`` methods of the default roster: online variants of a few key methods beside
+#: their fixed counterparts (the shift maps' two and the best planner with +cmp), not the whole
+#: factorial grid again. paper-sdp is left out: Theorem 1's cvxpy program would be compiled
+#: again after every update (~0.2 s a step). Every other ``~online`` spec still runs by name.
+ONLINE_ROSTER = ("lifted-sdp~online+cmp", "grid@10~online+cmp", "cem@10~online")
+
+
 def default_roster(task=None) -> list[str]:
     """The factorial roster: every optimiser with and without +cmp at H = 1, and every
     optimiser that honours a horizon at H = the task's ``lookahead_steps`` (with and
-    without), less :data:`ROSTER_EXCLUDED` (duplicates and combinations too slow to bench)."""
+    without), less :data:`ROSTER_EXCLUDED` (duplicates and combinations too slow to bench);
+    then :data:`ONLINE_ROSTER`."""
     h = task.adapter.lookahead_steps if task is not None else ROSTER_HORIZON
     out = []
     for name in OPTIMISERS:
@@ -146,17 +166,18 @@ def default_roster(task=None) -> list[str]:
             if (name, 1 if hh == 1 else "H") in ROSTER_EXCLUDED:
                 continue
             for cmp in ([False, True] if cls.comparable else [False]):
-                out.append(MethodSpec(name, hh, cmp, cls.model).text)
-    return out
+                out.append(MethodSpec(name, hh, cmp, model=cls.model).text)
+    return out + [parse_spec(s).text for s in ONLINE_ROSTER]
 
 
 def sort_key(spec: str | MethodSpec) -> tuple:
-    """Registry order of the optimiser, then H, then without/with +cmp (for tables)."""
+    """Registry order of the optimiser, then H, then without/with +cmp, each fixed then
+    ~online (for tables)."""
     try:
         s = parse_spec(spec)
     except TaskError:
-        return (len(OPTIMISERS), 0, 0, str(spec))
-    return (list(OPTIMISERS).index(s.optimiser), s.horizon, s.compare, s.text)
+        return (len(OPTIMISERS), 0, 0, 0, str(spec))
+    return (list(OPTIMISERS).index(s.optimiser), s.horizon, s.compare, s.online, s.text)
 
 
 class Method:
@@ -188,6 +209,10 @@ class Method:
 
     def reset(self) -> None:
         self.optimiser.reset()
+
+    def model_updated(self) -> None:
+        """The ``~online`` surrogates changed after a step (see Optimiser.model_updated)."""
+        self.optimiser.model_updated()
 
     def objective(self, step: StepInput) -> Objective:
         h = self.spec.horizon
@@ -229,4 +254,4 @@ def resolve(specs: Iterable[str | MethodSpec] | None, task=None) -> list[MethodS
 
 
 __all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "resolve",
-           "ROSTER_EXCLUDED", "ROSTER_HORIZON"]
+           "ROSTER_EXCLUDED", "ROSTER_HORIZON", "ONLINE_ROSTER"]

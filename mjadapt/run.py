@@ -1,8 +1,10 @@
 """One benchmark run: a task variant, an environment, several methods, one seed.
 
 All methods share tau_opt and the seed and go into one metrics file and one
-recording. Methods are specs ``OPTIMISER[@H][+cmp]`` (mjadapt.methods), parsed
-once at the door; none given means the factorial default roster. A method whose
+recording. Methods are specs ``OPTIMISER[@H][~online][+cmp]`` (mjadapt.methods), parsed
+once at the door; none given means the factorial default roster. ``~online`` methods
+each get their own copy of the ``nominal`` variant's surrogates that learns during the
+episode (:mod:`mjadapt.surrogates.online`). A method whose
 optimiser takes its budget from another's measured decision times (``pso-p95``:
 paper-sdp's p95) gets it from the runner (:func:`measured_budget_ms`); the
 parse orders such a source before it.
@@ -10,6 +12,7 @@ parse orders such a source before it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -25,6 +28,7 @@ from mjadapt.scenarios import ENVIRONMENTS, make_deployment_env, make_env
 from mjadapt.scenarios.scene import scene_of
 from mjadapt.schema import TaskError, as_dict
 from mjadapt.sdp.certificate import ReachCertifier
+from mjadapt.surrogates.online import OnlineSurrogates
 from mjadapt.tasks import MAX_SEED, Task, load_task
 from mjadapt.threads import pinned
 
@@ -53,7 +57,8 @@ def measured_budget_ms(spec: MethodSpec, rows: list[dict]) -> float | None:
 def execute(task: Task | str | Path, variant: str | None = None, env: str = "deployment",
             methods: Sequence[str | MethodSpec] | None = None, seed: int = 0, steps: int | None = None,
             out: Path | None = None, record: bool = True, progress: bool = True,
-            params=None, on_trace=None, surrogate_variant=None) -> tuple[Path, dict]:
+            params=None, on_trace=None, surrogate_variant=None,
+            reference_variant=None) -> tuple[Path, dict]:
     """Run ``methods`` on one task variant; writes DIR/metrics.json (last) and the recording.
 
     task: a loaded :class:`~mjadapt.tasks.Task`, or a task id / task file (loaded here,
@@ -69,14 +74,30 @@ def execute(task: Task | str | Path, variant: str | None = None, env: str = "dep
     :class:`mjadapt.episode.Trace` (states, actions, errors, solve times) as it finishes.
     surrogate_variant: a variant name or :class:`mjadapt.tasks.Variant` whose surrogates
     the adapters use instead of the variant's (e.g. retrained at a shift-map point).
+    reference_variant: the variant (name or Variant) whose surrogates are the reference of the
+    model-error metrics (:func:`reference_surrogates`).
     """
     with pinned():
         return _execute(task if isinstance(task, Task) else load_task(task), variant, env, methods,
-                        seed, steps, out, record, progress, params, on_trace, surrogate_variant)
+                        seed, steps, out, record, progress, params, on_trace, surrogate_variant,
+                        reference_variant)
+
+
+def reference_surrogates(task: Task, deployment, sur, surrogate_variant, reference_variant, pi,
+                         progress: bool):
+    """The surrogates fitted at the deployment's true setting (the model-error metrics'
+    reference, ``Context.reference``), or None: ``reference_variant``'s when given, else the
+    run's own when they were fitted at the environment's parameters (a variant's own run,
+    a map point with retrained surrogates; not a shifted point or a scheduled change)."""
+    if reference_variant is not None:
+        return sur_mod.load_or_train(task, reference_variant, pi, progress=progress)
+    if getattr(deployment, "schedule", ()):
+        return None
+    return sur if sur_mod.resolve_variant(task, surrogate_variant).deployment == deployment else None
 
 
 def _execute(task: Task, variant, env, methods, seed, steps, out, record, progress, params, on_trace,
-             surrogate_variant) -> tuple[Path, dict]:
+             surrogate_variant, reference_variant) -> tuple[Path, dict]:
     v = task.variant(variant)
     if env not in ENVIRONMENTS:
         raise TaskError(f"unknown env {env!r} (known: {', '.join(ENVIRONMENTS)})")
@@ -96,16 +117,20 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
         raise TaskError("explicit deployment params need env='deployment'")
 
     pi = policy_mod.load_or_train(task, progress=progress)
-    sur = None
+    sur = reference = nominal = None
     if env == "deployment":
         sur = sur_mod.load_or_train(task, surrogate_variant or v.name, pi, progress=progress)
+        reference = reference_surrogates(task, params if params is not None else v.deployment, sur,
+                                         surrogate_variant or v.name, reference_variant, pi, progress)
+        if any(s.online for s in specs):   # where the online surrogates start (surrogates/online.py)
+            nominal = sur_mod.load_or_train(task, "nominal", pi, progress=progress)
 
     def new_env():
         if params is not None:
             return make_deployment_env(task, seed=seed, steps=steps, params=params)
         return make_env(task, env, v.name, seed=seed, steps=steps)
 
-    context = Context(task=task, policy=pi, surrogates=sur, seed=seed)
+    context = Context(task=task, policy=pi, surrogates=sur, seed=seed, reference=reference)
     out = Path(out) if out else default_out(task.id, v.name, env, seed)
     out.mkdir(parents=True, exist_ok=True)
     cache.remove_stale_temporaries(out, ("recording.rrd", "metrics.json"))
@@ -130,10 +155,14 @@ def _execute(task: Task, variant, env, methods, seed, steps, out, record, progre
     try:
         for i, spec in enumerate(specs, 1):
             label = f"method {i}/{len(specs)} {spec.text}"
+            ctx = context
+            if spec.online:   # its own copy of the nominal surrogates, learning as it goes
+                ctx = dataclasses.replace(context, surrogates=OnlineSurrogates.start_from(nominal, task.adapter))
             # one certifier per method: it keeps its whitening frame and compiled programs, so a
             # shared one would make a method's certificates depend on the methods run before it
-            certifier = ReachCertifier(sur.relu_net) if sur is not None else None
-            trace = run_method(context, spec, new_env(), steps, certifier=certifier, observers=observers,
+            certifier = (ReachCertifier(ctx.surrogates.relu_net, parametric_output=spec.online)
+                         if ctx.surrogates is not None else None)
+            trace = run_method(ctx, spec, new_env(), steps, certifier=certifier, observers=observers,
                                progress=label if progress else False,
                                budget_ms=measured_budget_ms(spec, runs))
             if on_trace is not None:

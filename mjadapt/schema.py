@@ -26,10 +26,10 @@ class TaskError(ValueError):
 
 
 # Task, variant and method names become file and folder names (runs/, .cache/, recordings),
-# so one pattern for all: lower-case letters, digits and _ . + = @ - (for derived names such
-# as ``deploy+wheelbase=1.9`` or ``grid@10+cmp``), never a path separator, never ``..``,
+# so one pattern for all: lower-case letters, digits and _ . + = @ ~ - (for derived names such
+# as ``deploy+wheelbase=1.9`` or ``grid@10~online+cmp``), never a path separator, never ``..``,
 # never a leading dot.
-NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_.+=@-]{0,99}")
+NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9_.+=@~-]{0,99}")
 MAX_MAGNITUDE = 1e9   # beyond this a physical parameter is a typo, and float models overflow
 
 
@@ -37,7 +37,7 @@ def check_name(kind: str, name: Any) -> str:
     """``name`` if it is a valid task/variant/method name, else a one-line TaskError."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or ".." in name:
         raise TaskError(f"{kind} {name!r}: not a valid name (lower-case letters, digits and "
-                        f"_ . + = @ -, starting with a letter or digit, no '/' or '..')")
+                        f"_ . + = @ ~ -, starting with a letter or digit, no '/' or '..')")
     return name
 
 
@@ -68,6 +68,8 @@ def _coerce(value: Any, tp: Any, where: str, allow_inf: bool = False) -> Any:
             raise TaskError(f"{where} = {value!r}: expected a list")
         inner = args[0]
         return tuple(_coerce(v, inner, f"{where}[{i}]", allow_inf) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(tp):   # a table inside a table (e.g. a schedule entry)
+        return value if isinstance(value, tp) else build(tp, value, where)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise TaskError(f"{where} = {value!r}: expected a number")
@@ -139,9 +141,11 @@ def require_range(obj: Any, field: str, low: float, high: float) -> None:
 
 
 def as_dict(obj: Any) -> dict:
-    """A JSON-ready dict of a schema dataclass (tuples become lists)."""
+    """A JSON-ready dict of a schema dataclass (tuples become lists, inner tables dicts)."""
     out = {}
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
-        out[f.name] = list(v) if isinstance(v, tuple) else v
+        if isinstance(v, tuple):
+            v = [as_dict(x) if dataclasses.is_dataclass(x) else x for x in v]
+        out[f.name] = v
     return out

@@ -31,6 +31,9 @@ class Context:
     policy: Any                # mjadapt.policy.Policy: pi* and tau_opt
     surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
     seed: int = 0
+    # surrogates fitted at the deployment's true setting: the reference of the model-error
+    # metrics (model_recovery_steps); None where the run has none
+    reference: Any = None
 
     @property
     def low(self) -> np.ndarray:
@@ -169,6 +172,11 @@ class Optimiser(abc.ABC):
 
     def reset(self) -> None:
         """Start of an episode (state kept between steps is cleared here)."""
+
+    def model_updated(self) -> None:
+        """The surrogates learned from the last step (``~online``, once per step). Optimisers
+        that call the surrogates' forwards see the new weights already; those that built
+        programs on ``relu_net`` rebuild them here, so they never decide on a stale net."""
 
     @abc.abstractmethod
     def propose(self, step: StepInput, objective: Objective) -> Decision:

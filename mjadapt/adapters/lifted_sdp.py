@@ -58,8 +58,23 @@ class LiftedSdpAdapter(Optimiser):
                                 f"(the unrolled program fixes the observed state)")
             self.horizon_program = HorizonLiftedSDP(context, "sequence" if self.sequence else "hold")
             return
-        self.program = LiftedSDP(context.surrogates.relu_net, context.low, context.high,
-                                 state_mode=spec.lifted_state)
+        self.program = self._program()
+
+    def _program(self) -> LiftedSDP:
+        """The relaxation on the current mu_NN. Online surrogates change its last layer every
+        step, which a compiled cvxpy program bakes in: with the observed state they take the
+        same program assembled straight into Clarabel (direct, no compilation; the cvxpy
+        path's bounds, symbolic=False), with the state set a recompiled one."""
+        ctx, mode = self.context, self.context.task.adapter.lifted_state
+        direct = getattr(ctx.surrogates, "online", False) and mode == "observed"
+        return LiftedSDP(ctx.surrogates.relu_net, ctx.low, ctx.high, state_mode=mode,
+                         direct=direct, symbolic=False)
+
+    def model_updated(self) -> None:
+        if self.horizon > 1 or self.sequence:
+            self.horizon_program.refresh()
+        else:
+            self.program = self._program()
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         if self.horizon > 1 or self.sequence:
@@ -98,6 +113,11 @@ class HorizonLiftedSDP:
         self.half = np.minimum(context.task.adapter.horizon_box * (high - low), (high - low) / 2)
         self.nets = HorizonNets(context.surrogates, low, high)
         self.programs: dict[int, LiftedSDP] = {}
+
+    def refresh(self) -> None:
+        """The surrogates learned: unroll the current mu_NN again (direct programs compile nothing)."""
+        self.nets.refresh()
+        self.programs = {}
 
     def program(self, h: int) -> LiftedSDP:
         if h not in self.programs:

@@ -38,6 +38,12 @@ class PaperSdpAdapter(Optimiser):
             self.nets = HorizonNets(context.surrogates, context.low, context.high)
         self.program = self.program_for(horizon)
 
+    def model_updated(self) -> None:
+        """Theorem 1's programs are compiled on the net: online, every step recompiles them."""
+        self.programs = {}
+        if self.nets is not None:
+            self.nets.refresh()
+
     def program_for(self, h: int) -> PaperSDP:
         """Theorem 1 on the h-step hold net (h < H only in the episode's last steps)."""
         if h not in self.programs:

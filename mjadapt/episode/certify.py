@@ -57,6 +57,13 @@ class StepCertifier:
         """The real s_k: scores the H-step certificate that ends at k, if any."""
         self.horizon.arrive(k, state)
 
+    def model_updated(self) -> None:
+        """The online surrogates learned: later certificates are computed on the current net
+        (an H-step certificate already pending keeps the net it was computed on)."""
+        if self.certifier is not None:
+            self.certifier.update_net(self.context.surrogates.relu_net)
+        self.horizon.model_updated()
+
     def summary(self) -> dict | None:
         return self.horizon.summary()
 
@@ -155,6 +162,11 @@ class HorizonReach:
         centre = np.zeros_like(target) if res.centre is None else res.centre
         self.pending[k + self.h] = (target - centre, res.omega)   # {r: (r - c)' Omega (r - c) <= 1}
         self.volumes.append(-0.5 * float(np.linalg.slogdet(res.omega)[1]))
+
+    def model_updated(self) -> None:
+        if self.on:
+            self.nets.refresh()
+            self.certifier.update_net(self.nets.net(self.h, self.form))
 
     def arrive(self, k, state) -> None:
         if k in self.pending:

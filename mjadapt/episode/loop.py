@@ -30,6 +30,7 @@ from mjadapt.episode.certify import StepCertifier
 from mjadapt.episode.records import CERT_OK, EpisodeEnd, Event, Observer, StepRecord, Trace
 from mjadapt.episode.trace import TraceBuilder
 from mjadapt.methods import Method, MethodSpec
+from mjadapt.scenarios import schedule
 from mjadapt.scenarios.base import clip_action
 
 Divergence = tuple[int, str]   # (step, reason)
@@ -52,7 +53,8 @@ def run_method(context: Context, spec: MethodSpec, env, steps: int, *, certifier
     method.reset()
     kind = getattr(context.task.adapter, "state_set", "calibrated")
     trace = TraceBuilder(spec, context.policy.tau_opt, len(context.task.episode.action_names),
-                         method.rate_weight, kind if context.surrogates is not None else None)
+                         method.rate_weight, kind if context.surrogates is not None else None,
+                         schedule.first_change_step(env.params, context.task.episode.dt))
     episode = _Episode(context, method, env, kind, certifier, [trace, *observers])
     diverged = episode.start()
     t_start = time.perf_counter()
@@ -156,10 +158,24 @@ class _Episode:
             mean, covs = self.sur.state_sets(prev_s[None], a[None])
             self.state_set = (mean[0], covs[self.kind][0])
             record.state_set, record.other_cov = self.state_set, covs[self.other][0]
+            record.model_error = float(np.linalg.norm(self.sur.mu(prev_s, a) - s))
+            if self.context.reference is not None:
+                record.reference_error = float(np.linalg.norm(self.context.reference.mu(prev_s, a) - s))
+            if getattr(self.sur, "online", False):   # after the step's predictions were made and checked
+                record.update_ms = self._learn(prev_s, a, s)
         record.state, record.observation, record.error = s, obs, error
         self.s, self.prev_action = s, a
         self._emit(record)
         return None
+
+    def _learn(self, s, a, s_next) -> float:
+        """~online: the surrogates learn the transition; whatever holds programs of the old net
+        (the optimiser, the certifier) rebuilds. Its wall time (ms)."""
+        start = time.perf_counter()
+        self.sur.learn(s, a, s_next)
+        self.method.model_updated()
+        self.certs.model_updated()
+        return (time.perf_counter() - start) * 1e3
 
     def end(self, diverged: Divergence | None, wall_s: float) -> None:
         if diverged is not None:

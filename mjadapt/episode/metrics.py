@@ -21,6 +21,16 @@ Truth per step (Trace, filled by trace.py) and per run (:func:`metrics`):
   of the residuals of TIGHTNESS_SAMPLES surface states (1 is perfectly tight); ``certificate_failures``: certified
   steps whose SDP failed, by reason (never dropped; per-step flags in the Trace).
 
+* model error: ``model_error_first`` / ``_last`` is mu_NN's one-step error
+  ||mu_NN(s_t, a_t) - s_{t+1}|| against the real MuJoCo state, mu_NN as it decided (an
+  ``~online`` one before it learned that step), averaged over the first / last
+  EDGE_FRACTION of the steps; ``reference_model_error_*`` the same for the surrogates
+  fitted at the deployment's true setting (Context.reference), and
+  ``model_recovery_steps`` the steps (from the start, or from the scheduled parameter
+  change) until mu_NN's error over a RECOVERY_WINDOW-step window first falls within
+  RECOVERY_FACTOR of the reference's over the same steps (null: no reference, or never:
+  ``model_recovered`` says which).
+
 A diverged episode (``diverged_at = k``) is measured over its finite steps before k.
 """
 
@@ -34,6 +44,11 @@ from mjadapt.scenarios import scenario_module
 
 #: Per-step numbers an optimiser may put in its decision info; metrics report their median.
 STEP_STATS = ("relaxation_gap", "a_c_norm")
+#: The model-error windows (module doc): the first and last 10 % of the steps, and
+#: model_recovery_steps' 20-step window (one step's error is mostly process noise) and factor.
+EDGE_FRACTION = 0.1
+RECOVERY_WINDOW = 20
+RECOVERY_FACTOR = 1.5
 
 
 def error_scale(tau: np.ndarray) -> np.ndarray:
@@ -88,6 +103,32 @@ def truth_metrics(trace: Trace) -> dict:
     }
 
 
+def model_metrics(trace: Trace) -> dict:
+    """The model-error fields of the module doc and the online update's cost (null if n/a)."""
+    out = dict.fromkeys(("model_error_first", "model_error_last", "reference_model_error_first",
+                         "reference_model_error_last", "model_recovery_steps", "model_recovered"))
+    out["online_update_ms_median"] = float(np.median(trace.update_ms)) if trace.update_ms else None
+    e = trace.model_errors
+    if not e or any(v is None for v in e):
+        return out
+    e = np.asarray(e, float)
+    w = max(1, int(round(EDGE_FRACTION * len(e))))
+    out["model_error_first"], out["model_error_last"] = float(e[:w].mean()), float(e[-w:].mean())
+    r = trace.reference_errors
+    if not r or any(v is None for v in r):
+        return out
+    r = np.asarray(r, float)
+    out["reference_model_error_first"], out["reference_model_error_last"] = float(r[:w].mean()), float(r[-w:].mean())
+    t0 = min(trace.change_step or 0, len(e) - 1)
+    win = min(RECOVERY_WINDOW, len(e) - t0)
+    out["model_recovered"] = False
+    for t in range(t0, len(e) - win + 1):
+        if e[t:t + win].mean() <= RECOVERY_FACTOR * r[t:t + win].mean():
+            out["model_recovery_steps"], out["model_recovered"] = t - t0, True
+            break
+    return out
+
+
 def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
     """The docs/design.md §2 metrics of one method's episode (null where they do not apply).
 
@@ -105,6 +146,10 @@ def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
         "tracking_error_final": float(err[-1]) if some else None,
         "tracking_error_normalized": (float(trace.normalized_errors[1:].mean())
                                       if trace.normalized_errors is not None and some else None),
+        # steps after the first scheduled parameter change (a non-stationary variant)
+        "tracking_error_after_change": (float(err[trace.change_step:].mean())
+                                        if trace.change_step is not None and err[trace.change_step:].size
+                                        else None),
         "solve_ms_median": _percentile(trace.solve_ms, 50),
         "solve_ms_p95": _percentile(trace.solve_ms, 95),
         "solver_ms_median": _percentile(trace.solver_ms, 50),
@@ -114,6 +159,7 @@ def metrics(task, trace: Trace, tau_opt: np.ndarray | None = None) -> dict:
         **smoothness(task, trace.actions, trace.states, tau_opt),
         "action_rate_weight": trace.info.get("action_rate_weight"),
         **truth_metrics(trace),
+        **model_metrics(trace),
         "min_gap_m": None,
         "collided": None,
         "safe_gap_violation_s": None,

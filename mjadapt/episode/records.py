@@ -43,6 +43,9 @@ class StepRecord:
     state_set: tuple[np.ndarray, np.ndarray] | None = None   # Algorithm 1's (mean, Sigma) for s_k
     other_cov: np.ndarray | None = None           # Sigma of the other kind (calibrated / paper's) for s_k
     rho: float | None = None                      # chi2 radius of the state set's p-confidence ellipsoid
+    model_error: float | None = None              # ||mu_NN(s_{k-1}, a_{k-1}) - s_k||, mu_NN as it decided
+    reference_error: float | None = None          # the same for the reference surrogates (Context.reference)
+    update_ms: float | None = None                # ~online: the update after this step (learn + rebuilds)
 
     @property
     def completed(self) -> bool:
@@ -120,3 +123,7 @@ class Trace:
     volume_ratio: list[float | None] = field(default_factory=list)
     normalized_errors: np.ndarray | None = None   # (T+1,) ||(tau_opt(t) - s_t) / scale||
     state_set_kind: str | None = None
+    model_errors: list[float | None] = field(default_factory=list)      # per step t: mu_NN's one-step error
+    reference_errors: list[float | None] = field(default_factory=list)  # ... of the reference surrogates
+    update_ms: list[float] = field(default_factory=list)                # ~online: per update
+    change_step: int | None = None     # first step after a scheduled parameter change (None: no schedule)

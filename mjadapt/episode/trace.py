@@ -26,7 +26,7 @@ class TraceBuilder(Observer):
     """Accumulates a method's episode; :attr:`trace` is its Trace after ``on_end``."""
 
     def __init__(self, spec: MethodSpec, tau: np.ndarray, action_dim: int,
-                 rate_weight: float | None, state_set_kind: str | None):
+                 rate_weight: float | None, state_set_kind: str | None, change_step: int | None = None):
         self.spec, self.tau, self.m = spec, tau, action_dim
         self.rate_weight, self.kind = rate_weight, state_set_kind
         self.scale = error_scale(tau)
@@ -37,6 +37,8 @@ class TraceBuilder(Observer):
         self.fallbacks, self.reasons, self.budget_hits = 0, {}, None
         self.kept = 0 if spec.compare else None
         self.step_stats: dict[str, list[float]] = {}
+        self.model_errors, self.reference_errors, self.update_ms = [], [], []
+        self.change_step = change_step
         self.n_state = 0
         self.trace: Trace | None = None
 
@@ -53,6 +55,10 @@ class TraceBuilder(Observer):
             self.actions.append(r.action)
             self._observe(r)
             self._check(r)
+            self.model_errors.append(r.model_error)
+            self.reference_errors.append(r.reference_error)
+        if r.update_ms is not None:
+            self.update_ms.append(r.update_ms)
 
     def _observe(self, r: StepRecord) -> None:
         self.states.append(r.state)
@@ -113,7 +119,9 @@ class TraceBuilder(Observer):
              "step_stats": self.step_stats, "reach_h": end.reach_h},
             components=spec.components, kept_policy=self.kept, diverged_at=end.diverged_at,
             diverged_reason=end.diverged_reason, normalized_errors=np.array(self.nerrors[:n_states]),
-            state_set_kind=self.kind, **{key: v[:n_actions] for key, v in self.checks.items()})
+            state_set_kind=self.kind, model_errors=self.model_errors[:n_actions],
+            reference_errors=self.reference_errors[:n_actions], update_ms=self.update_ms,
+            change_step=self.change_step, **{key: v[:n_actions] for key, v in self.checks.items()})
 
 
 def _inside(x, mean, shape) -> bool:

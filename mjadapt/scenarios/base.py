@@ -37,6 +37,7 @@ from dm_control import mujoco as dm_mujoco
 from dm_control.rl import control
 from dm_env import specs
 
+from mjadapt.scenarios import schedule
 from mjadapt.scenarios.registry import scenario_module
 
 ENV_SEED_OFFSET = 1_000_003  # tau_opt uses the policy's reference seed; runs draw other noise
@@ -251,6 +252,7 @@ class DeploymentTask(control.Task):
     def __init__(self, task: Any, params: Any, seed: int = 0):
         self.random = np.random.RandomState(seed)
         self.task = task
+        self.declared = params      # with its schedule; ``params``: those in force (follow_schedule)
         self.params = params
         self.noise_enabled = True
         self.k = 0
@@ -269,6 +271,21 @@ class DeploymentTask(control.Task):
     def add_noise(self, physics) -> None:
         """Perturb the physics state with the declared process noise."""
 
+    def apply_parameters(self, physics) -> None:
+        """Write the scenario's SCHEDULABLE parameters of ``self.params`` into the built model
+        (those it reads from ``self.params`` at every step need nothing here)."""
+
+    def follow_schedule(self, physics) -> None:
+        """Put the parameters scheduled for the current step in force, in the physics too
+        (mjadapt.scenarios.schedule). Called by the live environment before each step and at
+        reset, never by the oracles' look-ahead, which sees the physics as it is now."""
+        if not getattr(self.declared, "schedule", ()):
+            return
+        now = schedule.at(self.declared, self.k * self.task.episode.dt)
+        if now != self.params:
+            self.params = now
+            self.apply_parameters(physics)
+
     def extras(self, physics) -> dict[str, np.ndarray]:
         return {}
 
@@ -281,6 +298,7 @@ class DeploymentTask(control.Task):
     # -- control.Task ---------------------------------------------------------------
     def initialize_episode(self, physics) -> None:
         self.k = 0
+        self.follow_schedule(physics)
         self.reset_physics(physics)
         physics.forward()
 
@@ -337,6 +355,8 @@ class DeploymentEnvironment(control.Environment):
         return super().reset()
 
     def step(self, action) -> dm_env.TimeStep:
+        if not self._reset_next_step:   # parameters scheduled for this step (schedule.py)
+            self.task.follow_schedule(self.physics)
         ts = super().step(action)  # a fresh env or one past LAST resets here (FIRST)
         if ts.first():
             return ts

@@ -43,6 +43,7 @@ from dm_control import mjcf
 from mjadapt.geometry import quat_yaw_wxyz, rotate_z
 from mjadapt.scenarios import base
 from mjadapt.scenarios.car_scene import CarScene
+from mjadapt.scenarios.schedule import ScheduledChange, check_schedule
 from mjadapt.schema import require
 
 STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
@@ -53,6 +54,9 @@ ACTION_NAMES = ("steering",)      # car2 adds "speed" (see the module doc)
 SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")
 STEER_JOINTS = ("steer_left", "steer_right")
 TYRES = ("rear_left_tyre", "rear_right_tyre", "front_left_tyre", "front_right_tyre")
+#: Deployment parameters a ``schedule`` may change mid-episode: the drive servo's target speed
+#: (written into the servo's target every control step, so a change takes effect at once).
+SCHEDULABLE = ("speed",)
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,8 @@ class DeploymentParams:
     drive_kv: float = 1000.0          # drive velocity servo gain (N m s / rad on the mean wheel speed)
     noise_std: float = 1e-3           # per step: x, y (m) and heading (rad)
     physics_timestep: float = 0.002   # the 0.01 s control step is split into substeps
+    # parameter changes during the episode (mjadapt.scenarios.schedule)
+    schedule: tuple[ScheduledChange, ...] = field(default=(), metadata={"late": True})
 
     def check(self) -> None:
         for name in ("wheelbase", "speed", "wheel_radius", "track", "chassis_mass", "wheel_mass",
@@ -97,6 +103,7 @@ class DeploymentParams:
         require(self.physics_timestep <= 0.005, "physics_timestep", self.physics_timestep,
                 "must be <= 0.005 s (stiff tyre contact and steering servo)")
         require(self.track < 2 * self.wheelbase, "track", self.track, "must be < 2 * wheelbase")
+        check_schedule(self, SCHEDULABLE)
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ both environments.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -52,7 +52,12 @@ from dm_control import mjcf
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.scenarios.cruise_scene import CruiseScene
+from mjadapt.scenarios.schedule import ScheduledChange, check_schedule
 from mjadapt.schema import require
+
+#: Deployment parameters a ``schedule`` may change mid-episode: the cars' lags (each throttle
+#: actuator's dynprm, read by MuJoCo at every substep).
+SCHEDULABLE = ("ego_lag", "lead_lag")
 
 STATE_NAMES = ("int_v_err", "v_ego", "a_ego", "d_rel", "v_rel", "a_lead", "j_lead")
 POLICY_OBSERVATION = ("int_v_err", "v_err", "v_ego")   # what pi* reads (MathWorks)
@@ -94,9 +99,12 @@ class TrainingParams:
     lead_brake_time: float | None = None   # optional braking event (none in the paper)
     lead_brake_decel: float = 0.0
     lead_brake_duration: float = 0.0
+    # parameter changes during the episode (mjadapt.scenarios.schedule)
+    schedule: tuple[ScheduledChange, ...] = field(default=(), metadata={"late": True})
 
     def check(self) -> None:
         _check_common(self)
+        check_schedule(self, SCHEDULABLE)
 
 
 @dataclass(frozen=True)
@@ -118,9 +126,12 @@ class DeploymentParams:
     lead_brake_time: float | None = None
     lead_brake_decel: float = 0.0
     lead_brake_duration: float = 0.0
+    # parameter changes during the episode (mjadapt.scenarios.schedule)
+    schedule: tuple[ScheduledChange, ...] = field(default=(), metadata={"late": True})
 
     def check(self) -> None:
         _check_common(self)
+        check_schedule(self, SCHEDULABLE)
         require(self.lead_mass > 0, "lead_mass", self.lead_mass, "must be positive")
         require(self.ego_mass > 0, "ego_mass", self.ego_mass, "must be positive")
         require(self.physics_timestep > 0, "physics_timestep", self.physics_timestep, "must be positive")
@@ -363,6 +374,10 @@ class DeploymentTask(base.DeploymentTask):
         physics.set_act("lead", a_lead)
         physics.named.data.ctrl["lead_throttle"] = a_lead + self.params.lead_lag * j_lead
         self.int_v_err = float(int_v_err)
+
+    def apply_parameters(self, physics: Physics) -> None:
+        for car, lag in (("lead", self.params.lead_lag), ("ego", self.params.ego_lag)):
+            physics.model.actuator_dynprm[physics.model.actuator(f"{car}_throttle").id, 0] = lag
 
     def apply_action(self, action, physics: Physics) -> None:
         self._v_err_before = self.v_err(physics)

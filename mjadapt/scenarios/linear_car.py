@@ -11,7 +11,7 @@ matrices are the zero-order hold of this system with lag 0.4 s.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -20,7 +20,11 @@ from dm_control import mjcf
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices  # noqa: F401 - re-exported for tests and users
 from mjadapt.scenarios.linear_car_scene import LinearCarScene
+from mjadapt.scenarios.schedule import ScheduledChange, check_schedule
 from mjadapt.schema import require
+
+#: Deployment parameters a ``schedule`` may change mid-episode: the actuator lag (its dynprm).
+SCHEDULABLE = ("lag",)
 
 STATE_NAMES = ("position", "velocity", "acceleration")
 ACTION_NAMES = ("acceleration_command",)
@@ -51,8 +55,11 @@ class DeploymentParams:
     mass: float = 1000.0
     noise_std: float = math.exp(-4.0)
     physics_timestep: float = 0.001
+    # parameter changes during the episode (mjadapt.scenarios.schedule)
+    schedule: tuple[ScheduledChange, ...] = field(default=(), metadata={"late": True})
 
     def check(self) -> None:
+        check_schedule(self, SCHEDULABLE)
         require(0 < self.lag <= 100, "lag", self.lag, "must be in (0, 100] (a time constant in s)")
         require(self.mass > 0, "mass", self.mass, "must be positive")
         require(0 <= self.noise_std <= 100, "noise_std", self.noise_std, "must be in [0, 100]")
@@ -151,6 +158,9 @@ class DeploymentTask(base.DeploymentTask):
         physics.named.data.qpos["slide"] = x
         physics.named.data.qvel["slide"] = v
         physics.data.act[0] = a
+
+    def apply_parameters(self, physics: Physics) -> None:
+        physics.model.actuator_dynprm[physics.model.actuator("throttle").id, 0] = self.params.lag
 
     def apply_action(self, action, physics: Physics) -> None:
         physics.data.ctrl[0] = action[0]

@@ -142,6 +142,11 @@ class _Frame:
         self.programs = ProgramCache(lambda pat, sc, **kw: factory(template, pat, sc, **kw), max_programs,
                                      parent)
 
+    def rebase(self, net: ReluNet) -> None:
+        """The same frame on a net with another last layer (for parametric output maps)."""
+        self.base = net
+        self.weights = self.weights[:-1] + (self.Bi @ net.weights[-1],)
+
     def at(self, s_ref: np.ndarray, o_ref: np.ndarray) -> ReluNet:
         """The frame's net around (s_ref, o_ref): z = A⁻¹(s − s_ref), output B⁻¹(μ − o_ref)."""
         base, n = self.base, self.base.n_state
@@ -162,7 +167,8 @@ class ReachCertifier:
     whiten: solve in the whitened frame (module doc); False keeps physical units.
     solver_opts: passed to Clarabel (e.g. {"max_iter": 1} to force a failure).
     branch: neurons to branch on (0: the single relaxed program); lp_bounds: tighten the
-    bounds by the LP relaxation (module doc).
+    bounds by the LP relaxation (module doc). parametric_output: the output map is a program
+    parameter (quadratic.OutputForm): a new last layer keeps the programs (:meth:`update_net`).
     """
 
     CENTRES = ("nominal", "origin")
@@ -170,12 +176,13 @@ class ReachCertifier:
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
                  max_programs: int = 256, centre: str = "nominal", whiten: bool = True,
-                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True):
+                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True, parametric_output: bool = False):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
-        self.branch, self.lp_bounds = branch, lp_bounds
-        self._factory = lambda nn, pat, sc, **kw: LemmaProgram(nn, pat, sc, families, flat_reg, **kw)
+        self.branch, self.lp_bounds, self.parametric_output = branch, lp_bounds, parametric_output
+        self._factory = lambda nn, pat, sc, **kw: LemmaProgram(nn, pat, sc, families, flat_reg,
+                                                               parametric=parametric_output, **kw)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
         self.programs = ProgramCache(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), max_programs)
@@ -186,6 +193,26 @@ class ReachCertifier:
     @property
     def problem(self) -> cp.Problem | None:
         return self.last.problem if self.last is not None else None
+
+    def update_net(self, net: ReluNet) -> None:
+        """Certify ``net`` from now on (online surrogates: a new last layer after every step).
+
+        The last layer enters the programs' output map (C0 = W_L S_last) and the frame's
+        output whitening; bounds and patterns are computed per call. With
+        ``parametric_output`` and only the last layer new, programs and frame stay valid
+        (the output map is read per solve; any whitening is exact); else both are dropped."""
+        if net is self.net:
+            return
+        if net.hidden_sizes != self.net.hidden_sizes or net.n_state != self.net.n_state:
+            raise ValueError("update_net: a net of another architecture needs a new certifier")
+        keep = self.parametric_output and all(np.array_equal(a, b) for a, b in zip(
+            net.weights[:-1] + net.biases[:-1], self.net.weights[:-1] + self.net.biases[:-1]))
+        self.net = net
+        self.programs.reset(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), keep=keep)
+        if keep and self.frame is not None:
+            self.frame.rebase(net)
+        else:
+            self.frame = None
 
     def certify(self, state_mean, state_cov, rho, action, target) -> CertResult:
         """Never raises: failures come back as ok=False with a reason."""
@@ -354,6 +381,8 @@ class ReachCertifier:
         prog.shape_t.value = psd_sqrt(shape / scale ** 2) if free else shape / scale ** 2
         checks = []
         for piece in prog.pieces:
+            if self.parametric_output:   # this net's output map (a new last layer, maybe)
+                piece.out.set_output(net.weights[-1])
             c_all, d0 = piece.lift.all_offsets(mean, action, net=net)
             unstable = piece.pattern == UNSTABLE
             piece.relu.update(c_all[unstable], lo_all[unstable], hi_all[unstable])

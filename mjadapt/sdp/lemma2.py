@@ -36,14 +36,14 @@ class LemmaPiece:
     """
 
     def __init__(self, net: ReluNet, code: np.ndarray, scale: float, families, omega_t, Qs,
-                 shift=None):
+                 shift=None, parametric: bool = False):
         code = np.asarray(code, np.int8)
         lift = self.lift = Lift(net, np.sign(code), with_state=True, with_action=False, state_scale=scale)
         self.pattern = lift.pattern
         self.branched = np.flatnonzero(np.abs(code) == BRANCHED)
         self.phase = np.sign(code[self.branched])
         self.relu = ReluQC(lift, families)
-        self.out = OutputForm(lift)
+        self.out = OutputForm(lift, parametric)
         self.omega_t, self.Qs, N = omega_t, Qs, lift.N
         self.tau1, cons = variable(nonneg=True, name="tau1")
         self.mults = self.relu.multipliers()
@@ -64,12 +64,8 @@ class LemmaPiece:
             self.constraints = [self.out.lmi(G, omega_t)] + cons
         else:                   # free centre: ‖Ã C z/σ + b̃‖² ≤ zᵀGz, Ã = σΩ^½ (omega_t), b̃ = shift
             k = net.n_out
-            M = omega_t @ self._scaled_C() + cp.reshape(shift, (k, 1), order="C") @ lift.e[None, :]
+            M = omega_t @ self.out.scaled_C() + cp.reshape(shift, (k, 1), order="C") @ lift.e[None, :]
             self.constraints = [cp.bmat([[G, M.T], [M, np.eye(k)]]) >> 0] + cons
-
-    def _scaled_C(self):
-        out, k = self.out, self.lift.net.n_out
-        return out.inv_s * self.lift.C0 + cp.reshape(out.d_s1, (k, 1), order="C") @ self.lift.e[None, :]
 
     def update_phases(self, c_all: np.ndarray, lo_all: np.ndarray, hi_all: np.ndarray) -> None:
         """The branch constraints' matrices from every neuron's offset and bounds.
@@ -112,7 +108,7 @@ class LemmaPiece:
         if self.shift is None:
             form = self.out.form_value(self.out.omega(self.omega_t.value), d)
         else:
-            C = self.lift.C0.copy()
+            C = self.out.C0.copy()
             C[:, lift.last] += d
             Mz = self.omega_t.value @ C / self.out.scale + np.outer(self.shift.value, lift.e)
             form = Mz.T @ Mz
@@ -131,13 +127,16 @@ class LemmaProgram:
     """
 
     def __init__(self, net: ReluNet, codes: np.ndarray, scale: float, families, flat_reg: float,
-                 free_centre: bool = False):
+                 free_centre: bool = False, parametric: bool = False):
         codes = np.atleast_2d(np.asarray(codes, np.int8))
         n, k = net.n_state, net.n_out
         self.Qs = cp.Parameter((n + 1, n + 1), name="Qs")
         self.omega_t, _ = variable((k, k), symmetric=True, name="Omega_scaled")
         self.shift = cp.Variable(k, name="shift") if free_centre else None
-        self.pieces = [LemmaPiece(net, c, scale, families, self.omega_t, self.Qs, self.shift) for c in codes]
+        # parametric: the output map is a parameter (quadratic.OutputForm), for nets whose last
+        # layer changes between solves (online surrogates)
+        self.pieces = [LemmaPiece(net, c, scale, families, self.omega_t, self.Qs, self.shift, parametric)
+                       for c in codes]
         self.lift = self.pieces[0].lift
         self.shape_t = cp.Parameter((k, k), PSD=True, name="shape_scaled")   # free: its square root
         # free centre: omega_t is Ã = σΩ^½ and shape_t S̃^½, so log det Ã − √flat_reg·tr(Ã S̃^½)

@@ -99,7 +99,7 @@ class Lift:
             Lk[:, self.idx_s] = w0[:, :n] * state_scale
         if with_action:
             Lk[:, self.idx_a] = w0[:, n:]
-        L_rows, start, ux = [], 0, 0
+        L_rows, start, ux, Sk = [], 0, 0, None
         for k, size in enumerate(net.hidden_sizes):
             pat = self.pattern[start:start + size]
             L_rows.append(Lk)
@@ -114,6 +114,7 @@ class Lift:
         self.L_all = np.vstack(L_rows) if L_rows else np.zeros((0, N))
         self.L = self.L_all[self.unstable]
         self.C0 = Lk  # after the loop: the output layer's linear part
+        self.S_last = Sk  # x_L = S_last z + t_L: so C0 = W_L S_last for any last layer W_L
         self.X = np.zeros((self.H, N))
         self.X[np.arange(self.H), self.idx_x] = 1.0
         self.e = np.zeros(N)
@@ -315,7 +316,7 @@ class OutputForm:
     Ω̃ = O(1), which saves interior-point iterations.
     """
 
-    def __init__(self, lift: Lift):
+    def __init__(self, lift: Lift, parametric: bool = False):
         k = lift.net.n_out
         self.lift = lift
         self.inv_s2 = cp.Parameter(nonneg=True, name="inv_scale2")  # 1/σ²
@@ -324,9 +325,30 @@ class OutputForm:
         self.inv_s = cp.Parameter(nonneg=True, name="inv_scale")  # 1/σ
         self.d_s1 = cp.Parameter(k, name="d_scaled1")  # d/σ
         self.scale = 1.0
+        # parametric: C0 is a parameter too (C0/σ), set per solve from the net's current last
+        # layer (set_output), so that one compiled program serves every last layer (online
+        # surrogates); the LMI is then always the Schur form, the DPP one
+        self.parametric = parametric
+        self.C0 = lift.C0
+        self.C0_s = cp.Parameter((k, lift.N), name="C0_scaled") if parametric else None
+
+    def set_output(self, last_weights: np.ndarray) -> None:
+        """Parametric forms: the output map of a net whose last layer is ``last_weights``
+        (its hidden layers those of the lift's net); call before ``update``."""
+        if not self.parametric:
+            raise ValueError("set_output needs OutputForm(parametric=True)")
+        self.C0 = np.asarray(last_weights, float) @ self.lift.S_last
+
+    def scaled_C(self) -> cp.Expression:
+        """C/σ = [C0 | d]/σ as an expression of the parameters."""
+        k = self.lift.net.n_out
+        C0 = self.C0_s if self.parametric else self.inv_s * self.lift.C0
+        return C0 + cp.reshape(self.d_s1, (k, 1), order="C") @ self.lift.e[None, :]
 
     def update(self, d: np.ndarray, scale: float) -> None:
         self.scale = scale
+        if self.parametric:
+            self.C0_s.value = self.C0 / scale
         self.inv_s2.value = 1.0 / scale ** 2
         self.d_s.value = d / scale ** 2
         self.dd_s.value = np.outer(d, d) / scale ** 2
@@ -344,11 +366,9 @@ class OutputForm:
         Clarabel's chordal decomposition splits; from SCHUR_FROM unstable neurons
         on it is faster (10× at 41), below it slower.
         """
-        lift, k = self.lift, self.lift.net.n_out
-        if lift.H < self.SCHUR_FROM:
+        if self.lift.H < self.SCHUR_FROM and not self.parametric:
             return G - self.form(omega_t) >> 0
-        Cs = self.inv_s * lift.C0 + cp.reshape(self.d_s1, (k, 1), order="C") @ lift.e[None, :]
-        CtO = Cs.T @ omega_t
+        CtO = self.scaled_C().T @ omega_t
         return cp.bmat([[G, CtO], [CtO.T, omega_t]]) >> 0
 
     def form(self, omega_t: cp.Variable) -> cp.Expression:
@@ -363,6 +383,6 @@ class OutputForm:
 
     def form_value(self, omega: np.ndarray, d: np.ndarray) -> np.ndarray:
         """CᵀΩC computed directly from C = [C0 | d] (an independent check of `form`)."""
-        C = self.lift.C0.copy()
+        C = self.C0.copy()
         C[:, self.lift.last] += d
         return C.T @ omega @ C

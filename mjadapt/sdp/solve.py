@@ -273,6 +273,12 @@ class ProgramCache:
         self._progs: dict[tuple[bytes, int], object] = {}
         self.builds = 0   # compilations here and in the caches whose parent this is
 
+    def reset(self, factory, keep: bool = False) -> None:
+        """Build new programs with ``factory``; ``keep``: the compiled ones stay valid."""
+        self.factory = factory
+        if not keep:
+            self._progs.clear()
+
     def get(self, pattern: np.ndarray, scale_bin: int = 0, scale: float = 1.0, **options):
         """options: passed to the factory and part of the key (e.g. a program variant)."""
         key = (np.asarray(pattern, np.int8).tobytes(), scale_bin, tuple(sorted(options.items())))

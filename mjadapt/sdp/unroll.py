@@ -163,6 +163,11 @@ class HorizonNets:
             self.embed = affine_embedding(surrogates.embed, pts)
         self._nets: dict = {}
 
+    def refresh(self) -> None:
+        """The surrogate's mu_NN changed (online surrogates: its last layer): unroll it again.
+        The embedder's affine stand-in is kept (online updates never touch the embedder)."""
+        self._nets.clear()
+
     def net(self, steps: int, form: str = "hold", outputs: str = "terminal") -> ReluNet:
         key = (steps, form, outputs)
         if key not in self._nets:

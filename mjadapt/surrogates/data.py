@@ -70,7 +70,9 @@ class Dataset:
 
 
 def resolve_variant(task, variant: str | Variant | None) -> Variant:
-    return variant if isinstance(variant, Variant) else task.variant(variant)
+    """The variant whose MuJoCo data the surrogates learn: a scheduled variant's start setting
+    (Task.start_variant: a user trains before deployment, not knowing what will change)."""
+    return task.start_variant(variant if isinstance(variant, Variant) else task.variant(variant))
 
 
 def action_bounds(task) -> tuple[np.ndarray, np.ndarray]:

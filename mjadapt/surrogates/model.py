@@ -13,6 +13,7 @@ range so both units are interval-stable), so the exported net is a plain ReLU ML
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -23,12 +24,16 @@ from mjadapt.surrogates.calibration import calibrate
 from mjadapt.surrogates.nets import SIGMA_DIAG_FLOOR, DeepNet, Embedder, MuNet, SigmaNet
 
 
-def export_relu_net(mu: "MuNet | Surrogates") -> ReluNet:
+def export_relu_net(mu: "MuNet | Surrogates", input_offset: np.ndarray | None = None) -> ReluNet:
     """mu_NN as a plain ReLU MLP on [s'; a] with the normalisations folded in.
 
-    The linear skip is carried by 2n pass-through units per hidden layer:
-    v = G x + g0 (the skip term in raw output units), first layer
-    p = relu(v - c), q = relu(c - v), later layers identity, output += p - q + c.
+    A carried vector v (affine in the input) rides through 2·dim(v) pass-through units
+    per hidden layer: first layer p = relu(v - c), q = relu(c - v), later layers
+    identity, output += M (p - q + c). By default v = G x + g0 is the linear skip term
+    in raw output units (M = I, c = pass_offset). With ``input_offset`` v is the
+    normalised input x itself (c = input_offset, below x's data range) and M the skip's
+    weights, so that the whole affine output map, skip included, is the last layer: the
+    online surrogates (surrogates/online.py) update that layer alone.
     """
     if isinstance(mu, Surrogates):
         mu = mu.mu_model
@@ -43,22 +48,23 @@ def export_relu_net(mu: "MuNet | Surrogates") -> ReluNet:
     Ws[-1] = out_scale[:, None] * Ws[-1]
     bs[-1] = out_mean + out_scale * bs[-1]
     if mu.skip is not None:
-        n = mu.n
-        c = f(mu.pass_offset)
-        G = out_scale[:, None] * f(mu.skip.weight) / in_std[None, :]
-        g0 = -G @ in_mean
-        eye = np.eye(n)
-        Ws[0] = np.vstack([Ws[0], G, -G])
-        bs[0] = np.concatenate([bs[0], g0 - c, c - g0])
+        G = out_scale[:, None] * f(mu.skip.weight)             # on the normalised input x
+        if input_offset is None:   # v = G x + g0 (raw output units), M = I
+            P, p0, M, c = G / in_std[None, :], -(G / in_std[None, :]) @ in_mean, np.eye(mu.n), f(mu.pass_offset)
+        else:                      # v = x = (u - in_mean) / in_std, M = G
+            P, p0, M, c = np.diag(1.0 / in_std), -in_mean / in_std, G, np.asarray(input_offset, float)
+        q = len(c)
+        Ws[0] = np.vstack([Ws[0], P, -P])
+        bs[0] = np.concatenate([bs[0], p0 - c, c - p0])
         for k in range(1, len(Ws) - 1):
             h_out, h_in = Ws[k].shape
-            W = np.zeros((h_out + 2 * n, h_in + 2 * n))
+            W = np.zeros((h_out + 2 * q, h_in + 2 * q))
             W[:h_out, :h_in] = Ws[k]
-            W[h_out:, h_in:] = np.eye(2 * n)
+            W[h_out:, h_in:] = np.eye(2 * q)
             Ws[k] = W
-            bs[k] = np.concatenate([bs[k], np.zeros(2 * n)])
-        Ws[-1] = np.hstack([Ws[-1], eye, -eye])
-        bs[-1] = bs[-1] + c
+            bs[k] = np.concatenate([bs[k], np.zeros(2 * q)])
+        Ws[-1] = np.hstack([Ws[-1], M, -M])
+        bs[-1] = bs[-1] + M @ c
     return ReluNet(tuple(Ws), tuple(bs), n_state=mu.n_in - mu.m, n_action=mu.m)
 
 
@@ -180,6 +186,8 @@ class Surrogates:
     heldout: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
     relu_net: ReluNet = field(init=False, repr=False)
     _np: dict = field(init=False, repr=False, compare=False, default_factory=dict)
+    #: learns from the deployment stream (surrogates/online.py): the loop calls ``learn``
+    online: ClassVar[bool] = False
 
     def __post_init__(self):
         self.relu_net = export_relu_net(self.mu_model)

@@ -78,6 +78,7 @@ def load_task_file(path: Path) -> Task:
     training = build(scenario.TrainingParams, data["training"], f"{name}: [training]")
     deployment = build(scenario.DeploymentParams, data["deployment"], f"{name}: [deployment]")
     resolve_mjcf(path, deployment.mjcf)
+    _check_schedule_times(f"{name}: [deployment]", deployment, episode)
     if getattr(deployment, "physics_timestep", 0) > episode.dt:
         raise TaskError(f"{name}: [deployment] physics_timestep = {deployment.physics_timestep!r}: "
                         f"must be <= the control step [episode] dt = {episode.dt!r}")
@@ -103,6 +104,7 @@ def load_task_file(path: Path) -> Task:
         if "mjcf" in overrides:
             raise TaskError(f"{where} mjcf: a variant changes parameters, not the model file")
         merged = build(scenario.DeploymentParams, {**deployment_table, **overrides}, where)
+        _check_schedule_times(where, merged, episode)
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
@@ -130,6 +132,15 @@ def load_task_file(path: Path) -> Task:
                 path=path, episode=episode, training=training, deployment=deployment,
                 objective=objective, policy=policy, surrogate=surrogate, adapter=adapter,
                 variants=tuple(variants), sweep=tuple(sweep), raw=data, maps=maps, bench=bench)
+
+
+def _check_schedule_times(where: str, params, episode) -> None:
+    """Every scheduled change falls inside the episode (mjadapt.scenarios.schedule)."""
+    end = episode.steps * episode.dt
+    for i, change in enumerate(getattr(params, "schedule", ())):
+        if change.time_s >= end:
+            raise TaskError(f"{where} schedule[{i}] time_s = {change.time_s!r}: must be before the "
+                            f"episode's end ({episode.steps} steps of {episode.dt:g} s = {end:g} s)")
 
 
 def _check_table_name(file: str, table: str, kind: str, value: str) -> None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mjadapt.scenarios import scenario_module
+from mjadapt.scenarios import scenario_module, schedule
 from mjadapt.schema import TaskError, as_dict, build
 from mjadapt.tasks.files import resolve_mjcf
 from mjadapt.tasks.specs import AdapterSpec, BenchSpec, EpisodeSpec, PolicySpec, SurrogateSpec
@@ -115,6 +115,19 @@ class Task:
             pairs.append(f"{key}={text}")
         name = OVERRIDE_SEP.join([base.name, *pairs]) if pairs else base.name
         return Variant(name, params)
+
+    def start_variant(self, v: Variant) -> Variant:
+        """The variant a scheduled deployment starts from (mjadapt.scenarios.schedule): its
+        surrogates are those a user could train before deployment. The declared variant with
+        those parameters if there is one (``deploy`` for a schedule on the [deployment]
+        table), else ``<name>-start``; ``v`` itself without a schedule."""
+        if not getattr(v.deployment, "schedule", ()):
+            return v
+        params = schedule.start(v.deployment)
+        for name, _ in self.variants:
+            if self.variant(name).deployment == params:
+                return Variant(name, params)
+        return Variant(f"{v.name}-start", params)
 
     def sweep_variant(self, parameter: str, value: float) -> Variant:
         """The default variant with one swept parameter set to ``value``."""

@@ -142,6 +142,11 @@ class AdapterSpec:
     mppi_noise_std: float = 0.1    # x the action box width
     mppi_temperature: float = 0.5  # x the batch's cost spread (median - min)
     state_set: str = "calibrated"   # Algorithm 1's Sigma: "calibrated" (conformal) or "paper" (Sigma_NN)
+    # ~online methods (surrogates/online.py): memory 1/(1 - forgetting) steps of the last-layer
+    # least squares, the nominal prior's weight in transitions, the adaptive-conformal rate
+    online_forgetting: float = 0.99
+    online_prior_samples: float = 10.0
+    online_conformal_rate: float = 0.05
 
     def check(self) -> None:
         require(0 < self.probability < 1, "probability", self.probability, "must be in (0, 1)")
@@ -172,6 +177,12 @@ class AdapterSpec:
                 "must be positive")
         require(self.state_set in ("calibrated", "paper"), "state_set", self.state_set,
                 "must be 'calibrated' or 'paper'")
+        require(0.5 <= self.online_forgetting <= 1, "online_forgetting", self.online_forgetting,
+                "must be in [0.5, 1] (1: no forgetting)")
+        require(0 < self.online_prior_samples <= 1e6, "online_prior_samples", self.online_prior_samples,
+                "must be in (0, 1e6]")
+        require(0 <= self.online_conformal_rate <= 1, "online_conformal_rate",
+                self.online_conformal_rate, "must be in [0, 1] (0: kappa fixed)")
 
 
 @dataclass(frozen=True)
