@@ -9,8 +9,9 @@ pi*. ``@1`` (the default) is the paper's eq. (mainopt); the paper's Algorithm 1
 is ``paper-sdp+cmp``. ``~online`` swaps the fixed surrogates for ones that start from
 the ``nominal`` variant's and learn from the episode's own transitions
 (:mod:`mjadapt.surrogates.online`), for the optimiser's model and +cmp's mu*_NN alike.
-Every component applies to every optimiser that can honour it; the parser rejects what an optimiser cannot honour in one line,
-so that any difference in a table is the effect of one named component.
+Every component applies to every optimiser that can honour it; the parser rejects
+what an optimiser cannot honour in one line, so that any difference in a table is the
+effect of one named component.
 
 Specs are parsed once, where they enter (:func:`resolve`: the CLI's strings, a bench
 job's list); from there :class:`MethodSpec` objects travel to the runner and the

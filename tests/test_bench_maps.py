@@ -62,21 +62,31 @@ def test_bad_shift_maps_are_one_line_errors(tmp_path, block, says):
     assert "\n" not in msg and msg.startswith("car.toml: ") and says in msg, msg
 
 
-def test_map_plan_fixed_or_retrained_surrogates():
-    fixed = plan_mod.plan(tasks=["car"], methods=["none"], seeds=[0, 2], sweep=False, map_methods=["grid"])
-    retrained = plan_mod.plan(tasks=["car"], methods=["none"], seeds=[0, 2], sweep=False,
-                              map_methods=["grid"], retrain=True)
-    assert len(fixed.maps) == len(retrained.maps) == 4 * 3 * 2
-    assert {j.methods for j in fixed.maps} == {("none", "grid")}
-    deploy_key = fixed.main[0].config(load_task("car"))["artifacts"]["surrogates"]
+def test_map_plan_fixed_online_and_retrained_surrogates():
+    fixed = plan_mod.plan(tasks=["car"], methods=["none"], seeds=[0, 2], sweep=False,
+                          map_methods=["grid", "grid~online"])
+    both = plan_mod.plan(tasks=["car"], methods=["none"], seeds=[0, 2], sweep=False,
+                         map_methods=["grid", "grid~online"], retrain=True)
     car = load_task("car")
-    fixed_keys = {j.config(car)["artifacts"]["surrogates"] for j in fixed.maps}
-    retrained_keys = {j.config(car)["artifacts"]["surrogates"] for j in retrained.maps}
-    assert fixed_keys == {deploy_key}
-    assert len(retrained_keys) == 12 and deploy_key not in retrained_keys or len(retrained_keys) == 12
-    names = {j.name for j in fixed.maps} | {j.name for j in retrained.maps}
+    assert len(fixed.maps) == 4 * 3 * 2 and len(both.maps) == 2 * 4 * 3 * 2
+    assert {j.methods for j in fixed.maps} == {("none", "grid", "grid~online")}
+    # --retrain runs the fixed methods on surrogates of the point beside, never instead of, the others
+    retrained = [j for j in both.maps if j.retrain]
+    beside = [j for j in both.maps if not j.retrain]
+    assert {j.methods for j in retrained} == {("none", "grid")} and len(retrained) == 24
+    assert {j.methods for j in beside} == {("none", "grid", "grid~online")} and all(j.reference for j in beside)
+    deploy_key = fixed.main[0].config(car)["artifacts"]["surrogates"]
+    nominal_key = plan_mod.artifact_keys(car, "nominal")["surrogates"]
+    assert {j.config(car)["artifacts"]["surrogates"] for j in fixed.maps} == {deploy_key}
+    assert {j.config(car)["artifacts"]["nominal"] for j in fixed.maps} == {nominal_key}
+    retrained_keys = {j.config(car)["artifacts"]["surrogates"] for j in retrained}
+    assert len(retrained_keys) == 12 and deploy_key in retrained_keys   # one point is deploy
+    # the fixed runs of a --retrain bench measure the model error against the point's surrogates
+    assert {j.config(car)["artifacts"]["reference"] for j in beside} == retrained_keys
+    assert "nominal" in beside[0].surrogate_variants(car)
+    names = {j.name for j in both.maps}
     assert len(names) == 48 and "car-map-wheelbase=1.7-speed=4.5-retrained-s2" in names
-    assert len({j.key for j in fixed.maps + retrained.maps}) == 48
+    assert len({j.key for j in fixed.maps + both.maps}) == 72
     # unavailable map methods are left out with a note, none is always there
     p = plan_mod.plan(tasks=["car"], methods=["none"], quick=True, sweep=False, map_methods=["no-such"])
     assert {j.methods for j in p.maps} == {("none",)} and any("`no-such`" in n for n in p.notes)
@@ -90,8 +100,11 @@ def test_ratio_grids_and_reading():
                 rows.append({"task": "car", "map": "m", "surrogate_variant": "deploy", "x": "wheelbase",
                              "x_value": x, "y": "speed", "y_value": 5.0, "seed": seed, "method": m,
                              "tracking_error_mean": e})
-    (key, g), = maps_mod.ratio_grids(rows).items()
-    assert key == ("car", "m", False) and g["seeds"] == [0, 1] and g["xs"] == [1.0, 2.0]
+    retrained = [{**r, "surrogate_variant": "map-x"} for r in rows]
+    (key, g), = maps_mod.ratio_grids(rows + retrained).items()
+    assert key == ("car", "m") and g["seeds"] == [0, 1] and g["xs"] == [1.0, 2.0]
+    assert g["methods"] == ["none", "grid", "grid (retrained)"]   # one map, no second none
+    assert g["ratio"]["grid (retrained)"] == g["ratio"]["grid"]
     assert g["ratio"]["grid"] == {(1.0, 5.0): pytest.approx(0.25), (2.0, 5.0): pytest.approx(1.0)}
     text = " ".join(maps_mod.reading(g))
     assert "`grid` beats `none` at 1 of 2 points; best 0.25× at wheelbase = 1, speed = 5" in text

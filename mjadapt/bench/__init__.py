@@ -157,7 +157,8 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
     for j in pending:
         by_task.setdefault(j.task, []).append(j)
     tasks = {t: load_task(t) for t in by_task}
-    needs = {t: list(dict.fromkeys(_unit_variant(j, tasks[t]) for j in js)) for t, js in by_task.items()}
+    needs = {t: list(dict.fromkeys(v for j in js for v in _unit_variants(j, tasks[t])))
+             for t, js in by_task.items()}
     broken: dict[tuple[str, object], str] = {}   # (task, variant or None: pi*) -> error
 
     def train(units: list[dict]) -> None:
@@ -179,15 +180,16 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
 
     runnable = []
     for j in pending:
-        err = broken.get((j.task, None)) or broken.get((j.task, _unit_variant(j, tasks[j.task])))
+        err = broken.get((j.task, None)) or next(
+            (broken[(j.task, v)] for v in _unit_variants(j, tasks[j.task]) if (j.task, v) in broken), None)
         if err is not None:
             results[j.name] = {"name": j.name, "ok": False, "wall_s": 0.0,
                                "error": f"training {j.task} failed: {err}"}
         else:
             runnable.append(j)
     items = [{"job": j, "runs_dir": None if ship else str(runs_dir), "concurrency": be.workers,
-              "needs": _needs(j.task, [_unit_variant(j, tasks[j.task])]) if ship else []} for j in runnable]
-    shared = _shared([(j.task, [_unit_variant(j, tasks[j.task])]) for j in runnable]) if ship else None
+              "needs": _needs(j.task, _unit_variants(j, tasks[j.task])) if ship else []} for j in runnable]
+    shared = _shared([(j.task, _unit_variants(j, tasks[j.task])) for j in runnable]) if ship else None
     bar = tqdm(total=len(runnable), desc="bench runs", unit="run", disable=not progress or not runnable,
                dynamic_ncols=True)
     try:
@@ -204,9 +206,10 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
     return results
 
 
-def _unit_variant(job: Job, task):
-    """What a job's surrogates are keyed by, in a picklable form: a variant name or a map point."""
-    return job.grid if job.retrain and job.grid is not None else job.variant
+def _unit_variants(job: Job, task) -> list:
+    """What a job's surrogates are keyed by, in a picklable form: variant names or map points
+    (its own, ``nominal`` for ~online methods, the reference point; Job.surrogate_variants)."""
+    return [job.grid if getattr(v, "name", "").startswith("map-") else v for v in job.surrogate_variants(task)]
 
 
 def _needs(task_id: str, variants: list) -> list[str]:

@@ -28,12 +28,16 @@ BENCH_VERSION = 1
 DEFAULT_SEEDS = BenchSpec().seeds
 #: Full mode: the shift maps' seeds (one 2000-step cruise episode per point, method, seed).
 DEFAULT_MAP_SEEDS = (0,)
-#: Methods of the shift sweep (those available and requested).
-SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10")
+#: Methods of the shift sweep (those available and requested): fixed surrogates (deploy's)
+#: and ``~online`` ones (nominal's, learning during the episode) side by side.
+SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10", "lifted-sdp~online+cmp",
+                 "grid@10~online+cmp", "cem@10~online")
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
-#: ratios): the fair method grid's best convex method and its best planner. The one
-#: place to change them; ``bench(map_methods=...)`` overrides per call.
-MAP_METHODS = ("lifted-sdp+cmp", "cem@10")
+#: ratios): the fair method grid's best convex method and its best planner, with fixed
+#: surrogates and ``~online``. The one place to change them; ``bench(map_methods=...)``
+#: overrides per call. With ``--retrain`` the fixed ones also run on surrogates trained at
+#: every point (the oracle of a known shift), beside these.
+MAP_METHODS = ("lifted-sdp+cmp", "cem@10", "lifted-sdp~online+cmp", "cem@10~online")
 #: Methods that read the real deployment model: physical limits, not adapters.
 ORACLES = ("sim-oracle", "sim-oracle+cmp", "sim-oracle@10", "sim-oracle@10+cmp")
 #: Rough per-step cost of an optimiser at H = 1 (ms; x H for OPTIMISER@H) for ordering
@@ -52,7 +56,8 @@ class Job:
 
     sweep: (parameter, value) of a one-parameter sweep run. grid: ((x, vx), (y, vy)) of a
     shift-map run, with ``retrain`` saying whether its surrogates are trained at that
-    point (else those of ``variant``)."""
+    point (else those of ``variant``) and ``reference`` whether the point's trained
+    surrogates are the model-error metrics' reference (run.reference_surrogates)."""
 
     task: str
     variant: str                      # the variant (its surrogates; its parameters unless shifted)
@@ -65,6 +70,7 @@ class Job:
     grid: tuple[tuple[str, float], ...] | None = None
     map_name: str = ""
     retrain: bool = False
+    reference: bool = False
 
     @property
     def name(self) -> str:
@@ -94,6 +100,20 @@ class Job:
         """The variant whose surrogates the adapters use: the grid point when retrained."""
         return task.point_variant(self.grid) if self.grid is not None and self.retrain else self.variant
 
+    def reference_variant(self, task):
+        """The variant whose surrogates are the model-error reference, or None (the run's own)."""
+        return task.point_variant(self.grid) if self.grid is not None and self.reference else None
+
+    def surrogate_variants(self, task) -> list:
+        """Every variant whose surrogates the run reads (to train them before it runs): its
+        own, ``nominal`` for ~online methods, the reference point's."""
+        out = [self.surrogate_variant(task)]
+        if any(parse_spec(m).online for m in self.methods):
+            out.append("nominal")
+        if self.reference:
+            out.append(task.point_variant(self.grid))
+        return out
+
     def config(self, task) -> dict:
         params = self.params(task)
         deployment = params if params is not None else task.variant(self.variant).deployment
@@ -105,6 +125,11 @@ class Job:
                 "artifacts": artifact_keys(task, self.surrogate_variant(task))}
         if self.grid is not None:   # only then: keys of the other runs stay as they were
             conf.update(grid=[list(p) for p in self.grid], retrain=self.retrain)
+        if any(parse_spec(m).online for m in self.methods):
+            conf["artifacts"]["nominal"] = artifact_keys(task, "nominal").get("surrogates")
+        if self.reference:
+            conf.update(reference=True)
+            conf["artifacts"]["reference"] = artifact_keys(task, self.reference_variant(task)).get("surrogates")
         return conf
 
     def cost(self, runs_dir: Path | None = None) -> float:
@@ -277,12 +302,16 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
             for smap in task.maps[:1] if quick else task.maps:
                 xs = (smap.x_values[0], smap.x_values[-1]) if quick else smap.x_values
                 ys = (smap.y_values[0], smap.y_values[-1]) if quick else smap.y_values
+                fixed = tuple(m for m in wanted if not parse_spec(m).online)
                 for s in mseeds:
                     for vy in ys:
                         for vx in xs:
-                            map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, tuple(wanted),
-                                                grid=((smap.x, vx), (smap.y, vy)), map_name=smap.name,
-                                                retrain=retrain))
+                            point = ((smap.x, vx), (smap.y, vy))
+                            map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, tuple(wanted), grid=point,
+                                                map_name=smap.name, reference=retrain))
+                            if retrain:   # beside them: the fixed methods on surrogates of the point
+                                map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, fixed, grid=point,
+                                                    map_name=smap.name, retrain=True))
         if quick and mapped:
             notes.append(f"Quick mode: the shift map covers only `{mapped[0].id}` / "
                          f"`{mapped[0].maps[0].name}` at its four corners; run without --quick for all.")

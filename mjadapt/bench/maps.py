@@ -4,7 +4,9 @@ Each map point is a deployment with two parameters shifted from the ``deploy``
 variant (``[sweep.maps.NAME]`` of the task file). A method's cell is its mean tracking
 error over seeds divided by that of ``none`` (pi* unchanged) at the same point: below 1
 adaptation helps, above 1 it hurts. The heatmaps share one logarithmic colour scale
-centred at 1 and draw the ratio-1 contour.
+centred at 1 and draw the ratio-1 contour. One map shows the three kinds of surrogates
+side by side: fixed (``deploy``'s), ``~online`` (``nominal``'s, learning during the
+episode) and, from ``--retrain`` runs, ``METHOD (retrained)`` (trained at the point).
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ from mjadapt import plots
 from mjadapt.bench.jobs import method_order
 from mjadapt.bench.tables import fmt
 
+#: How a method on surrogates retrained at each point is named in the maps.
+RETRAINED = " (retrained)"
+
 #: Units of the deployment parameters a map may sweep (axis labels, tables).
 UNITS = {"wheelbase": "m", "speed": "m/s", "v_set": "m/s", "ego_lag": "s", "lead_lag": "s", "lag": "s",
          "mass": "kg", "friction": "", "wheel_radius": "m", "track": "m"}
@@ -28,17 +33,21 @@ def label(param: str) -> str:
     return f"{param} ({unit})" if unit else param
 
 
-def ratio_grids(rows: list[dict]) -> dict[tuple[str, str, bool], dict]:
-    """(task, map, retrained) -> {"x", "y", "xs", "ys", "seeds", "methods",
-    "error": {m: {(vx, vy): mean}}, "ratio": {m: {(vx, vy): mean / mean of none}}}."""
-    out: dict[tuple[str, str, bool], dict] = {}
+def ratio_grids(rows: list[dict]) -> dict[tuple[str, str], dict]:
+    """(task, map) -> {"x", "y", "xs", "ys", "seeds", "methods",
+    "error": {m: {(vx, vy): mean}}, "ratio": {m: {(vx, vy): mean / mean of none}}}; methods
+    of retrained runs are named ``METHOD (retrained)`` (their ``none`` is the same run)."""
+    out: dict[tuple[str, str], dict] = {}
     for r in rows:
-        k = (r["task"], r["map"], r["surrogate_variant"] != "deploy")
-        g = out.setdefault(k, {"x": r["x"], "y": r["y"], "xs": set(), "ys": set(), "seeds": set(),
-                               "samples": {}})
+        retrained = r["surrogate_variant"] != "deploy"
+        if retrained and r["method"] == "none":
+            continue
+        g = out.setdefault((r["task"], r["map"]), {"x": r["x"], "y": r["y"], "xs": set(), "ys": set(),
+                                                   "seeds": set(), "samples": {}})
         g["xs"].add(r["x_value"]), g["ys"].add(r["y_value"]), g["seeds"].add(r["seed"])
         if r.get("tracking_error_mean") is not None:
-            g["samples"].setdefault(r["method"], {}).setdefault((r["x_value"], r["y_value"]), []).append(
+            name = r["method"] + (RETRAINED if retrained else "")
+            g["samples"].setdefault(name, {}).setdefault((r["x_value"], r["y_value"]), []).append(
                 r["tracking_error_mean"])
     for g in out.values():
         g["xs"], g["ys"], g["seeds"] = sorted(g["xs"]), sorted(g["ys"]), sorted(g["seeds"])
@@ -50,9 +59,9 @@ def ratio_grids(rows: list[dict]) -> dict[tuple[str, str, bool], dict]:
     return out
 
 
-def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
-    """One heatmap per method of its error ratio to ``none``; shared log colour scale,
-    ratio-1 contour, the deploy (★) and training (○) parameters marked."""
+def heatmaps(path: Path, task, grid: dict) -> Path | None:
+    """One heatmap per method of its error ratio to ``none`` (three to a row); shared log
+    colour scale, ratio-1 contour, the deploy (★) and training (○) parameters marked."""
     methods = [m for m in grid["methods"] if m != "none" and grid["ratio"].get(m)]
     if not methods:
         return None
@@ -63,9 +72,13 @@ def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
         return None
     span = max(1.05, float(np.exp(np.abs(np.log(finite)).max())))
     norm = mcolors.LogNorm(vmin=1 / span, vmax=span)   # symmetric in log: 1 sits in the middle
-    fig, axes = plots.plt.subplots(1, len(methods), figsize=(4.2 * len(methods) + 1.2, 3.8), squeeze=False)
+    cols = min(3, len(methods))
+    rows = -(-len(methods) // cols)
+    fig, axes = plots.plt.subplots(rows, cols, figsize=(4.2 * cols + 1.2, 3.8 * rows), squeeze=False)
+    for ax in axes.flat[len(methods):]:
+        ax.set_visible(False)
     deploy = task.variant("deploy").deployment
-    for ax, m in zip(axes[0], methods):
+    for ax, m in zip(axes.flat, methods):
         c = cubes[m]
         mesh = ax.pcolormesh(_edges(xs), _edges(ys), np.ma.masked_invalid(c), cmap="RdBu_r", norm=norm,
                              shading="flat")
@@ -85,15 +98,15 @@ def heatmaps(path: Path, task, grid: dict, retrained: bool) -> Path | None:
         ax.set_ylabel(label(grid["y"]))
         ax.set_title(f"{m} / none")
     axes[0][0].legend(loc="upper left", fontsize=7, framealpha=0.8)
-    cb = fig.colorbar(mesh, ax=axes[0].tolist(), shrink=0.9)
+    cb = fig.colorbar(mesh, ax=axes.ravel().tolist(), shrink=0.9)
     ticks = np.geomspace(1 / span, span, 5)
     cb.ax.yaxis.set_major_locator(plots.matplotlib.ticker.FixedLocator(ticks))
     cb.ax.yaxis.set_major_formatter(plots.matplotlib.ticker.FixedFormatter([f"{t:.3g}×" for t in ticks]))
     cb.ax.yaxis.set_minor_locator(plots.matplotlib.ticker.NullLocator())
     cb.set_label("tracking error ratio to none (log scale; black line: 1)")
-    surro = "retrained at each point" if retrained else "fixed at deploy (model mismatch)"
     n = len(grid["seeds"])
-    fig.suptitle(f"{task.id}: {grid['x']} × {grid['y']}, surrogates {surro}, "
+    fig.suptitle(f"{task.id}: {grid['x']} × {grid['y']}; surrogates fixed at deploy, ~online from nominal"
+                 f"{', (retrained) at each point' if any(m.endswith(RETRAINED) for m in methods) else ''}; "
                  f"mean over {n} seed{'s' if n != 1 else ''}", fontsize=10)
     return plots._save(fig, path)
 
@@ -115,14 +128,15 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
     L += ["Each cell shifts two deployment parameters of the `deploy` variant at once; the number is "
           "the method's mean tracking error over seeds divided by that of `none` at the same point "
           "(< 1: adaptation helps; > 1: it hurts). All rows in `maps.csv`.", ""]
-    for (tid, mname, retrained), g in grids.items():
+    for (tid, mname), g in grids.items():
         task = tasks[tid]
         deploy = task.variant("deploy").deployment
         dx, dy = getattr(deploy, g["x"]), getattr(deploy, g["y"])
         n = len(g["seeds"])
-        L += [f"### `{tid}`: `{g['x']}` × `{g['y']}`"
-              + (" (surrogates retrained per point)" if retrained else ""), "",
-              f"Surrogates {'retrained at every point' if retrained else 'fixed at the `deploy` variant: away from the deploy point the learned model is wrong'}; "
+        L += [f"### `{tid}`: `{g['x']}` × `{g['y']}`", "",
+              "Surrogates: fixed at the `deploy` variant (away from the deploy point the learned model "
+              "is wrong); `~online`: the `nominal` variant's, learning from the episode itself; "
+              "`(retrained)`: trained at the point before the run (`--retrain`, the oracle of a known shift). "
               f"{n} seed{'s' if n != 1 else ''} ({', '.join(map(str, g['seeds']))}); deploy point "
               f"{g['x']} = {dx:g}, {g['y']} = {dy:g}.", ""]
         for m, ratio in g["ratio"].items():
@@ -138,7 +152,7 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
                 L.append(f"| {y:g} | " + " | ".join(cells) + " |")
             L.append("")
         L += ["**Reading.** " + " ".join(reading(g)), ""]
-        for title, rel in figures.get(f"map {tid}/{mname}/{retrained}", []):
+        for title, rel in figures.get(f"map {tid}/{mname}", []):
             L.append(f"* [{title}]({rel})")
         L.append("")
     return L

@@ -12,8 +12,8 @@ from mjadapt import cache, plots
 from mjadapt.bench import maps as maps_mod
 from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished, method_order
 from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, component_effects,
-                                  factorial_table, first_collisions, fmt, load_rows, markdown_table, reading,
-                                  write_csv)
+                                  factorial_table, first_collisions, fmt, load_rows, markdown_table,
+                                  online_effects, online_table, reading, write_csv)
 from mjadapt.bench.work import read_trajectories
 from mjadapt.tasks import DEFAULT_VARIANT, load_task
 
@@ -75,10 +75,9 @@ def _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result):
         attempt(f"sweep {tid}/{param}", f"tracking error vs {param}", plots.sweep,
                 pdir / f"sweep-{tid}-{param}.png", task, param, rows,
                 getattr(task.variant(DEFAULT_VARIANT).deployment, param))
-    for (tid, mname, retrained), g in grids.items():
-        attempt(f"map {tid}/{mname}/{retrained}", "tracking error relative to `none` (heatmaps)",
-                maps_mod.heatmaps, pdir / f"map-{tid}-{mname}{'-retrained' if retrained else ''}.png",
-                load_task(tid), g, retrained)
+    for (tid, mname), g in grids.items():
+        attempt(f"map {tid}/{mname}", "tracking error relative to `none` (heatmaps)",
+                maps_mod.heatmaps, pdir / f"map-{tid}-{mname}.png", load_task(tid), g)
     if scaling_result and scaling_result.get("rows"):
         attempt("scaling", "SDP solve time vs network size", plots.scaling, pdir / "scaling.png",
                 scaling_result["rows"])
@@ -181,6 +180,13 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
             if table is not None:
                 L += [f"*{title}*", "", table, ""]
         L += ["**Components.** Tracking error: " + " ".join(component_effects(agg)), ""]
+        table = online_table(agg)
+        if table is not None:
+            L += ["**Fixed versus online surrogates.** `~online` methods start from the `nominal` "
+                  "variant's surrogates (MuJoCo at the training parameters) and learn from their own "
+                  "episode; the fixed ones use the variant's own (trained at this setting beforehand). "
+                  "μ_NN one-step error: ‖μ_NN(s_t, a_t) − s_{t+1}‖ against MuJoCo (docs/design.md §2.4).",
+                  "", table, "", "**Reading.** " + " ".join(online_effects(agg)), ""]
         if any(a.get("path_error_mean") is not None for a in agg):
             L += ["**Components.** Path error: " + " ".join(component_effects(agg, "path_error_mean")), ""]
         hits = first_collisions(out / "runs", jobs) if any(a["collisions"] for a in agg) else {}
@@ -194,9 +200,10 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
         L += ["Not run (quick mode without a sweep, or sweep disabled).", ""]
     else:
         L += ["Each value changes one deployment parameter of the `deploy` variant (seed 0). "
-              "**The surrogates stay those trained on the `deploy` variant**, so away from the deploy "
+              "**The fixed surrogates stay those trained on the `deploy` variant**, so away from the deploy "
               "value the surrogate-based adapters face a model mismatch (that is the point: how does "
-              "adaptation degrade when the learned model is wrong?); the MuJoCo environment, and hence "
+              "adaptation degrade when the learned model is wrong?); `~online` methods start from the "
+              "`nominal` variant's and learn from the episode; the MuJoCo environment, and hence "
               "`sim-oracle`, uses the swept value. Cells: mean tracking error; bold: best per row. "
               "All rows in `sweep.csv`.", ""]
         for (tid, param), rows in _group_sweep(sweep_rows).items():
@@ -232,7 +239,7 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
                 L.append(f"* [{title}]({rel})")
             L.append("")
 
-    L += maps_mod.section(grids, {t: load_task(t) for t, _, _ in grids}, figures, bool(p.maps))
+    L += maps_mod.section(grids, {t: load_task(t) for t, _ in grids}, figures, bool(p.maps))
 
     L += ["## SDP solve time versus network size", ""]
     if not scaling_result:

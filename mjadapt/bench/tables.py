@@ -4,6 +4,7 @@ markdown tables and the plain-language readings computed from them."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -88,6 +89,9 @@ def aggregate(rows: list[dict]) -> list[dict]:
             "certificate_volume_ratio_max": max, "certificate_soundness_outside": sum,
             "path_error_mean": np.mean, "action_total_variation": np.mean,
             "action_saturation": np.mean, "compare_kept_policy_steps": np.mean,
+            "model_error_first": np.mean, "model_error_last": np.mean,
+            "reference_model_error_last": np.mean, "model_recovery_steps": np.mean,
+            "online_update_ms_median": np.median, "tracking_error_after_change": np.mean,
         }
         agg = {"method": m, "seeds": len(rs), "steps": rs[0]["steps"],
                "tracking_error_mean": float(np.mean(err)) if err else None,
@@ -304,6 +308,8 @@ def _factorial_cells(agg: list[dict]) -> tuple[dict, list[str], list[int]]:
             spec = parse_spec(a["method"])
         except Exception:   # a spec this checkout no longer knows: leave it to the main table
             continue
+        if spec.online:     # not a factorial cell: online_table sets it beside its fixed one
+            continue
         cells[(spec.optimiser, spec.horizon, spec.compare)] = a
         if spec.optimiser not in opts:
             opts.append(spec.optimiser)
@@ -337,6 +343,58 @@ def factorial_table(agg: list[dict], key: str) -> str | None:
             row.append(text)
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
+
+
+def online_pairs(agg: list[dict]) -> list[tuple[dict, dict | None]]:
+    """(``~online`` method, its fixed counterpart or None) for each online method in ``agg``."""
+    by, out = {a["method"]: a for a in agg}, []
+    for a in agg:
+        try:
+            spec = parse_spec(a["method"])
+        except Exception:
+            continue
+        if spec.online:
+            out.append((a, by.get(dataclasses.replace(spec, online=False).text)))
+    return out
+
+
+def online_table(agg: list[dict]) -> str | None:
+    """Each ``~online`` method beside its fixed counterpart: tracking error (and after a
+    scheduled change), mu_NN's one-step error over the first and last 10 % of the steps,
+    the steps until it came within 1.5x of the reference's, the update's cost."""
+    pairs = online_pairs(agg)
+    if not pairs:
+        return None
+    change = any(o.get("tracking_error_after_change") is not None for o, _ in pairs)
+    head = ["method", "tracking error", "fixed surrogates", "ratio"]
+    head += ["after the change", "fixed, after the change"] if change else []
+    head += ["μ_NN one-step error first → last 10 %", "fixed", "reference (fitted at the setting)",
+             "recovery steps", "update ms median"]
+    lines = ["| " + " | ".join(head) + " |", "|:---|" + "---:|" * (len(head) - 1)]
+    for o, f in pairs:
+        f = f or {}
+        e, ef = o.get("tracking_error_mean"), f.get("tracking_error_mean")
+        row = [f"`{o['method']}`", fmt(e), fmt(ef), f"{e / ef:.3g}×" if e is not None and ef else "—"]
+        if change:
+            row += [fmt(o.get("tracking_error_after_change")), fmt(f.get("tracking_error_after_change"))]
+        row += [f"{fmt(o.get('model_error_first'))} → {fmt(o.get('model_error_last'))}",
+                f"{fmt(f.get('model_error_first'))} → {fmt(f.get('model_error_last'))}",
+                fmt(o.get("reference_model_error_last")), fmt(o.get("model_recovery_steps")),
+                fmt(o.get("online_update_ms_median"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def online_effects(agg: list[dict]) -> list[str]:
+    """What ``~online`` changes, computed from the pairs (online / fixed tracking error)."""
+    ratios = [(o["method"], o["tracking_error_mean"] / f["tracking_error_mean"]) for o, f in online_pairs(agg)
+              if f and f.get("tracking_error_mean") and o.get("tracking_error_mean") is not None]
+    if not ratios:
+        return []
+    better = [m for m, r in ratios if r < 1]
+    return [f"Learning online instead of using the `deploy` variant's fixed surrogates lowers the tracking "
+            f"error for {len(better)} of {len(ratios)} methods ("
+            + ", ".join(f"`{m}` {r:.3g}×" for m, r in ratios) + ")."]
 
 
 def component_effects(agg: list[dict], key: str = "tracking_error_mean") -> list[str]:

@@ -213,6 +213,8 @@ def run_job(job: Job, runs_dir: Path, concurrency: int = 1) -> dict:
 def _execute(job: Job, task, folder: Path, on_trace) -> dict:
     """run.execute with the job's deployment params, surrogates and a trace callback."""
     extra = {"surrogate_variant": job.surrogate_variant(task)} if job.retrain else {}
+    if job.reference:
+        extra["reference_variant"] = job.reference_variant(task)
     _, result = run_mod.execute(job.task, job.variant, "deployment", list(job.methods), job.seed,
                             job.steps, folder, record=job.record, progress=False,
                             on_trace=on_trace, params=job.params(task), **extra)
