@@ -24,7 +24,7 @@ from mjadapt import __version__  # noqa: E402
 from mjadapt.schema import TaskError, check_name  # noqa: E402
 from mjadapt.tasks import MAX_SEED, MAX_STEPS, is_task_path, load_task, task_ids  # noqa: E402
 
-SPEC_GRAMMAR = "OPTIMISER[@H][+cmp]"
+SPEC_GRAMMAR = "OPTIMISER[@H][~online][+cmp]"
 
 
 class _Lazy(str):

@@ -88,7 +88,7 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     if name in ALIASES and _given is None:
         return parse_spec(ALIASES[name] + rest, given)
     if not name:
-        raise TaskError(f"{where}: no optimiser (expected OPTIMISER[@H][+cmp], e.g. grid@10+cmp)")
+        raise TaskError(f"{where}: no optimiser (expected OPTIMISER[@H][~online][+cmp], e.g. grid@10+cmp)")
     if name not in OPTIMISERS:
         raise TaskError(f"{where}: unknown optimiser {name!r} (known: {', '.join(OPTIMISERS)}; "
                         f"presets: {', '.join(f'{k}={v}' for k, v in ALIASES.items())})")

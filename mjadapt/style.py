@@ -2,9 +2,9 @@
 
 The colour names the optimiser, from a fixed qualitative palette (matplotlib's
 tab10, colour-blind-safer than hash-picked hues); the components of a spec
-``OPTIMISER[@H][+cmp]`` change the line, never the colour: ``+cmp`` is dashed,
-a lookahead ``@H`` (H > 1, or the ``-lookahead`` ids) adds a marker and a
-thicker line. τ_opt is black and dotted. Unknown optimisers get a stable colour
+``OPTIMISER[@H][~online][+cmp]`` change the line, never the colour: ``+cmp`` is
+dashed, ``~online`` dash-dotted (dotted with ``+cmp``), a lookahead ``@H`` (H > 1, or
+the ``-lookahead`` ids) adds a marker and a thicker line. τ_opt is black and dotted. Unknown optimisers get a stable colour
 from the palette's spare entries.
 """
 
@@ -32,7 +32,7 @@ OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
 SPARE_COLORS = ((0, 0, 128), (128, 0, 0), (0, 100, 0), (255, 215, 0))
 REFERENCE_RGB = (0, 0, 0)
 LOOKAHEAD_SUFFIX = "-lookahead"
-_SPEC = re.compile(r"^(?P<opt>[^@+]+)(?:@(?P<h>\d+))?(?P<cmp>\+cmp)?$")
+_SPEC = re.compile(r"^(?P<opt>[^@+~]+)(?:@(?P<h>\d+))?(?P<online>~online)?(?P<cmp>\+cmp)?$")
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,10 @@ def style(method: str) -> Style:
     if method == "reference":
         return REFERENCE
     opt, h, cmp = components(method)
-    return Style(rgb(method), "--" if cmp else "-", 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
+    m = _SPEC.match(method)
+    online = bool(m and m["online"])
+    line = {(False, False): "-", (True, False): "--", (False, True): "-.", (True, True): ":"}[(cmp, online)]
+    return Style(rgb(method), line, 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
 
 
 REFERENCE = Style(REFERENCE_RGB, ":", 2.2, None)

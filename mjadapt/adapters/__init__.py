@@ -1,6 +1,6 @@
 """Optimiser registry: id -> class (one file per optimiser).
 
-A *method* is a spec ``OPTIMISER[@H][+cmp]`` composed in ``mjadapt.methods``
+A *method* is a spec ``OPTIMISER[@H][~online][+cmp]`` composed in ``mjadapt.methods``
 (which imports this package, never the other way round); this table lists only
 the optimisers. Adding one is one file plus one line here.
 """

@@ -1,6 +1,6 @@
 """The one small interface every optimiser implements.
 
-A method is a spec ``OPTIMISER[@H][+cmp]`` (mjadapt/methods.py). The
+A method is a spec ``OPTIMISER[@H][~online][+cmp]`` (mjadapt/methods.py). The
 optimiser part sees, at each step, the observed state, pi*'s action, the
 predicted state set of Algorithm 1 and an :class:`Objective` whose horizon H
 is a parameter, and proposes a candidate action. Horizon and the comparison

@@ -143,9 +143,11 @@ class AdapterSpec:
     mppi_temperature: float = 0.5  # x the batch's cost spread (median - min)
     state_set: str = "calibrated"   # Algorithm 1's Sigma: "calibrated" (conformal) or "paper" (Sigma_NN)
     # ~online methods (surrogates/online.py): memory 1/(1 - forgetting) steps of the last-layer
-    # least squares, the nominal prior's weight in transitions, the adaptive-conformal rate
+    # least squares, the nominal prior's weight in transitions, the adaptive-conformal rate.
+    # Chosen on mu_NN's one-step error along pi*'s own deployment stream (car and cruise,
+    # deploy and the scheduled variants; docs/design.md §3.12), not on any adapter's tracking.
     online_forgetting: float = 0.99
-    online_prior_samples: float = 10.0
+    online_prior_samples: float = 2.0
     online_conformal_rate: float = 0.05
 
     def check(self) -> None:
