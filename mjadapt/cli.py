@@ -310,7 +310,8 @@ def parser() -> argparse.ArgumentParser:
                    help="local process pool (default) or Ray tasks (pip install -e '.[ray]')")
     b.add_argument("--address", help="Ray cluster address (default: a local Ray instance of --jobs CPUs)")
     b.add_argument("--retrain", action="store_true",
-                   help="shift maps: train surrogates at every grid point (default: deploy's, a model mismatch)")
+                   help="shift maps: also run the fixed methods on surrogates trained at every grid point "
+                        "(beside deploy's, a model mismatch, and the ~online ones)")
     b.add_argument("--quiet", action="store_true", help="no progress output")
     b.set_defaults(func=_cmd_bench)
 

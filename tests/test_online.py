@@ -132,6 +132,7 @@ def test_exported_net_is_the_current_mu_and_keeps_its_hidden_layers():
     assert np.allclose(torch_out, online.mu(S, A), atol=1e-10)
 
 
+@pytest.mark.slow
 def test_updates_never_make_a_certificate_unsound():
     """After each batch of updates the certificate is computed on the current net by the SAME
     certifier (programs kept: the output map is a parameter), agrees with a fresh certifier,
@@ -213,3 +214,82 @@ def test_recovery_metric_counts_from_the_change():
     assert never["model_recovered"] is False and never["model_recovery_steps"] is None
     none = model_metrics(dataclasses.replace(trace, reference_errors=[None] * 100))
     assert none["model_recovered"] is None and none["model_error_first"] == pytest.approx(1.0)
+
+
+def _task_with(tmp_path, name: str, block: str):
+    from mjadapt.paths import TASKS_DIR
+    from mjadapt.tasks import load_task_file
+
+    path = tmp_path / f"{name}.toml"
+    path.write_text((TASKS_DIR / f"{name}.toml").read_text() + "\n" + block + "\n")
+    return load_task_file(path)
+
+
+@pytest.mark.parametrize("entry, says", [
+    ('{ time_s = 1.0, parameter = "v_set", value = 30.0 }', "schedule[0] parameter = 'v_set': cannot change"),
+    ('{ time_s = 1.0, parameter = "ego_lag", value = -1.0 }', "schedule[0] value: ego_lag = -1.0"),
+    ('{ time_s = -1.0, parameter = "ego_lag", value = 0.6 }', "schedule[0] time_s = -1.0: must be >= 0"),
+    ('{ time_s = 250.0, parameter = "ego_lag", value = 0.6 }', "must be before the episode's end (2000 steps"),
+    ('{ time_s = 1.0, parameter = "ego_lag" }', "schedule[0]: missing field 'value'"),
+    ('{ time_s = 5.0, parameter = "ego_lag", value = 0.6 }, { time_s = 1.0, parameter = "ego_lag", value = 0.7 }',
+     "times must not decrease"),
+])
+def test_bad_schedules_are_one_line_errors(tmp_path, entry, says):
+    with pytest.raises(TaskError) as err:
+        _task_with(tmp_path, "cruise", f"[variants.bad]\nschedule = [{entry}]")
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("cruise.toml: [variants.bad]") and says in msg, msg
+
+
+def test_schedule_changes_the_physics_at_the_stated_step():
+    """cruise lag-step: the ego throttle's dynprm is 0.55 s up to step 999 and 0.85 s from
+    step 1000 (t = 100 s) on, in MuJoCo itself; a reset restores it. car speed-step: the
+    drive servo's target follows 5.1 -> 4.5 m/s at step 250 (t = 2.5 s)."""
+    from mjadapt.scenarios import make_env
+    from mjadapt.surrogates import resolve_variant
+    from mjadapt.tasks import load_task
+
+    cruise = load_task("cruise")
+    env = make_env(cruise, "deployment", "lag-step", steps=1002)
+    model, act = env.physics.model, env.physics.model.actuator("ego_throttle").id
+    env.reset()
+    lags = []
+    for _ in range(1001):
+        env.step([0.0])
+        lags.append(float(model.actuator_dynprm[act, 0]))   # in force for the step just taken
+    assert lags[998] == 0.55 and lags[999] == 0.55 and lags[1000] == 0.85
+    env.reset()
+    assert model.actuator_dynprm[act, 0] == 0.55 and env.task.params.ego_lag == 0.55
+    assert resolve_variant(cruise, "lag-step").name == "deploy"   # trained before the change
+    car = load_task("car")
+    env = make_env(car, "deployment", "speed-step", steps=260)
+    env.reset()
+    targets = []
+    for _ in range(252):
+        env.step([0.0])
+        targets.append(float(env.physics.named.data.ctrl["drive"]) * car.variant("deploy").deployment.wheel_radius)
+    assert targets[248] == pytest.approx(5.1) and targets[249] == pytest.approx(5.1)
+    assert targets[250] == pytest.approx(4.5)
+
+
+@pytest.mark.slow
+def test_an_online_episode_is_deterministic_and_reports_its_model(tmp_path):
+    """Two runs of the same seed give the same metrics (every field but wall times); the online
+    method reports its model error, update cost and components; its surrogates started from
+    the shipped nominal ones and learned (its first-step model error is the nominal one's)."""
+    from mjadapt import run
+
+    def once(out):
+        return run.execute("car", methods=["lifted-sdp~online+cmp", "lifted-sdp+cmp"], steps=12,
+                           record=False, progress=False, out=out)[1]["runs"]
+
+    a, b = once(tmp_path / "a"), once(tmp_path / "b")
+    timed = ("wall_s", "solve_ms_median", "solve_ms_p95", "solver_ms_median", "online_update_ms_median")
+    for ra, rb in zip(a, b):
+        assert {k: v for k, v in ra.items() if k not in timed} == {k: v for k, v in rb.items() if k not in timed}
+    online, fixed = a
+    assert online["components"]["model"] == "mu~online" and fixed["components"]["model"] == "mu"
+    assert online["online_update_ms_median"] > 0 and fixed["online_update_ms_median"] is None
+    assert online["model_error_first"] > 0 and online["reference_model_error_first"] is not None
+    assert fixed["reference_model_error_first"] == fixed["model_error_first"]   # deploy's own
+    assert online["certificate_soundness_outside"] == 0 and online["certificate_failures"] == 0

@@ -28,8 +28,11 @@ nothing shared is trained twice. Each run is deterministic given its seed, excep
 methods with a wall-clock budget (``pso*``).
 
 **Shifts.** Surrogates are trained per variant. The one-parameter sweep and the maps
-(unless ``retrain``) use the surrogates of ``deploy``: the MuJoCo deployment (and so
-``sim-oracle``) uses the shifted values, the learned adapters face a model mismatch.
+use the surrogates of ``deploy`` for the fixed methods: the MuJoCo deployment (and so
+``sim-oracle``) uses the shifted values, the learned adapters face a model mismatch;
+``~online`` methods beside them start from ``nominal``'s and learn. ``retrain`` adds,
+beside those runs, the fixed map methods on surrogates trained at every map point (and
+makes them the model-error reference of the other runs at that point).
 """
 
 from __future__ import annotations
@@ -73,8 +76,8 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     jobs: parallel workers of the local backend (default os.cpu_count(); 1 = in this
     process). variants: default ["deploy"]. steps: override the horizon (int, or
     {task: int}). maps: run the tasks' ``[sweep.maps]`` with ``none`` + map_methods
-    (default MAP_METHODS) over map_seeds (default: seeds); retrain: train surrogates at
-    every map point instead of using deploy's. scaling: False, True, or a dict of
+    (default MAP_METHODS) over map_seeds (default: seeds); retrain: also run the fixed map
+    methods on surrogates trained at every map point, beside those on deploy's. scaling: False, True, or a dict of
     scaling_table arguments. record_first_seed: a recording.rrd for the first seed of
     each task. fresh: discard finished runs. backend: "local" or "ray" (address: a Ray
     cluster; default a local Ray instance of ``jobs`` CPUs).
