@@ -24,7 +24,7 @@ from mjadapt import __version__, envvars, outputs  # noqa: E402
 from mjadapt.schema import IMPORT_PATH, TaskError, check_method_name, check_name  # noqa: E402
 from mjadapt.tasks import MAX_SEED, MAX_STEPS, check_model, is_task_path, load_task, task_files  # noqa: E402
 
-SPEC_GRAMMAR = "OPTIMISER[@H][+cmp][+safe]"
+SPEC_GRAMMAR = "OPTIMISER[@H][~online][+cmp][+safe]"
 
 
 class _Lazy(str):
@@ -354,7 +354,8 @@ def parser() -> argparse.ArgumentParser:
                    help="local process pool (default) or Ray tasks (pip install -e '.[ray]')")
     b.add_argument("--address", help="Ray cluster address (default: a local Ray instance of --jobs CPUs)")
     b.add_argument("--retrain", action="store_true",
-                   help="shift maps: train surrogates at every grid point (default: deploy's, a model mismatch)")
+                   help="shift maps: also run the fixed methods on surrogates trained at every grid point "
+                        "(beside deploy's, a model mismatch, and the ~online ones)")
     b.add_argument("--quiet", action="store_true", help="no progress output")
     policy_arg(b)
     b.add_argument("--compare-with", metavar="DIR",

@@ -2,8 +2,9 @@
 
 The colour names the optimiser, from a fixed qualitative palette (matplotlib's
 tab10, colour-blind-safer than hash-picked hues); the components of a spec
-``OPTIMISER[@H][+cmp][+safe]`` change the line, never the colour: ``+cmp`` is dashed,
-``+safe`` dash-dotted (dash-dot-dotted with ``+cmp``), a lookahead ``@H`` (H > 1, or
+``OPTIMISER[@H][~online][+cmp][+safe]`` change the line, never the colour: ``+cmp`` is
+dashed, ``~online`` dash-dotted (dotted with ``+cmp``), ``+safe`` long-dash-dotted
+(dash-dot-dotted with ``+cmp``), a lookahead ``@H`` (H > 1, or
 the ``-lookahead`` ids) adds a marker and a thicker line. τ_opt is black and dotted. Unknown optimisers get a stable colour
 from the palette's spare entries.
 """
@@ -34,7 +35,7 @@ OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
 SPARE_COLORS = ((0, 0, 128), (128, 0, 0), (0, 100, 0), (255, 215, 0))
 REFERENCE_RGB = (0, 0, 0)
 LOOKAHEAD_SUFFIX = "-lookahead"
-_SPEC = re.compile(r"^(?P<opt>[^@+]+)(?:@(?P<h>\d+))?(?P<cmp>\+cmp)?(?P<safe>\+safe)?$")
+_SPEC = re.compile(r"^(?P<opt>[^@+~]+)(?:@(?P<h>\d+))?(?P<online>~online)?(?P<cmp>\+cmp)?(?P<safe>\+safe)?$")
 
 
 @dataclass(frozen=True)
@@ -81,9 +82,11 @@ def style(method: str) -> Style:
     if method == "reference":
         return REFERENCE
     opt, h, cmp = components(method)
-    line = "--" if cmp else "-"
-    if method.endswith("+safe"):
-        line = (0, (3, 1, 1, 1, 1, 1)) if cmp else "-."
+    m = _SPEC.match(method)
+    online, safe = bool(m and m["online"]), bool(m and m["safe"])
+    line = {(False, False): "-", (True, False): "--", (False, True): "-.", (True, True): ":"}[(cmp, online)]
+    if safe:
+        line = (0, (3, 1, 1, 1, 1, 1)) if cmp else (0, (8, 2, 1, 2))
     return Style(rgb(method), line, 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
 
 

@@ -26,7 +26,7 @@ def test_version_and_help_name_tasks_methods_and_defaults(capsys):
     with pytest.raises(SystemExit):
         cli.main(["run", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for expected in ("car", "linear-car", "cruise", "OPTIMISER[@H][+cmp]", "paper-sdp", "grid",
+    for expected in ("car", "linear-car", "cruise", "OPTIMISER[@H][~online][+cmp][+safe]", "paper-sdp", "grid",
                      "default: 0", "deployment.KEY=VALUE", "./runs/"):
         assert expected in text, expected
     with pytest.raises(SystemExit):

@@ -1,6 +1,6 @@
 """The one small interface every optimiser implements.
 
-A method is a spec ``OPTIMISER[@H][+cmp][+safe]`` (mjadapt/methods.py). The
+A method is a spec ``OPTIMISER[@H][~online][+cmp][+safe]`` (mjadapt/methods.py). The
 optimiser part sees, at each step, the observed state, pi*'s action, the
 predicted state set of Algorithm 1, the action box it may search
 (:class:`SearchBox`, the same for every optimiser: :func:`step_box`) and an
@@ -37,6 +37,9 @@ class Context:
     surrogates: Any = None     # mjadapt.surrogates.Surrogates, or None in the training env
     seed: int = 0
     safety: Any = None         # mjadapt.safety.world.SafetyKit of the task's [safety] table, or None
+    # surrogates fitted at the deployment's true setting: the reference of the model-error
+    # metrics (model_recovery_steps); None where the run has none
+    reference: Any = None
 
     @property
     def low(self) -> np.ndarray:
@@ -374,6 +377,11 @@ class Optimiser(abc.ABC):
 
     def reset(self) -> None:
         """Start of an episode (state kept between steps is cleared here)."""
+
+    def model_updated(self) -> None:
+        """The surrogates learned from the last step (``~online``, once per step). Optimisers
+        that call the surrogates' forwards see the new weights already; those that built
+        programs on ``relu_net`` rebuild them here, so they never decide on a stale net."""
 
     @abc.abstractmethod
     def propose(self, step: StepInput, objective: Objective) -> Decision:

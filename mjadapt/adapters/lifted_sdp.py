@@ -76,11 +76,22 @@ class LiftedSdpAdapter(Optimiser):
                                 f"(the unrolled program fixes the observed state)")
             self.horizon_program = HorizonLiftedSDP(context, "sequence" if self.sequence else "hold")
             return
-        # the observed state's program is assembled straight into Clarabel (no compilation per
-        # stability pattern), with the interval bounds the compiled program used
-        observed = spec.lifted_state == "observed"
-        self.program = LiftedSDP(context.surrogates.relu_net, context.low, context.high,
-                                 state_mode=spec.lifted_state, direct=observed, symbolic=False)
+        self.program = self._program()
+
+    def _program(self) -> LiftedSDP:
+        """The relaxation on the current mu_NN. The observed state's program is assembled
+        straight into Clarabel (no compilation per stability pattern, with the interval bounds
+        the compiled program used), which also lets online surrogates change its last layer
+        every step; the state set's is a compiled cvxpy program, rebuilt when they do."""
+        ctx, mode = self.context, self.context.task.adapter.lifted_state
+        return LiftedSDP(ctx.surrogates.relu_net, ctx.low, ctx.high, state_mode=mode,
+                         direct=mode == "observed", symbolic=False)
+
+    def model_updated(self) -> None:
+        if self.horizon > 1 or self.sequence:
+            self.horizon_program.refresh()
+        else:
+            self.program = self._program()
 
     def propose(self, step: StepInput, objective: Objective) -> Decision:
         if self.horizon > 1 or self.sequence:
@@ -132,6 +143,11 @@ class HorizonLiftedSDP:
         self.programs: dict[int, LiftedSDP] = {}
         self.refused_in_a_row = 0    # one instance per episode (a Method per run_method)
         self.skip_above: int | None = None   # horizons above this fall back at once (GIVE_UP_AFTER)
+
+    def refresh(self) -> None:
+        """The surrogates learned: unroll the current mu_NN again (direct programs compile nothing)."""
+        self.nets.refresh()
+        self.programs = {}
 
     def program(self, h: int) -> LiftedSDP:
         if h not in self.programs:

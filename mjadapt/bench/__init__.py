@@ -28,8 +28,11 @@ nothing shared is trained twice. Each run is deterministic given its seed, excep
 methods with a wall-clock budget (``pso*``).
 
 **Shifts.** Surrogates are trained per variant. The one-parameter sweep and the maps
-(unless ``retrain``) use the surrogates of ``deploy``: the MuJoCo deployment (and so
-``sim-oracle``) uses the shifted values, the learned adapters face a model mismatch.
+use the surrogates of ``deploy`` for the fixed methods: the MuJoCo deployment (and so
+``sim-oracle``) uses the shifted values, the learned adapters face a model mismatch;
+``~online`` methods beside them start from ``nominal``'s and learn. ``retrain`` adds,
+beside those runs, the fixed map methods on surrogates trained at every map point (and
+makes them the model-error reference of the other runs at that point).
 """
 
 from __future__ import annotations
@@ -76,8 +79,8 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     jobs: parallel workers of the local backend (default os.cpu_count(); 1 = in this
     process). variants: default ["deploy"]. steps: override the horizon (int, or
     {task: int}). maps: run the tasks' ``[sweep.maps]`` with ``none`` + map_methods
-    (default MAP_METHODS) over map_seeds (default: seeds); retrain: train surrogates at
-    every map point instead of using deploy's. scaling: False, True, or a dict of
+    (default MAP_METHODS) over map_seeds (default: seeds); retrain: also run the fixed map
+    methods on surrogates trained at every map point, beside those on deploy's. scaling: False, True, or a dict of
     scaling_table arguments. record_first_seed: a recording.rrd for the first seed of
     each task. fresh: discard finished runs. backend: "local" or "ray" (address: a Ray
     cluster; default a local Ray instance of ``jobs`` CPUs). policy: a user's pi* for every
@@ -185,7 +188,8 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
     for j in pending:
         by_task.setdefault(j.task, []).append(j)
     tasks = {t: load_task(t) for t in by_task}
-    needs = {t: list(dict.fromkeys(_unit_variant(j, tasks[t]) for j in js)) for t, js in by_task.items()}
+    needs = {t: list(dict.fromkeys(v for j in js for v in _unit_variants(j, tasks[t])))
+             for t, js in by_task.items()}
     broken: dict[tuple[str, object], str] = {}   # (task, variant or None: pi*) -> error
 
     def train(units: list[dict]) -> None:
@@ -208,16 +212,17 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
 
     runnable = []
     for j in pending:
-        err = broken.get((j.task, None)) or broken.get((j.task, _unit_variant(j, tasks[j.task])))
+        err = broken.get((j.task, None)) or next(
+            (broken[(j.task, v)] for v in _unit_variants(j, tasks[j.task]) if (j.task, v) in broken), None)
         if err is not None:
             results[j.name] = {"name": j.name, "ok": False, "wall_s": 0.0,
                                "error": f"training {j.task} failed: {err}"}
         else:
             runnable.append(j)
     items = [{"job": j, "runs_dir": None if ship else str(runs_dir), "concurrency": be.workers,
-              "needs": _needs(j.task, [_unit_variant(j, tasks[j.task])], policy) if ship else []}
+              "needs": _needs(j.task, _unit_variants(j, tasks[j.task]), policy) if ship else []}
              for j in runnable]
-    shared = _shared([(j.task, [_unit_variant(j, tasks[j.task])]) for j in runnable], policy) if ship else None
+    shared = _shared([(j.task, _unit_variants(j, tasks[j.task])) for j in runnable], policy) if ship else None
     bar = tqdm(total=len(runnable), desc="bench runs", unit="run", disable=not progress or not runnable,
                dynamic_ncols=True)
     try:
@@ -234,9 +239,10 @@ def _dispatch(be, pending: list[Job], runs_dir: Path, progress: bool) -> dict[st
     return results
 
 
-def _unit_variant(job: Job, task):
-    """What a job's surrogates are keyed by, in a picklable form: a variant name or a map point."""
-    return job.grid if job.retrain and job.grid is not None else job.variant
+def _unit_variants(job: Job, task) -> list:
+    """What a job's surrogates are keyed by, in a picklable form: variant names or map points
+    (its own, ``nominal`` for ~online methods, the reference point; Job.surrogate_variants)."""
+    return [job.grid if getattr(v, "name", "").startswith("map-") else v for v in job.surrogate_variants(task)]
 
 
 def _needs(task_id: str, variants: list, policy: str | None = None) -> list[str]:

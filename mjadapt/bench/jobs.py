@@ -30,12 +30,17 @@ BENCH_VERSION = 1
 DEFAULT_SEEDS = BenchSpec().seeds
 #: Full mode: the shift maps' seeds (one 2000-step cruise episode per point, method, seed).
 DEFAULT_MAP_SEEDS = (0,)
-#: Methods of the shift sweep (those available and requested).
-SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10")
+#: Methods of the shift sweep (those available and requested): fixed surrogates (deploy's)
+#: and ``~online`` ones (nominal's, learning during the episode) side by side.
+SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10", "lifted-sdp~online+cmp",
+                 "grid@10~online+cmp", "cem@10~online")
 #: Methods of the two-dimensional shift maps besides ``none`` (the reference of their
-#: ratios): the fair method grid's best convex method and its best planner. The one
-#: place to change them; ``bench(map_methods=...)`` overrides per call.
-MAP_METHODS = ("lifted-sdp+cmp", "lifted-sdp+cmp+safe", "cem@10", "cem@10+safe")
+#: ratios): the fair method grid's best convex method and its best planner, with fixed
+#: surrogates, with ``~online`` and with ``+safe``. The one place to change them;
+#: ``bench(map_methods=...)`` overrides per call. With ``--retrain`` the fixed ones also run
+#: on surrogates trained at every point (the oracle of a known shift), beside these.
+MAP_METHODS = ("lifted-sdp+cmp", "lifted-sdp+cmp+safe", "cem@10", "cem@10+safe",
+               "lifted-sdp~online+cmp", "cem@10~online")
 #: Methods of the safety variants (each task's ``[bench] safety_variants``, seed 0): the
 #: optimisers issue #30 names with and without ``+safe``, and pi* with and without it.
 SAFETY_METHODS = ("none", "none+safe", "grid@10", "grid@10+safe", "cem@10", "cem@10+safe",
@@ -61,7 +66,8 @@ class Job:
 
     sweep: (parameter, value) of a one-parameter sweep run. grid: ((x, vx), (y, vy)) of a
     shift-map run, with ``retrain`` saying whether its surrogates are trained at that
-    point (else those of ``variant``)."""
+    point (else those of ``variant``) and ``reference`` whether the point's trained
+    surrogates are the model-error metrics' reference (run.reference_surrogates)."""
 
     task: str
     variant: str                      # the variant (its surrogates; its parameters unless shifted)
@@ -75,6 +81,7 @@ class Job:
     map_name: str = ""
     retrain: bool = False
     policy: str | None = None         # a user's pi* (``--policy``, resolved); None: mjadapt's
+    reference: bool = False
 
     @property
     def name(self) -> str:
@@ -104,6 +111,20 @@ class Job:
         """The variant whose surrogates the adapters use: the grid point when retrained."""
         return task.point_variant(self.grid) if self.grid is not None and self.retrain else self.variant
 
+    def reference_variant(self, task):
+        """The variant whose surrogates are the model-error reference, or None (the run's own)."""
+        return task.point_variant(self.grid) if self.grid is not None and self.reference else None
+
+    def surrogate_variants(self, task) -> list:
+        """Every variant whose surrogates the run reads (to train them before it runs): its
+        own, ``nominal`` for ~online methods, the reference point's."""
+        out = [self.surrogate_variant(task)]
+        if any(parse_spec(m).online for m in self.methods):
+            out.append("nominal")
+        if self.reference:
+            out.append(task.point_variant(self.grid))
+        return out
+
     def config(self, task) -> dict:
         params = self.params(task)
         deployment = params if params is not None else task.variant(self.variant).deployment
@@ -117,6 +138,12 @@ class Job:
             conf.update(grid=[list(p) for p in self.grid], retrain=self.retrain)
         if self.policy is not None:   # likewise; by its key (content), not by where its file lies
             conf["policy"] = conf["artifacts"].get("policy", self.policy)
+        if any(parse_spec(m).online for m in self.methods):
+            conf["artifacts"]["nominal"] = artifact_keys(task, "nominal", self.policy).get("surrogates")
+        if self.reference:
+            conf.update(reference=True)
+            conf["artifacts"]["reference"] = artifact_keys(task, self.reference_variant(task),
+                                                           self.policy).get("surrogates")
         return conf
 
     def cost(self, runs_dir: Path | None = None) -> float:
@@ -317,12 +344,16 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
             for smap in task.maps[:1] if quick else task.maps:
                 xs = (smap.x_values[0], smap.x_values[-1]) if quick else smap.x_values
                 ys = (smap.y_values[0], smap.y_values[-1]) if quick else smap.y_values
+                fixed = tuple(m for m in wanted if not parse_spec(m).online)
                 for s in mseeds:
                     for vy in ys:
                         for vx in xs:
-                            map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, tuple(wanted),
-                                                grid=((smap.x, vx), (smap.y, vy)), map_name=smap.name,
-                                                retrain=retrain))
+                            point = ((smap.x, vx), (smap.y, vy))
+                            map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, tuple(wanted), grid=point,
+                                                map_name=smap.name, reference=retrain))
+                            if retrain:   # beside them: the fixed methods on surrogates of the point
+                                map_jobs.append(Job(task.id, DEFAULT_VARIANT, s, n, fixed, grid=point,
+                                                    map_name=smap.name, retrain=True))
         if quick and mapped:
             notes.append(f"Quick mode: the shift map covers only `{mapped[0].id}` / "
                          f"`{mapped[0].maps[0].name}` at its four corners; run without --quick for all.")

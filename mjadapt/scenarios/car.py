@@ -44,6 +44,7 @@ from mjadapt.geometry import quat_yaw_wxyz, rotate_z
 from mjadapt.safety.constraints import RoadCurve
 from mjadapt.scenarios import base
 from mjadapt.scenarios.car_scene import CarScene
+from mjadapt.scenarios.schedule import ScheduledChange, check_schedule
 from mjadapt.schema import require
 
 STATE_NAMES = ("x", "y", "sin_theta", "cos_theta")
@@ -64,6 +65,9 @@ REQUIRED_MODEL_NAMES = {
     "site": ("rear_axle",),
     "actuator": STEER_JOINTS + ("drive",),
 }
+#: Deployment parameters a ``schedule`` may change mid-episode: the drive servo's target speed
+#: (written into the servo's target every control step, so a change takes effect at once).
+SCHEDULABLE = ("speed",)
 
 
 def check_model(model) -> None:
@@ -109,6 +113,8 @@ class DeploymentParams:
     # the steering rack's slew limit (rad/s of each front wheel's servo target; 0: none): the
     # servos' targets are then MuJoCo activations driven at a rate clamped to +-limit (build_model)
     steer_rate_limit: float = field(default=0.0, metadata={"late": True})
+    # parameter changes during the episode (mjadapt.scenarios.schedule)
+    schedule: tuple[ScheduledChange, ...] = field(default=(), metadata={"late": True})
 
     def check(self) -> None:
         for name in ("wheelbase", "speed", "wheel_radius", "track", "chassis_mass", "wheel_mass",
@@ -120,6 +126,7 @@ class DeploymentParams:
         require(self.track < 2 * self.wheelbase, "track", self.track, "must be < 2 * wheelbase")
         require(0 <= self.steer_rate_limit <= 1000, "steer_rate_limit", self.steer_rate_limit,
                 "must be in [0, 1000] rad/s (0: no limit)")
+        check_schedule(self, SCHEDULABLE)
 
 
 @dataclass(frozen=True)

@@ -142,6 +142,11 @@ class _Frame:
         self.programs = ProgramCache(lambda pat, sc, **kw: factory(template, pat, sc, **kw), max_programs,
                                      parent)
 
+    def rebase(self, net: ReluNet) -> None:
+        """The same frame on a net with another last layer (for parametric output maps)."""
+        self.base = net
+        self.weights = self.weights[:-1] + (self.Bi @ net.weights[-1],)
+
     def at(self, s_ref: np.ndarray, o_ref: np.ndarray) -> ReluNet:
         """The frame's net around (s_ref, o_ref): z = A⁻¹(s − s_ref), output B⁻¹(μ − o_ref)."""
         base, n = self.base, self.base.n_state
@@ -165,6 +170,9 @@ class ReachCertifier:
     bounds by the LP relaxation (module doc). direct: the programs assembled straight into
     Clarabel per call (lemma2.DirectLemma, the default: nothing compiles in an episode);
     False: cvxpy programs compiled per frame and stability pattern (the reference).
+    parametric_output (cvxpy programs only): the output map is a program parameter
+    (quadratic.OutputForm), so a new last layer keeps the compiled programs (:meth:`update_net`);
+    direct programs are assembled per call and simply rebuilt on the new net.
     """
 
     CENTRES = ("nominal", "origin")
@@ -172,14 +180,18 @@ class ReachCertifier:
     def __init__(self, net: ReluNet, solver_opts: dict | None = None,
                  flat_reg: float = 1e-4, families: tuple[str, ...] = CERT_FAMILIES,
                  max_programs: int = 256, centre: str = "nominal", whiten: bool = True,
-                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True, direct: bool = True):
+                 branch: int = DEFAULT_BRANCH, lp_bounds: bool = True, direct: bool = True,
+                 parametric_output: bool = False):
         if centre not in self.CENTRES:
             raise ValueError(f"centre {centre!r}: must be one of {', '.join(self.CENTRES)}")
         self.net, self.solver_opts, self.centre, self.whiten = net, solver_opts, centre, whiten
         self.branch, self.lp_bounds = branch, lp_bounds
-        self.direct = direct
-        program = DirectLemma if direct else LemmaProgram
-        self._factory = lambda nn, pat, sc, **kw: program(nn, pat, sc, families, flat_reg, **kw)
+        self.direct, self.parametric_output = direct, parametric_output and not direct
+        if direct:
+            self._factory = lambda nn, pat, sc, **kw: DirectLemma(nn, pat, sc, families, flat_reg, **kw)
+        else:
+            self._factory = lambda nn, pat, sc, **kw: LemmaProgram(nn, pat, sc, families, flat_reg,
+                                                                   parametric=self.parametric_output, **kw)
         self._max_programs = max_programs
         # physical-units programs; their `builds` counts every frame's compilations too
         self.programs = ProgramCache(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), max_programs)
@@ -190,6 +202,27 @@ class ReachCertifier:
     @property
     def problem(self) -> cp.Problem | None:
         return getattr(self.last, "problem", None)
+
+    def update_net(self, net: ReluNet) -> None:
+        """Certify ``net`` from now on (online surrogates: a new last layer after every step).
+
+        The last layer enters the programs' output map (C0 = W_L S_last) and the frame's
+        output whitening; bounds and patterns are computed per call. With
+        ``parametric_output`` and only the last layer new, programs and frame stay valid
+        (the output map is read per solve; any whitening is exact); else both are dropped
+        (direct programs are assembled per call: dropping them compiles nothing)."""
+        if net is self.net:
+            return
+        if net.hidden_sizes != self.net.hidden_sizes or net.n_state != self.net.n_state:
+            raise ValueError("update_net: a net of another architecture needs a new certifier")
+        keep = self.parametric_output and all(np.array_equal(a, b) for a, b in zip(
+            net.weights[:-1] + net.biases[:-1], self.net.weights[:-1] + self.net.biases[:-1]))
+        self.net = net
+        self.programs.reset(lambda pat, sc, **kw: self._factory(net, pat, sc, **kw), keep=keep)
+        if keep and self.frame is not None:
+            self.frame.rebase(net)
+        else:
+            self.frame = None
 
     def certify(self, state_mean, state_cov, rho, action, target) -> CertResult:
         """Never raises: failures come back as ok=False with a reason."""
@@ -370,7 +403,7 @@ class ReachCertifier:
                           salvaged=om_t is not None and not sol.ok)
             violation = lambda: prog.violation(rho, cov, scale)
         else:
-            out, om_t, shift = self._run_cvxpy(prog, Qs, shape_t, scale, data, salvage)
+            out, om_t, shift = self._run_cvxpy(prog, net, Qs, shape_t, scale, data, salvage)
             violation = lambda: max(piece.violation(rho, cov, lo_hi[2][piece.pattern == UNSTABLE], lo_hi[3])
                                     for piece, lo_hi in zip(prog.pieces, data))
         if not (out.ok or out.salvaged):
@@ -394,10 +427,12 @@ class ReachCertifier:
                           out.status if out.ok else "stalled_verified", True, 0.0,
                           out.solver_ms, "", eta, centre=centre, pieces=len(prog.pieces))
 
-    def _run_cvxpy(self, prog, Qs, shape_t, scale, data, salvage):
+    def _run_cvxpy(self, prog, net, Qs, shape_t, scale, data, salvage):
         """The compiled cvxpy program (direct=False): parameters set, solved; (Outcome, Ω̃, shift)."""
         prog.Qs.value, prog.shape_t.value = Qs, shape_t
         for piece, (c_all, lo_all, hi_all, d) in zip(prog.pieces, data):
+            if self.parametric_output:   # this net's output map (a new last layer, maybe)
+                piece.out.set_output(net.weights[-1])
             unstable = piece.pattern == UNSTABLE
             piece.relu.update(c_all[unstable], lo_all[unstable], hi_all[unstable])
             piece.update_phases(c_all, lo_all, hi_all)

@@ -73,11 +73,13 @@ class Dataset:
 
 
 def resolve_variant(task, variant: str | Variant | None) -> Variant:
-    """The variant whose surrogates these are: its physics without its run settings
-    (``deploy+tracking=path`` -> ``deploy``) and without its events (Task.dynamics_variant)."""
+    """The variant whose MuJoCo data the surrogates learn: its physics without its run settings
+    (``deploy+tracking=path`` -> ``deploy``), a scheduled variant's start setting
+    (Task.start_variant: a user trains before deployment, not knowing what will change), and
+    without its events (Task.dynamics_variant)."""
     v = variant if isinstance(variant, Variant) else task.variant(variant)
     v = v if v.physics == v.name else Variant(v.physics, v.deployment)
-    return task.dynamics_variant(v)
+    return task.dynamics_variant(task.start_variant(v))
 
 
 def action_bounds(task) -> tuple[np.ndarray, np.ndarray]:

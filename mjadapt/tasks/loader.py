@@ -90,6 +90,7 @@ def load_task_file(path: Path) -> Task:
 
     deployment = deployment_params(data["deployment"], f"{name}: [deployment]")
     resolve_mjcf(path, deployment.mjcf)
+    _check_schedule_times(f"{name}: [deployment]", deployment, episode)
     raw_objective = data.get("objective", {})
     if not isinstance(raw_objective, dict):
         raise TaskError(f"{name}: [objective] = {show(raw_objective)}: expected a table")
@@ -125,6 +126,7 @@ def load_task_file(path: Path) -> Task:
         if "mjcf" in overrides:
             raise TaskError(f"{where} mjcf: a variant changes parameters, not the model file")
         merged = deployment_params({**deployment_table, **overrides}, where)
+        _check_schedule_times(where, merged, episode)
         changed = {k: getattr(merged, k) for k in overrides}
         variants.append((vname, changed))
 
@@ -164,6 +166,15 @@ def load_task_file(path: Path) -> Task:
             except TaskError as err:
                 raise TaskError(f"{name}: [bench] {field_name}: {err}") from None
     return task
+
+
+def _check_schedule_times(where: str, params, episode) -> None:
+    """Every scheduled change falls inside the episode (mjadapt.scenarios.schedule)."""
+    end = episode.steps * episode.dt
+    for i, change in enumerate(getattr(params, "schedule", ())):
+        if change.time_s >= end:
+            raise TaskError(f"{where} schedule[{i}] time_s = {change.time_s!r}: must be before the "
+                            f"episode's end ({episode.steps} steps of {episode.dt:g} s = {end:g} s)")
 
 
 def _check_table_name(file: str, table: str, kind: str, value: str) -> None:
