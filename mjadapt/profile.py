@@ -2,6 +2,7 @@
 
     python -m mjadapt.profile [TASK] [--method M]... [--steps N] [--record] [--out FILE.md]
     python -m mjadapt.profile car --theorem1 [--steps N]   # paper-sdp+cmp against a naive Theorem 1
+    python -m mjadapt.profile car --oracle-search [--steps N] [--seed S]   # sim-oracle before/after
 
 Runs ``mjadapt run`` in-process with timers wrapped around the components of
 the per-step loop (program build, bounds, parameter update, cvxpy's
@@ -302,10 +303,19 @@ def main(argv=None) -> int:
                     help="instead: before/after table, R interleaved repeats per method")
     ap.add_argument("--theorem1", action="store_true",
                     help="instead: paper-sdp+cmp's decision time against a naive cvxpy Theorem 1")
+    ap.add_argument("--oracle-search", action="store_true",
+                    help="instead: sim-oracle's decision before/after, step by step (mjadapt.profile_oracle)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--horizon", type=int, default=10, help="with --oracle-search: sim-oracle@H")
     args = ap.parse_args(argv)
     methods = args.method or ["paper-sdp", "lifted-sdp", "grid", "pso"]
     command = "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:])
-    if args.theorem1:
+    if args.oracle_search:
+        from mjadapt import profile_oracle
+
+        r = profile_oracle.oracle_against_dense(args.task, args.steps, args.seed, args.horizon)
+        text = profile_oracle.markdown(command, args.task, r, os.getloadavg()[0])
+    elif args.theorem1:
         r = theorem1_against_naive(args.task, args.steps, method=(args.method or ["paper-sdp+cmp"])[0])
         rows = [f"| {k} | {v['median']:.2f} | {v['p95']:.2f} |" for k, v in r.items() if isinstance(v, dict)]
         text = (f"`{command}` (load {os.getloadavg()[0]:.1f}, {r['steps_timed']} steps timed)\n\n"

@@ -58,10 +58,15 @@ class Rollout:
         self.nstate = mujoco.mj_stateSize(self.model, FULL)
         task = env.task
         self.replay = type(task).update is not DeploymentTask.update  # per-step task state
+        self.step_dependent = bool(getattr(task, "step_dependent_controls", True))
         if self._controls_read_state(task):
             self.close()
             raise StateDependentControls(f"{type(task).__name__}.apply_action reads the MuJoCo state: "
                                          "its controls cannot be precomputed for mujoco.rollout")
+        if not self.step_dependent and self._controls_read_step(task):
+            self.close()
+            raise ValueError(f"{type(task).__name__} declares step_dependent_controls = False, but its "
+                             "controls for one action differ between two control steps")
 
     def close(self) -> None:
         pool, self.pool = getattr(self, "pool", None), None
@@ -73,6 +78,22 @@ class Rollout:
             self.close()
         except Exception:  # interpreter shutdown: nothing to release any more
             pass
+
+
+    def _controls_read_step(self, task) -> bool:
+        """Do the controls for one action differ between two control steps (a declaration's check)?"""
+        a = 0.5 * (np.asarray(task.task.episode.action_low, float) + np.asarray(task.task.episode.action_high, float))
+        saved = dict(vars(task))
+        out = []
+        try:
+            for k in (saved.get("k", 0), saved.get("k", 0) + 17):
+                task.k = k
+                task.before_step(a, self.scratch)
+                out.append(np.array(self.scratch.data.ctrl))
+        finally:
+            vars(task).clear()
+            vars(task).update(saved)
+        return not np.array_equal(out[0], out[1])
 
     def _controls_read_state(self, task) -> bool:
         """Do the controls for one action differ between two different MuJoCo states?"""
@@ -125,15 +146,32 @@ class Rollout:
             vars(task).update(saved)
 
     def _controls(self, task, actions: np.ndarray, k0: int) -> np.ndarray:
-        """MuJoCo ctrl per substep, (B, H·n_sub, nu), written by the task's own before_step."""
-        B, H, _ = actions.shape
+        """MuJoCo ctrl per substep, (B, H·n_sub, nu), written by the task's own before_step.
+
+        A task whose controls do not depend on the control-step index
+        (``step_dependent_controls = False``) writes them once per distinct action: a held
+        candidate's H steps share one write (a Python call each, ~10 µs, was a fifth of the
+        oracle's decision on the car)."""
+        B, H, m = actions.shape
         sd = self.scratch.data
-        ctrl = np.empty((B, H, self.model.nu))
-        for j in range(H):
-            task.k = k0 + j
-            for b in range(B):
-                task.before_step(actions[b, j], self.scratch)
-                ctrl[b, j] = sd.ctrl
+        task.noise_enabled = False  # a probe: before_step then skips the noise bookkeeping
+        if not self.step_dependent:
+            task.k = k0
+            flat = np.ascontiguousarray(actions.reshape(-1, m))
+            _, first, inverse = np.unique(flat.view(np.dtype((np.void, flat.itemsize * m))),
+                                          return_index=True, return_inverse=True)   # bit patterns
+            written = np.empty((len(first), self.model.nu))
+            for i, row in enumerate(first):
+                task.before_step(flat[row], self.scratch)
+                written[i] = sd.ctrl
+            ctrl = written[inverse.reshape(-1)].reshape(B, H, -1)
+        else:
+            ctrl = np.empty((B, H, self.model.nu))
+            for j in range(H):
+                task.k = k0 + j
+                for b in range(B):
+                    task.before_step(actions[b, j], self.scratch)
+                    ctrl[b, j] = sd.ctrl
         return np.repeat(ctrl, self.n_sub, axis=1)
 
     def _task_states(self, task, saved, actions, x0, after, steps) -> np.ndarray:

@@ -67,6 +67,94 @@ def grid_search(f: Objective, low: np.ndarray, high: np.ndarray, points: int,
     return SearchResult(a.copy(), c, evals)
 
 
+class _Lattice:
+    """One round's grid (the ``_mesh`` of ``grid_search``), evaluated point by point on demand.
+
+    Points are index tuples; ``best`` ranks by (cost, flat C-order index), so among equal
+    costs it picks the point ``argmin`` over the whole mesh would pick."""
+
+    def __init__(self, f: Objective, low: np.ndarray, high: np.ndarray, points: int):
+        self.f = f
+        self.axes = [np.linspace(lo, hi, points) for lo, hi in zip(low, high)]
+        self.shape = (points,) * len(low)
+        self.cost: dict[int, float] = {}
+
+    def evaluate(self, index: np.ndarray) -> None:
+        """Cost of the points ``index`` (k, m) not yet evaluated, in one batch of ``f``."""
+        flat = np.unique(np.ravel_multi_index(tuple(np.asarray(index).T), self.shape))
+        flat = np.array([i for i in flat if int(i) not in self.cost], dtype=int)
+        if not len(flat):
+            return
+        idx = np.unravel_index(flat, self.shape)
+        cand = np.stack([ax[i] for ax, i in zip(self.axes, idx)], -1)
+        for i, c in zip(flat, _finite(self.f(cand))):
+            self.cost[int(i)] = float(c)
+
+    def best(self) -> int:
+        return min(self.cost, key=lambda i: (self.cost[i], i))
+
+    def point(self, flat: int) -> np.ndarray:
+        idx = np.unravel_index(flat, self.shape)
+        return np.array([ax[i] for ax, i in zip(self.axes, idx)])
+
+    def descend(self) -> int:
+        """Walk from the best point so far to a lattice point no neighbour (Chebyshev distance 1,
+        all 3^m - 1 of them) improves on; returns its flat index."""
+        m = len(self.shape)
+        steps = np.stack(np.meshgrid(*[[-1, 0, 1]] * m, indexing="ij"), -1).reshape(-1, m)
+        b = self.best()
+        while True:
+            near = np.array(np.unravel_index(b, self.shape)) + steps
+            self.evaluate(near[np.all((near >= 0) & (near < self.shape[0]), axis=1)])
+            nb = self.best()
+            if nb == b:
+                return b
+            b = nb
+
+
+def _sublattice(points: int, stride: int, m: int) -> np.ndarray:
+    """Every ``stride``-th index per dimension and the last one, (k, m)."""
+    axis = np.unique(np.r_[np.arange(0, points, stride), points - 1])
+    return np.stack(np.meshgrid(*[axis] * m, indexing="ij"), -1).reshape(-1, m)
+
+
+def lattice_search(f: Objective, low: np.ndarray, high: np.ndarray, points: int,
+                   refine_rounds: int = 3, refine_points: int = 11, max_points: int = 60_000,
+                   stride: int = 4) -> SearchResult:
+    """``grid_search``'s rounds (the same meshes, the same zoom) with far fewer evaluations.
+
+    Each round's mesh argmin is found by descent instead of exhaustively: the first round
+    evaluates every ``stride``-th point per dimension, the refinements start at the mesh
+    point nearest the previous best, and both walk to a point no lattice neighbour improves on.
+    When each round's cost is unimodal on its mesh (the oracle's smooth physical costs:
+    checked step by step against ``grid_search`` by ``python -m mjadapt.profile --oracle-search``)
+    that is the mesh's argmin, so the action, its cost and the chosen point among ties are
+    ``grid_search``'s bit for bit; a cheap objective should call ``grid_search`` itself.
+    """
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    m = len(low)
+    per_dim = max(3, min(points, int(max_points ** (1.0 / m))))
+    lat = _Lattice(f, low, high, per_dim)
+    lat.evaluate(_sublattice(per_dim, max(1, stride), m))
+    if not np.isfinite(lat.cost[lat.best()]):     # nothing to descend from: the whole mesh
+        lat.evaluate(_sublattice(per_dim, 1, m))
+    if not np.isfinite(lat.cost[lat.best()]):
+        return _none_finite(m, len(lat.cost))
+    b = lat.descend()
+    a, c, evals = lat.point(b), lat.cost[b], len(lat.cost)
+    half = (high - low) / (per_dim - 1)
+    for _ in range(refine_rounds):
+        lo, hi = np.maximum(low, a - half), np.minimum(high, a + half)
+        lat = _Lattice(f, lo, hi, refine_points)
+        lat.evaluate(np.array([[int(np.argmin(np.abs(ax - x))) for ax, x in zip(lat.axes, a)]]))
+        b = lat.descend()
+        evals += len(lat.cost)
+        if lat.cost[b] < c:
+            a, c = lat.point(b), lat.cost[b]
+        half = half * 2 / (refine_points - 1)
+    return SearchResult(a.copy(), c, evals)
+
+
 def particle_swarm(f: Objective, low: np.ndarray, high: np.ndarray, rng: np.random.Generator,
                    particles: int = 24, iterations: int = 30, budget_s: float | None = None,
                    seed_points: np.ndarray | None = None, inertia: float = 0.7,

@@ -259,6 +259,11 @@ class DeploymentTask(control.Task):
     ``extras``, ``update`` (task-side integrators) and ``get/set_task_state``.
     """
 
+    #: Whether ``apply_action``'s controls depend on the control-step index ``k`` (e.g. a
+    #: scripted lead car). False lets batched rollouts write one held action's controls once
+    #: (:mod:`mjadapt.rollout`, which checks the claim on two steps); True is always correct.
+    step_dependent_controls: bool = True
+
     def __init__(self, task: Any, params: Any, seed: int = 0):
         self.random = np.random.RandomState(seed)
         self.task = task

@@ -395,6 +395,7 @@ class DeploymentTask(base.DeploymentTask):
     """
 
     SETTLE_S = 1.5
+    step_dependent_controls = False   # the servo targets are a function of the action alone
 
     def __init__(self, task, params: DeploymentParams, seed: int = 0):
         super().__init__(task, params, seed=seed)
@@ -457,9 +458,18 @@ class DeploymentTask(base.DeploymentTask):
 
     def _write_controls(self, physics: Physics, phi: float, speed: float | None = None) -> None:
         left, right = ackermann(phi, self.params.wheelbase, self.params.track)
-        physics.named.data.ctrl["steer_left"] = left
-        physics.named.data.ctrl["steer_right"] = right
-        physics.named.data.ctrl["drive"] = self._wheel_rate(speed)
+        ctrl, (i_left, i_right, i_drive) = physics.data.ctrl, self._control_ids(physics)
+        ctrl[i_left], ctrl[i_right], ctrl[i_drive] = left, right, self._wheel_rate(speed)
+
+    def _control_ids(self, physics: Physics) -> tuple[int, int, int]:
+        """Actuator indices of the two steering servos and the drive, looked up once per model:
+        named indexing costs more than the rest of a control write (the oracle writes
+        controls for every candidate and step, :mod:`mjadapt.rollout`)."""
+        model = physics.model.ptr
+        if getattr(self, "_ids_model", None) is not model:
+            self._ids = tuple(model.actuator(name).id for name in ("steer_left", "steer_right", "drive"))
+            self._ids_model = model
+        return self._ids
 
     def apply_action(self, action, physics: Physics) -> None:
         iv = speed_index(self.task)

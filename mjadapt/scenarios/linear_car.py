@@ -153,6 +153,8 @@ def make_physics(task, params: DeploymentParams) -> Physics:
 
 
 class DeploymentTask(base.DeploymentTask):
+    step_dependent_controls = False   # ctrl is the action
+
     def reset_physics(self, physics: Physics) -> None:
         x, v, a = self.task.episode.initial_state
         physics.named.data.qpos["slide"] = x

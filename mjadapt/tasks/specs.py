@@ -125,6 +125,8 @@ class AdapterSpec:
     pso_particles: int = 24
     pso_iterations: int = 30
     grid_points: int = 201
+    oracle_search: str = "dense"   # sim-oracle's mesh argmin: "dense" (every point) or "descent"
+    #   (the same argmin where the cost is unimodal on each mesh: smooth, contact-free physics)
     lifted_state: str = "observed"
     trust_weight: float = 0.0
     coverage_samples: int = 256
@@ -150,6 +152,8 @@ class AdapterSpec:
         require_range(self, "pso_particles", 1, 100_000)
         require_range(self, "pso_iterations", 0, 100_000)
         require_range(self, "grid_points", 3, 100_001)
+        require(self.oracle_search in ("dense", "descent"), "oracle_search", self.oracle_search,
+                "must be 'dense' or 'descent'")
         require_range(self, "coverage_samples", 1, 1_000_000)
         require(self.lifted_state in ("observed", "set"), "lifted_state", self.lifted_state,
                 "must be 'observed' or 'set'")
