@@ -377,9 +377,9 @@ def test_a_lifted_horizon_refused_three_steps_in_a_row_stops_trying(tmp_path, mo
     calls = []
     real = lifted_sdp.solve_pieces
 
-    def refused(prog, state, target, form, max_unstable, max_pieces):   # every piece "too large"
+    def refused(prog, state, target, form, max_unstable, max_pieces, **kw):   # every piece "too large"
         calls.append(1)
-        return real(prog, state, target, form, max_unstable, max_pieces, refuse_above=-1)
+        return real(prog, state, target, form, max_unstable, max_pieces, refuse_above=-1, **kw)
     monkeypatch.setattr(lifted_sdp, "solve_pieces", refused)
     _, result = run_mod.execute("linear-car", methods=["lifted-sdp@5"], steps=5, out=tmp_path / "o",
                                 record=False, progress=False)

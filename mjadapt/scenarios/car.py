@@ -438,9 +438,13 @@ class DeploymentTask(base.DeploymentTask):
     """
 
     SETTLE_S = 1.5
+    # the servo targets are a function of the action alone, unless the steering rack slews
+    # (targets from the servos' state) or a schedule changes the speed mid-episode (__init__)
+    step_dependent_controls = False
 
     def __init__(self, task, params: DeploymentParams, seed: int = 0):
         super().__init__(task, params, seed=seed)
+        self.step_dependent_controls = params.steer_rate_limit > 0 or bool(params.schedule)
         self._settled: dict | None = None
         self._settled_key = None
 
@@ -500,15 +504,25 @@ class DeploymentTask(base.DeploymentTask):
 
     def _write_controls(self, physics: Physics, phi: float, speed: float | None = None) -> None:
         left, right = ackermann(phi, self.params.wheelbase, self.params.track)
+        ctrl, (i_left, i_right, i_drive) = physics.data.ctrl, self._control_ids(physics)
         if self.params.steer_rate_limit > 0:   # rate-driven targets: the rate that gets there this step
             dt, model = self.task.episode.dt, physics.model
-            for name, angle in (("steer_left", left), ("steer_right", right)):
-                target = physics.data.act[model.actuator_actadr[model.name2id(name, "actuator")]]
-                physics.named.data.ctrl[name] = (angle - target) / dt
+            for i, angle in ((i_left, left), (i_right, right)):
+                target = physics.data.act[model.actuator_actadr[i]]
+                ctrl[i] = (angle - target) / dt
         else:
-            physics.named.data.ctrl["steer_left"] = left
-            physics.named.data.ctrl["steer_right"] = right
-        physics.named.data.ctrl["drive"] = self._wheel_rate(speed)
+            ctrl[i_left], ctrl[i_right] = left, right
+        ctrl[i_drive] = self._wheel_rate(speed)
+
+    def _control_ids(self, physics: Physics) -> tuple[int, int, int]:
+        """Actuator indices of the two steering servos and the drive, looked up once per model:
+        named indexing costs more than the rest of a control write (the oracle writes
+        controls for every candidate and step, :mod:`mjadapt.rollout`)."""
+        model = physics.model.ptr
+        if getattr(self, "_ids_model", None) is not model:
+            self._ids = tuple(model.actuator(name).id for name in ("steer_left", "steer_right", "drive"))
+            self._ids_model = model
+        return self._ids
 
     def apply_action(self, action, physics: Physics) -> None:
         iv = speed_index(self.task)
