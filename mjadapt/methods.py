@@ -158,6 +158,9 @@ ROSTER_EXCLUDED = {
     ("mppi-deep", 1): "a one-step search over mu*_NN is pso-deep's problem",
     ("icem", 1): "a one-action sequence has no smoothness to sample: cem's problem",
     ("smppi", 1): "a one-action sequence has no smoothness to sample: mppi's problem",
+    # an entry that cannot differ from another (issue #36, roster hygiene)
+    ("pso-p95", 1): "pso with paper-sdp's measured p95 as its budget, which never bound: its rows equal "
+                    "pso's on every task (results at 8e905f9)",
     # H > 1: decision times that rule out a 2000-step cruise episode in a benchmark
     ("paper-sdp", "H"): "Theorem 1 on the 10-step net: ~100 s per decision",
     ("lifted-sdp-seq", "H"): "a 10-action box cannot be split finely enough: > 1.8 s per decision on the car",
