@@ -22,7 +22,8 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 # before those load. The commands import the heavy modules they need when they run.
 from mjadapt import __version__, envvars, outputs  # noqa: E402
 from mjadapt.schema import IMPORT_PATH, TaskError, check_method_name, check_name  # noqa: E402
-from mjadapt.tasks import MAX_SEED, MAX_STEPS, check_model, is_task_path, load_task, task_files  # noqa: E402
+from mjadapt.tasks import (MAX_SEED, MAX_STEPS, check_model, is_task_path, load_task, task_files,  # noqa: E402
+                           task_ids)
 
 SPEC_GRAMMAR = "OPTIMISER[@H][~online][+cmp][+safe]"
 
@@ -143,10 +144,26 @@ def metrics_table(runs: list[dict]) -> str:
     return "\n".join([fmt([h for h, _ in cols])] + [fmt(row) for row in cells])
 
 
+def check_at_door(tasks: list[str], variant: str | None = None, methods: list[str] | None = None) -> None:
+    """The one-line errors of bad task ids, variants and method specs, before torch, cvxpy,
+    MuJoCo and rerun load (the commands check them again, in the same order, when they run):
+    every task loads, has ``variant``, and takes every one of ``methods``."""
+    loaded = [load_task(t) for t in tasks]
+    if variant is not None or methods:
+        from mjadapt.methods import check_specs  # lazy: numpy; the built-in optimisers stay unimported
+
+        for task in loaded:
+            task = task.with_variant(task.variant(variant))
+            if methods:
+                check_specs(methods, task)
+
+
 def _cmd_run(args) -> None:
+    variant = _resolve_variant(args)
+    check_at_door([args.task], variant, args.method)
     from mjadapt.run import execute  # lazy (heavy): each command imports what it runs
 
-    out, result = execute(args.task, _resolve_variant(args), args.env, args.method, args.seed,
+    out, result = execute(args.task, variant, args.env, args.method, args.seed,
                           args.steps, Path(args.out) if args.out else None, record=not args.no_record,
                           progress=not args.quiet, policy=args.policy)
     if args.quiet:
@@ -157,19 +174,22 @@ def _cmd_run(args) -> None:
 
 
 def _cmd_train(args) -> None:
+    variant = _resolve_variant(args)
+    check_at_door([args.task], variant)
     from mjadapt.train import train  # lazy (heavy)
 
-    out, report = train(args.task, _resolve_variant(args), Path(args.out) if args.out else None,
+    out, report = train(args.task, variant, Path(args.out) if args.out else None,
                         force=args.force, progress=not args.quiet, ship=args.ship, policy=args.policy)
     print(json.dumps(report, indent=2) if not args.quiet else out)
 
 
 def _cmd_bench(args) -> None:
-    from mjadapt.bench import bench  # lazy (heavy)
-
     methods = (args.method or []) + (args.methods or [])
     if args.methods:
         print("mjadapt bench: --methods is deprecated; repeat --method instead", file=sys.stderr)
+    check_at_door(args.tasks or task_ids(), methods=methods)
+    from mjadapt.bench import bench  # lazy (heavy)
+
     out = Path(args.out) if args.out else fresh_bench_dir()
     out = bench(tasks=args.tasks, methods=methods or None, seeds=args.seeds, quick=args.quick,
                 out=out, jobs=args.jobs, progress=not args.quiet,
@@ -242,6 +262,13 @@ def _os_error_line(err: OSError) -> str:
     if not where:
         return str(err) or err.__class__.__name__
     return f"{where}: {err.strerror or err.__class__.__name__}"
+
+
+def _is_user_error(err: BaseException) -> bool:
+    """A TaskError, or a RecordingError if the recording package was imported (only then can
+    one be raised: looking it up does not load rerun on the light paths)."""
+    recording = sys.modules.get("mjadapt.recording")
+    return isinstance(err, TaskError) or (recording is not None and isinstance(err, recording.RecordingError))
 
 
 def _one_line_warning(message, category, filename, lineno, line=None) -> str:
@@ -388,26 +415,22 @@ def main(argv: list[str] | None = None) -> int:
         except TaskError as err:
             print(f"mjadapt: error: {err}", file=sys.stderr)
             return 2
-        user_errors: tuple[type[BaseException], ...] = (TaskError,)
-        try:
-            from mjadapt.recording import RecordingError  # lazy (rerun), after parsing: --help is quick
-            user_errors += (RecordingError,)
-        except ImportError:
-            pass
         try:
             validate_cli_args(args)
             args.func(args)
-        except user_errors as err:
-            print(f"mjadapt: error: {err}", file=sys.stderr)
-            return 2
         except BrokenPipeError:
             raise
-        except OSError as err:  # a path at the boundary: one line naming it
-            print(f"mjadapt: error: {_os_error_line(err)}", file=sys.stderr)
-            return 2
         except KeyboardInterrupt:
             print("mjadapt: interrupted", file=sys.stderr)
             return 130
+        except Exception as err:  # noqa: BLE001 - a user error or an OS error at the boundary; else re-raised
+            if _is_user_error(err):
+                print(f"mjadapt: error: {err}", file=sys.stderr)
+                return 2
+            if isinstance(err, OSError):  # a path at the boundary: one line naming it
+                print(f"mjadapt: error: {_os_error_line(err)}", file=sys.stderr)
+                return 2
+            raise
         sys.stdout.flush()
     except BrokenPipeError:  # `mjadapt describe car | head`: the reader left; end quietly
         devnull = os.open(os.devnull, os.O_WRONLY)

@@ -31,7 +31,7 @@ from typing import Iterable
 
 import numpy as np
 
-from mjadapt.adapters import OPTIMISERS, optimiser_class
+from mjadapt.adapters import OPTIMISERS, optimiser_class, optimiser_traits
 from mjadapt.adapters.base import (Context, Decision, Objective, StepInput, checked_decision,
                                    compare_with_policy, step_box)
 from mjadapt.adapters.plugins import is_plugin
@@ -78,7 +78,7 @@ class MethodSpec:
     @property
     def needs_surrogates(self) -> bool:
         """Its optimiser reads a surrogate, +cmp reads mu*_NN, or +safe reads mu_NN's tubes."""
-        return optimiser_class(self.optimiser).needs_surrogates or self.compare or self.safe
+        return optimiser_traits(self.optimiser).needs_surrogates or self.compare or self.safe
 
     def __str__(self) -> str:
         return self.text
@@ -131,7 +131,7 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
     if pos != len(rest):
         raise TaskError(f"{where}: cannot read {rest[pos:]!r} (expected OPTIMISER[@H][~online][+cmp][+safe])")
     horizon = 1 if horizon is None else horizon
-    cls = _optimiser(name, where)    # a built-in id, an entry point's name or module.path:Class
+    cls = _optimiser(name, where)    # a built-in's traits, or an entry point's or module.path:Class's class
     if cls.max_horizon is not None and horizon > cls.max_horizon:
         raise TaskError(f"{where}: horizon > {cls.max_horizon} not supported by {name}")
     if compare and not cls.comparable:
@@ -142,9 +142,10 @@ def parse_spec(text: str | MethodSpec, _given: str | None = None) -> MethodSpec:
 
 
 def _optimiser(name: str, where: str):
-    """The optimiser class of a spec; a plug-in's one-line error is prefixed with the spec."""
+    """What the spec may ask of its optimiser (:func:`~mjadapt.adapters.optimiser_traits`: no
+    adapter module is imported for a built-in); a plug-in's one-line error is prefixed with the spec."""
     try:
-        return optimiser_class(name)
+        return optimiser_traits(name)
     except TaskError as err:
         raise TaskError(f"{where}: {err}") from None
 
@@ -186,7 +187,7 @@ def default_roster(task=None) -> list[str]:
     h = task.adapter.lookahead_steps if task is not None else ROSTER_HORIZON
     out = []
     for name in OPTIMISERS:
-        cls = optimiser_class(name)
+        cls = optimiser_traits(name)
         horizons = [1] + ([h] if h > 1 and (cls.max_horizon is None or cls.max_horizon >= h) else [])
         for hh in horizons:
             if (name, 1 if hh == 1 else "H") in ROSTER_EXCLUDED:
@@ -294,17 +295,24 @@ def resolve(specs: Iterable[str | MethodSpec] | None, task=None) -> list[MethodS
     With a task, a horizon beyond its episode is capped at it (no target lies further ahead):
     ``grid@1000000`` on a 500-step task resolves to, and is named, ``grid@500``."""
     try:
-        parsed = [_capped(parse_spec(s), task) for s in (specs or default_roster(task))]
-        if task is not None and task.safety is None:
-            unsafe = [p.text for p in parsed if p.safe]
-            if unsafe:
-                raise TaskError(f"method {unsafe[0]!r}: +safe needs a [safety] table in the task file "
-                                f"{task.path.name}")
-        unique = list({p.text: p for p in parsed}.values())
+        unique = check_specs(specs, task)
         sources = {optimiser_class(p.optimiser).budget_from for p in unique} - {None}
     except ImportError as err:
         raise TaskError(f"methods {specs!r}: not available in this build ({err})") from None
     return sorted(unique, key=lambda p: p.optimiser not in sources)
+
+
+def check_specs(specs: Iterable[str | MethodSpec] | None, task=None) -> list[MethodSpec]:
+    """:func:`resolve`'s checks without importing a built-in optimiser (the CLI's door: one-line
+    errors before torch and cvxpy load): the parsed specs (capped at the task's episode), repeats
+    dropped, in the order given; plug-ins are imported and checked as always."""
+    parsed = [_capped(parse_spec(s), task) for s in (specs or default_roster(task))]
+    if task is not None and task.safety is None:
+        unsafe = [p.text for p in parsed if p.safe]
+        if unsafe:
+            raise TaskError(f"method {unsafe[0]!r}: +safe needs a [safety] table in the task file "
+                            f"{task.path.name}")
+    return list({p.text: p for p in parsed}.values())
 
 
 def _capped(spec: MethodSpec, task) -> MethodSpec:
@@ -314,5 +322,5 @@ def _capped(spec: MethodSpec, task) -> MethodSpec:
     return dataclasses.replace(spec, horizon=task.episode.steps)
 
 
-__all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "resolve",
+__all__ = ["ALIASES", "MethodSpec", "Method", "parse_spec", "default_roster", "sort_key", "resolve", "check_specs",
            "ROSTER_EXCLUDED", "ROSTER_HORIZON", "ONLINE_ROSTER"]

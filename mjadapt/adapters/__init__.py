@@ -10,6 +10,7 @@ outside mjadapt is a plug-in (:mod:`mjadapt.adapters.plugins`: an entry point, o
 from __future__ import annotations
 
 import importlib
+from types import SimpleNamespace
 
 from mjadapt.adapters import plugins
 from mjadapt.adapters.base import Context, Decision, Objective, Optimiser, StepInput
@@ -34,6 +35,33 @@ OPTIMISERS = {
     "sim-oracle": "sim_oracle:SimOracleAdapter",
 }
 
+#: What the spec parser, the roster and ``list --methods`` read of a built-in optimiser: its class
+#: attributes that differ from :class:`Optimiser`'s, so that a spec is checked without importing
+#: the adapter modules (torch, cvxpy). A test keeps each row equal to its class.
+TRAITS = {
+    "none": {"model": None, "max_horizon": 1, "comparable": False, "needs_surrogates": False},
+    "lifted-sdp-seq": {"sequence": True},
+    "pso-deep": {"model": "deep"},
+    "pso-p95": {"budget_from": "paper-sdp"},
+    "cem": {"sequence": True},
+    "cem-deep": {"model": "deep", "sequence": True},
+    "mppi": {"sequence": True},
+    "mppi-deep": {"model": "deep", "sequence": True},
+    "icem": {"sequence": True},
+    "smppi": {"sequence": True},
+    "sim-oracle": {"model": "sim", "needs_surrogates": False},
+}
+#: The class attributes :data:`TRAITS` stands for.
+TRAIT_NAMES = ("model", "max_horizon", "sequence", "comparable", "needs_surrogates", "budget_from")
+
+
+def optimiser_traits(name: str):
+    """What a spec may ask of optimiser ``name`` (:data:`TRAIT_NAMES` as attributes): a built-in's
+    from :data:`TRAITS` without importing it, a plug-in's class (imported and checked)."""
+    if name not in OPTIMISERS:
+        return optimiser_class(name)
+    return SimpleNamespace(**{**{a: getattr(Optimiser, a) for a in TRAIT_NAMES}, **TRAITS.get(name, {})})
+
 
 def optimiser_class(name: str) -> type[Optimiser]:
     """The class of a built-in optimiser or a plug-in; its module is imported on first use,
@@ -53,7 +81,7 @@ def catalogue() -> list[dict]:
     rows = []
     for name, where in OPTIMISERS.items():
         rows.append({"name": name, "kind": "built-in", "source": f"mjadapt.adapters.{where}",
-                     "honours": honours(optimiser_class(name))})
+                     "honours": honours(optimiser_traits(name))})
     for name, ep in plugins.entry_points().items():
         row = {"name": name, "kind": "plug-in", "source": f"entry point {plugins.origin(ep)}"}
         try:
@@ -64,12 +92,12 @@ def catalogue() -> list[dict]:
     return rows
 
 
-def honours(cls: type[Optimiser]) -> str:
-    """What an optimiser's spec may add: its model, the horizons, +cmp."""
+def honours(cls) -> str:
+    """What an optimiser's spec may add: its model, the horizons, +cmp (of a class or its traits)."""
     h = "@1 only" if cls.max_horizon == 1 else ("@H any" if cls.max_horizon is None else f"@H <= {cls.max_horizon}")
     kind = " (action sequence)" if cls.sequence and cls.max_horizon != 1 else ""
     return f"model {cls.model or '-'}, {h}{kind}, {'+cmp' if cls.comparable else 'no +cmp'}"
 
 
-__all__ = ["Optimiser", "Objective", "Context", "Decision", "StepInput", "OPTIMISERS",
-           "optimiser_class", "catalogue", "honours", "plugins"]
+__all__ = ["Optimiser", "Objective", "Context", "Decision", "StepInput", "OPTIMISERS", "TRAITS",
+           "TRAIT_NAMES", "optimiser_traits", "optimiser_class", "catalogue", "honours", "plugins"]

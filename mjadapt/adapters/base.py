@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from mjadapt.geometry import Polyline
 from mjadapt.scenarios import scenario_module
@@ -52,6 +51,8 @@ class Context:
     @functools.cached_property
     def rho(self) -> float:
         """Chi-square radius of the p-confidence ellipsoid in the SDP's state space (once per run)."""
+        from scipy import stats  # lazy: ~1 s to import, and the CLI's spec checks import this module
+
         n = self.surrogates.relu_net.n_state
         return float(stats.chi2.ppf(self.task.adapter.probability, n))
 

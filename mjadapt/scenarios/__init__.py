@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from mjadapt.scenarios.registry import ENVIRONMENTS, REQUIRED, SCENARIOS, scenario_module
+from mjadapt.scenarios.registry import ENVIRONMENTS, REQUIRED, SCENARIOS, scenario_module, scenario_tables
 
-__all__ = ["ENVIRONMENTS", "REQUIRED", "SCENARIOS", "scenario_module", "training_model", "policy_observation",
+__all__ = ["ENVIRONMENTS", "REQUIRED", "SCENARIOS", "scenario_module", "scenario_tables", "training_model",
+           "policy_observation",
            "policy_input_size", "make_training_env", "make_deployment_env", "make_env"]
 
 

@@ -2,7 +2,8 @@
 
 A ``scenario`` is a built-in id (:data:`SCENARIOS`) or the dotted path of any importable
 module that defines :data:`REQUIRED` (``scenario = "mypkg.toy_scenario"``). Light on
-purpose (no torch, no MuJoCo): the task loader and the environments both look it up.
+purpose (no torch, no MuJoCo): the task loader and the environments both look it up; the
+loader reads a built-in scenario through :func:`scenario_tables` (its light module).
 """
 
 from __future__ import annotations
@@ -20,6 +21,13 @@ SCENARIOS = {"car": "mjadapt.scenarios.car", "linear-car": "mjadapt.scenarios.li
 #: task file, the analytic training model and its cost, the MuJoCo model and its dm_control task.
 REQUIRED = ("STATE_NAMES", "TrainingParams", "DeploymentParams", "ObjectiveParams", "TrainingModel",
             "policy_cost", "make_physics", "DeploymentTask")
+#: Built-in scenarios' light modules of the task-file contract (:data:`TABLES`; no torch, no
+#: MuJoCo): what the task loader reads, so that ``list``, ``describe`` and a bad ``--set`` answer
+#: before the models load. Each scenario module re-exports its own.
+TABLE_MODULES = {"car": "mjadapt.scenarios.car_params", "linear-car": "mjadapt.scenarios.linear_car_params",
+                 "cruise": "mjadapt.scenarios.cruise_params"}
+#: What the task loader reads of a scenario (beside the optional PATH_INDICES and safety_road).
+TABLES = ("STATE_NAMES", "TrainingParams", "DeploymentParams", "ObjectiveParams")
 ENVIRONMENTS = ("deployment", "training")
 _KNOWN = f"known: {', '.join(SCENARIOS)}; or the dotted path of a scenario module"
 #: Modules already checked for REQUIRED (the environments look their scenario up every step).
@@ -48,3 +56,15 @@ def scenario_module(name: str) -> ModuleType:
                             f"(a scenario module defines {', '.join(REQUIRED)})")
         _COMPLETE.add(module)
     return module
+
+
+def scenario_tables(name: str) -> ModuleType:
+    """What the task loader reads of scenario ``name`` (:data:`TABLES`): a built-in's light
+    module (:data:`TABLE_MODULES`), else the scenario module itself, checked whole as always."""
+    path = TABLE_MODULES.get(name) if isinstance(name, str) else None
+    return importlib.import_module(path) if path is not None else scenario_module(name)
+
+
+def module_name(name: str) -> str:
+    """The last part of scenario ``name``'s module path (``linear_car``), as messages name it."""
+    return SCENARIOS.get(name, name).rsplit(".", 1)[-1]

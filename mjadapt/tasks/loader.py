@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mjadapt.safety.spec import parse_safety
-from mjadapt.scenarios import scenario_module
+from mjadapt.scenarios import scenario_tables
 from mjadapt.schema import TaskError, build, check_name, show
 from mjadapt.tasks.files import TASK_PATH_VAR, find_task_file, is_task_path, resolve_mjcf, task_ids
 from mjadapt.tasks.model import DEFAULT_VARIANT, ShiftMap, Task, check_tracking
@@ -72,7 +72,7 @@ def load_task_file(path: Path) -> Task:
     if not isinstance(data.get("title", ""), str):
         raise TaskError(f"{name}: title = {show(data['title'])}: expected a string")
     try:
-        scenario = scenario_module(data["scenario"])
+        scenario = scenario_tables(data["scenario"])
     except TaskError as err:
         raise TaskError(f"{name}: scenario = {show(data['scenario'])}: {err}") from None
 
@@ -97,7 +97,7 @@ def load_task_file(path: Path) -> Task:
     tracking_keys = {f.name for f in dataclasses.fields(TrackingSpec)}
     tracking = build(TrackingSpec, {k: v for k, v in raw_objective.items() if k in tracking_keys},
                      f"{name}: [objective]")
-    check_tracking(scenario, tracking.tracking, f"{name}: [objective] tracking")
+    check_tracking(data["scenario"], tracking.tracking, f"{name}: [objective] tracking")
     objective = build(scenario.ObjectiveParams,
                       {k: v for k, v in raw_objective.items() if k not in tracking_keys},
                       f"{name}: [objective]")

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mjadapt.scenarios import scenario_module, schedule
+from mjadapt.scenarios import scenario_tables, schedule
+from mjadapt.scenarios.registry import module_name
 from mjadapt.schema import TaskError, as_dict, build, show
 from mjadapt.tasks.files import resolve_mjcf
 from mjadapt.tasks.physics import check_physics
@@ -144,7 +145,7 @@ class Task:
             overrides[field_name] = _parse_value(raw.strip(), item)
         where = f"{self.path.name}: --set deployment"
         try:
-            params = build(scenario_module(self.scenario).DeploymentParams,
+            params = build(scenario_tables(self.scenario).DeploymentParams,
                            {**as_dict(base.deployment), **overrides}, where)
             check_physics(self.episode, params, where)
         except TaskError as err:  # "--set deployment speed = .." -> "--set deployment.speed = .."
@@ -173,7 +174,7 @@ class Task:
         except TaskError as err:   # "--set objective tracking = .." -> "--set objective.tracking = .."
             raise TaskError(str(err).replace(f"{where} ", f"{where}.", 1)) from None
         if key == "tracking":
-            check_tracking(scenario_module(self.scenario), built.tracking, "--set objective.tracking")
+            check_tracking(self.scenario, built.tracking, "--set objective.tracking")
         value = getattr(built, key)
         if not _SAFE_VALUE.fullmatch(_canonical(value)):
             raise TaskError(f"--set {table}.{key}={value!r}: values of a variant name may use only "
@@ -248,10 +249,11 @@ def _run_value(task: "Task", key: str) -> Any:
     return getattr(task.tracking if RUN_SETTINGS[key] == "objective" else task.adapter, key)
 
 
-def check_tracking(scenario, kind: str, where: str) -> None:
-    """``tracking = "path"`` needs a scenario with a path (``PATH_INDICES``): one line otherwise."""
-    if kind == "path" and getattr(scenario, "PATH_INDICES", None) is None:
-        raise TaskError(f"{where} = 'path': scenario {scenario.__name__.rsplit('.', 1)[-1]!r} has no "
+def check_tracking(scenario: str, kind: str, where: str) -> None:
+    """``tracking = "path"`` needs a scenario (an id or module path) with a path (``PATH_INDICES``):
+    one line otherwise."""
+    if kind == "path" and getattr(scenario_tables(scenario), "PATH_INDICES", None) is None:
+        raise TaskError(f"{where} = 'path': scenario {module_name(scenario)!r} has no "
                         f"path to follow (it declares no PATH_INDICES); use 'time'")
 
 
