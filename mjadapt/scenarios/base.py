@@ -33,13 +33,15 @@ from typing import Any
 import dm_env
 import mujoco
 import numpy as np
-import torch
 from dm_control import mujoco as dm_mujoco
 from dm_control.rl import control
 from dm_env import specs
 
+from mjadapt import lazy
 from mjadapt.scenarios import schedule
 from mjadapt.scenarios.registry import scenario_module
+
+torch = lazy.module("torch")  # the training models' only: a MuJoCo-only use (a model check) never imports it
 
 ENV_SEED_OFFSET = 1_000_003  # tau_opt uses the policy's reference seed; runs draw other noise
 

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-import torch
 from dm_control import mjcf
 
+from mjadapt import lazy
 from mjadapt.geometry import quat_yaw_wxyz, rotate_z
 from mjadapt.scenarios import base
 from mjadapt.scenarios.car_params import (ACTION_NAMES, HEADING_INDICES, PATH_INDICES,  # noqa: F401
@@ -48,6 +48,7 @@ from mjadapt.scenarios.car_params import (ACTION_NAMES, HEADING_INDICES, PATH_IN
                                           safety_road)  # - the task-file contract, re-exported
 from mjadapt.scenarios.car_scene import CarScene
 
+torch = lazy.module("torch")  # the training model's only: a MuJoCo-only use (a model check) never imports it
 
 SPIN_JOINTS = ("rear_left_spin", "rear_right_spin", "front_left_spin", "front_right_spin")
 STEER_JOINTS = ("steer_left", "steer_right")

@@ -44,15 +44,17 @@ both environments.
 from __future__ import annotations
 
 import numpy as np
-import torch
 from dm_control import mjcf
 
+from mjadapt import lazy
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices
 from mjadapt.scenarios.cruise_params import (ACTION_NAMES, SCHEDULABLE, STATE_NAMES,  # noqa: F401
                                              DeploymentParams, ObjectiveParams,
                                              TrainingParams)  # - the task-file contract, re-exported
 from mjadapt.scenarios.cruise_scene import CruiseScene
+
+torch = lazy.module("torch")  # the training model's only: a MuJoCo-only use (a model check) never imports it
 
 POLICY_OBSERVATION = ("int_v_err", "v_err", "v_ego")   # what pi* reads (MathWorks)
 EGO_X0 = 10.0  # m; the lead starts at EGO_X0 + d_rel (50 m for the paper's d_rel = 40 m)

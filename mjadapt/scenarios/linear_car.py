@@ -11,15 +11,17 @@ matrices are the zero-order hold of this system with lag 0.4 s.
 from __future__ import annotations
 
 import numpy as np
-import torch
 from dm_control import mjcf
 
+from mjadapt import lazy
 from mjadapt.scenarios import base
 from mjadapt.scenarios.base import zoh_matrices  # noqa: F401 - re-exported for tests and users
 from mjadapt.scenarios.linear_car_params import (ACTION_NAMES, PAPER_A_TRAIN, PAPER_B_TRAIN,  # noqa: F401
                                                  SCHEDULABLE, STATE_NAMES, DeploymentParams,
                                                  ObjectiveParams, TrainingParams)  # - re-exported
 from mjadapt.scenarios.linear_car_scene import LinearCarScene
+
+torch = lazy.module("torch")  # the training model's only: a MuJoCo-only use (a model check) never imports it
 
 #: Half length and half width (m) of the cart's box (mjcf/linear-car.xml chassis).
 CART_HALF = (1.0, 0.5)
