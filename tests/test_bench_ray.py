@@ -18,7 +18,7 @@ ray = pytest.importorskip("ray")
 from mjadapt.bench import bench  # noqa: E402
 
 TINY = dict(tasks=["linear-car"], methods=["none", "grid"], seeds=2, steps=5, sweep=False, maps=False,
-            scaling=False, progress=False)
+            scaling=False, progress=False, variants=["deploy"])
 TIMING = re.compile(r"(^|_)ms(_|$)|(^|_)wall_s$")
 
 

@@ -426,7 +426,8 @@ def test_two_processes_train_one_artifact_once_and_the_same_bits(tmp_path):
     reports = [json.loads((tmp_path / f"report{i}" / "train_report.json").read_text()) for i in range(3)]
     # the two on one cache: one trains, the other waits and loads its result
     assert sorted(r["cached"] for r in reports[:2]) == [False, True] and reports[2]["cached"] is False
-    assert len(list(caches[0].rglob("*.npz"))) == 2   # pi* and the surrogates, each written once
+    # pi*, the surrogates and their world-tube calibration ([safety]), each written once
+    assert len(list(caches[0].rglob("*.npz"))) == 3
     # the two trainings that ran side by side (one per cache) are the same bit for bit
     shared, apart = _arrays(caches[0]), _arrays(caches[2])
     assert shared.keys() == apart.keys()

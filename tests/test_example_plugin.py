@@ -36,12 +36,9 @@ covariance_states = 20
 covariance_samples = 4
 epochs = 20
 deep_epochs = 10
-""").replace("[adapter]\n", "[adapter]\ncertify_every = 50\n") + """
-[bench]
-quick_steps = 12
-sweep = false
-sweep_skip_reason = "a test's tiny task"
-"""
+""").replace("[adapter]\n", "[adapter]\ncertify_every = 50\n") \
+    .replace('option_variants = ["deploy+action_box=0.1"]',
+             'quick_steps = 12\nsweep = false\nsweep_skip_reason = "a test\'s tiny task"')
 
 
 def _run(cmd, cwd, env, timeout=300):
@@ -88,7 +85,7 @@ def test_the_example_package_lists_runs_and_benches_beside_the_builtins(tmp_path
     rows = {r["method"]: r for r in result["runs"]}
     assert list(rows) == ["none", "random-shooting@10", "random-shooting+cmp"]
     assert rows["random-shooting@10"]["components"] == {"optimiser": "random-shooting", "model": "mu",
-                                                        "horizon": 10, "compare": False}
+                                                        "horizon": 10, "compare": False, "safe": False}
     assert rows["random-shooting+cmp"]["compare_kept_policy_steps"] is not None
     for r in rows.values():
         assert r["diverged_at"] is None and r["fallback_steps"] == 0 and np.isfinite(r["tracking_error_mean"])

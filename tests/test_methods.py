@@ -203,7 +203,7 @@ def test_run_rows_carry_components_decisions_and_smoothness(tmp_path):
     assert 0 <= rows["grid@3+cmp"]["compare_kept_policy_steps"] <= 8
     assert rows["cem@3"]["compare_kept_policy_steps"] is None
     assert rows["grid@10"]["components"] == {"optimiser": "grid", "model": "mu", "horizon": 10,
-                                             "compare": False}
+                                             "compare": False, "safe": False}
 
 
 class LinearModel:

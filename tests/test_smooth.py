@@ -174,11 +174,13 @@ def test_step_box_is_the_action_box_intersected_with_the_slew_rate_box():
 def test_the_slew_rate_limit_is_honoured_by_every_optimiser():
     """A declared [episode] action_rate_limit: every optimiser's applied actions change by at
     most r dt per step (the real car task, its shipped pi* and surrogates, a few steps each)."""
-    task = load_task("car")
+    shipped = load_task("car")
     limit = 2.0                                         # rad/s: 0.02 rad per 0.01 s step
-    task = dataclasses.replace(task, episode=dataclasses.replace(task.episode, action_rate_limit=(limit,)))
-    pi = policy_mod.load_or_train(task, progress=False)
-    sur = sur_mod.load_or_train(task, "deploy", pi, progress=False)
+    # pi* and the surrogates of the task as shipped (a declared limit changes the task's
+    # fingerprint, and loading with it would train both anew: minutes)
+    pi = policy_mod.load_or_train(shipped, progress=False)
+    sur = sur_mod.load_or_train(shipped, "deploy", pi, progress=False)
+    task = dataclasses.replace(shipped, episode=dataclasses.replace(shipped.episode, action_rate_limit=(limit,)))
     ctx = Context(task=task, policy=pi, surrogates=sur, seed=0)
     specs = [f"{o}+cmp" if o not in ("none",) else o for o in OPTIMISERS] + \
         ["grid@3", "lifted-sdp@3", "cem@3", "icem@3", "smppi@3", "mppi@3", "sim-oracle@3"]
