@@ -12,6 +12,7 @@ from the palette's spare entries.
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 from dataclasses import dataclass
 
@@ -32,8 +33,14 @@ OPTIMISER_COLORS: dict[str, tuple[int, int, int]] = {
     "icem": (181, 207, 107),        # light olive (tab20b): cem with coloured noise
     "smppi": (107, 110, 207),       # light indigo (tab20b): mppi in action-rate space
 }
+#: Optimiser -> its family (variants of one search share a family): plots draw the best
+#: method of each family in the main figure and the rest in a second one.
+FAMILIES: dict[str, str] = {"pso-deep": "pso", "pso-p95": "pso", "cem-deep": "cem", "icem": "cem",
+                            "mppi-deep": "mppi", "smppi": "mppi"}
 SPARE_COLORS = ((0, 0, 128), (128, 0, 0), (0, 100, 0), (255, 215, 0))
 REFERENCE_RGB = (0, 0, 0)
+#: Methods per plot panel at most (more cannot be told apart).
+MAX_CURVES = 8
 LOOKAHEAD_SUFFIX = "-lookahead"
 _SPEC = re.compile(r"^(?P<opt>[^@+~]+)(?:@(?P<h>\d+))?(?P<online>~online)?(?P<cmp>\+cmp)?(?P<safe>\+safe)?$")
 
@@ -78,6 +85,12 @@ def rgb(method: str) -> tuple[int, int, int]:
     return SPARE_COLORS[h % len(SPARE_COLORS)]
 
 
+def family(method: str) -> str:
+    """The optimiser family of a method id or spec, e.g. ``icem@10+cmp`` -> ``cem``."""
+    opt = components(method)[0]
+    return FAMILIES.get(opt, opt)
+
+
 def style(method: str) -> Style:
     if method == "reference":
         return REFERENCE
@@ -88,6 +101,40 @@ def style(method: str) -> Style:
     if safe:
         line = (0, (3, 1, 1, 1, 1, 1)) if cmp else (0, (8, 2, 1, 2))
     return Style(rgb(method), line, 2.4 if h > 1 else 1.5, "o" if h > 1 else None)
+
+
+def best_of_families(scores: dict[str, float], unsafe: set[str] = frozenset(),
+                     limit: int = MAX_CURVES) -> list[str]:
+    """``none`` and the best method (lowest score; one that kept its hard constraints before
+    one that did not) of each optimiser family, at most ``limit``, the best families first
+    when there are more; in the order of ``scores``."""
+    def key(m):
+        s = scores[m]
+        return (m in unsafe, s if s is not None and math.isfinite(s) else math.inf)
+
+    best: dict[str, str] = {}
+    for m in scores:
+        f = family(m)
+        if f not in best or key(m) < key(best[f]):
+            best[f] = m
+    keep = ["none"] if "none" in scores else []
+    keep += sorted((m for m in best.values() if m != "none"), key=key)[: limit - len(keep)]
+    order = list(scores)
+    return sorted(keep, key=order.index)
+
+
+def by_family(methods: list[str], limit: int = MAX_CURVES - 1) -> list[tuple[str, list[str]]]:
+    """(family, its methods) in order of first appearance, ``none`` left out, split into
+    chunks of ``limit`` (``none`` is drawn beside each as the reference)."""
+    groups: dict[str, list[str]] = {}
+    for m in methods:
+        if m != "none":
+            groups.setdefault(family(m), []).append(m)
+    out = []
+    for f, ms in groups.items():
+        parts = [ms[i:i + limit] for i in range(0, len(ms), limit)]
+        out += [(f if len(parts) == 1 else f"{f} ({k + 1}/{len(parts)})", p) for k, p in enumerate(parts)]
+    return out
 
 
 REFERENCE = Style(REFERENCE_RGB, ":", 2.2, None)

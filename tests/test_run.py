@@ -124,7 +124,7 @@ def test_steps_beyond_the_horizon_is_a_clear_error(tmp_path):
 
 
 def test_recording_preview_draws_the_recordings_own_series(car_run, tmp_path):
-    from mjadapt.plots import recording_preview
+    from mjadapt.preview import recording_preview
 
     png = recording_preview(car_run / "recording.rrd", tmp_path / "preview.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000

@@ -4,7 +4,7 @@ Each map point is a deployment with two parameters shifted from the ``deploy``
 variant (``[sweep.maps.NAME]`` of the task file). A method's cell is its mean tracking
 error over seeds divided by that of ``none`` (pi* unchanged) at the same point: below 1
 adaptation helps, above 1 it hurts. The heatmaps share one logarithmic colour scale
-centred at 1 and draw the ratio-1 contour. One map shows the three kinds of surrogates
+centred at 1 and draw the ratio-1 boundary along cell edges. One map shows the three kinds of surrogates
 side by side: fixed (``deploy``'s), ``~online`` (``nominal``'s, learning during the
 episode) and, from ``--retrain`` runs, ``METHOD (retrained)`` (trained at the point).
 A cell where the method collided or left a hard constraint (in some seed) is marked ✖ on
@@ -67,7 +67,9 @@ def ratio_grids(rows: list[dict]) -> dict[tuple[str, str], dict]:
 
 def heatmaps(path: Path, task, grid: dict) -> Path | None:
     """One heatmap per method of its error ratio to ``none`` (three to a row); shared log
-    colour scale, ratio-1 contour, the deploy (★) and training (○) parameters marked."""
+    colour scale; the ratio-1 boundary drawn along cell edges (never interpolated between
+    a few points); the deploy (★) and training (○) parameters marked at their cell's corner
+    when they fall on a cell's value; ✖ where the method collided or left a hard constraint."""
     methods = [m for m in grid["methods"] if m != "none" and grid["ratio"].get(m)]
     if not methods:
         return None
@@ -80,45 +82,72 @@ def heatmaps(path: Path, task, grid: dict) -> Path | None:
     norm = mcolors.LogNorm(vmin=1 / span, vmax=span)   # symmetric in log: 1 sits in the middle
     cols = min(3, len(methods))
     rows = -(-len(methods) // cols)
-    fig, axes = plots.plt.subplots(rows, cols, figsize=(4.2 * cols + 1.2, 3.8 * rows), squeeze=False)
+    fig, axes = plots.plt.subplots(rows, cols, figsize=(4.2 * cols + 1.2, 3.8 * rows + 0.6), squeeze=False,
+                                   layout="constrained")
     for ax in axes.flat[len(methods):]:
         ax.set_visible(False)
+    ex, ey = _edges(xs), _edges(ys)
     deploy = task.variant("deploy").deployment
+    marks = [((getattr(deploy, grid["x"]), getattr(deploy, grid["y"])), (+1, +1),
+              dict(marker="*", color="gold", markersize=13, markeredgecolor="black"), "deploy"),
+             ((getattr(task.training, grid["x"], None), getattr(task.training, grid["y"], None)), (-1, -1),
+              dict(marker="o", markerfacecolor="none", markeredgecolor="black", markersize=9), "training")]
     for ax, m in zip(axes.flat, methods):
         c = cubes[m]
-        mesh = ax.pcolormesh(_edges(xs), _edges(ys), np.ma.masked_invalid(c), cmap="RdBu_r", norm=norm,
-                             shading="flat")
-        if np.isfinite(c).all() and c.min() < 1 < c.max() and len(xs) > 1 and len(ys) > 1:
-            ax.contour(xs, ys, c, levels=[1.0], colors="black", linewidths=1.8)
+        mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(c), cmap="RdBu_r", norm=norm, shading="flat")
         bad = grid.get("unsafe", {}).get(m, set())
+        helps = np.isfinite(c) & (c < 1) & np.array([[(x, y) not in bad for x in xs] for y in ys])
+        _boundary(ax, helps, np.isfinite(c), ex, ey)
         for i, y in enumerate(ys):
             for j, x in enumerate(xs):
                 if (x, y) in bad:   # collided / left its hard constraints: marked, never "helps"
-                    ax.text(x, y, "✖", ha="center", va="center", fontsize=22, color="crimson", alpha=0.8)
+                    ax.text(ex[j] + 0.06 * (ex[j + 1] - ex[j]), ey[i + 1] - 0.06 * (ey[i + 1] - ey[i]), "✖",
+                            ha="left", va="top", fontsize=13, color="crimson")
                 if np.isfinite(c[i, j]):
                     ax.text(x, y, f"{c[i, j]:.2f}" + ("\ncollided" if (x, y) in bad else ""), ha="center",
                             va="center", fontsize=8, fontweight="bold" if (x, y) in bad else "normal")
-        ax.plot(getattr(deploy, grid["x"]), getattr(deploy, grid["y"]), marker="*", color="gold",
-                markersize=14, markeredgecolor="black", linestyle="none", label="deploy")
-        tx, ty = getattr(task.training, grid["x"], None), getattr(task.training, grid["y"], None)
-        if tx is not None and ty is not None:
-            ax.plot(tx, ty, marker="o", markerfacecolor="none", markeredgecolor="black", markersize=10,
-                    linestyle="none", label="training")
+        for (px, py), (sx, sy), kw, name in marks:
+            if px is None or py is None:
+                continue
+            j, i = int(np.clip(np.searchsorted(ex, px) - 1, 0, len(xs) - 1)), int(
+                np.clip(np.searchsorted(ey, py) - 1, 0, len(ys) - 1))
+            hx = (ex[j + 1] if sx > 0 else ex[j]) - xs[j]     # centre to the cell's edge on that side
+            hy = (ey[i + 1] if sy > 0 else ey[i]) - ys[i]
+            on_value = abs(px - xs[j]) < 0.5 * abs(hx) and abs(py - ys[i]) < 0.5 * abs(hy)
+            if on_value:   # keep the cell's number readable: the mark goes to the cell's corner
+                px, py = xs[j] + 0.7 * hx, ys[i] + 0.7 * hy
+            ax.plot(px, py, linestyle="none", label=name + (" (cell corner)" if on_value else ""), **kw)
         ax.set_xlabel(label(grid["x"]))
         ax.set_ylabel(label(grid["y"]))
-        ax.set_title(f"{m} / none")
-    axes[0][0].legend(loc="upper left", fontsize=7, framealpha=0.8)
+        ax.set_title(f"{m} / none", fontsize=10)
+    ax0 = axes[0][0]
+    ax0.plot([], [], color="black", linewidth=2.0, label="ratio 1 (cell edges)")
+    ax0.plot([], [], linestyle="none", marker="$✖$", color="crimson", label="collided / left a hard constraint")
+    fig.legend(*ax0.get_legend_handles_labels(), loc="outside lower center", ncol=4, fontsize=8, frameon=False)
     cb = fig.colorbar(mesh, ax=axes.ravel().tolist(), shrink=0.9)
     ticks = np.geomspace(1 / span, span, 5)
     cb.ax.yaxis.set_major_locator(plots.matplotlib.ticker.FixedLocator(ticks))
     cb.ax.yaxis.set_major_formatter(plots.matplotlib.ticker.FixedFormatter([f"{t:.3g}×" for t in ticks]))
     cb.ax.yaxis.set_minor_locator(plots.matplotlib.ticker.NullLocator())
-    cb.set_label("tracking error ratio to none (log scale; black line: 1)")
+    cb.set_label("tracking error ratio to none (log scale)")
     n = len(grid["seeds"])
     fig.suptitle(f"{task.id}: {grid['x']} × {grid['y']}; surrogates fixed at deploy, ~online from nominal"
                  f"{', (retrained) at each point' if any(m.endswith(RETRAINED) for m in methods) else ''}; "
                  f"mean over {n} seed{'s' if n != 1 else ''}", fontsize=10)
     return plots._save(fig, path)
+
+
+def _boundary(ax, helps: np.ndarray, known: np.ndarray, ex, ey) -> None:
+    """The edges between cells where the method helps (ratio < 1, kept its hard constraints)
+    and known cells where it does not: the ratio-1 boundary, exact on any grid."""
+    kw = dict(color="black", linewidth=2.0, solid_capstyle="butt")
+    n_y, n_x = helps.shape
+    for i in range(n_y):
+        for j in range(n_x):
+            if j + 1 < n_x and known[i, j] and known[i, j + 1] and helps[i, j] != helps[i, j + 1]:
+                ax.plot([ex[j + 1]] * 2, [ey[i], ey[i + 1]], **kw)
+            if i + 1 < n_y and known[i, j] and known[i + 1, j] and helps[i, j] != helps[i + 1, j]:
+                ax.plot([ex[j], ex[j + 1]], [ey[i + 1]] * 2, **kw)
 
 
 def _edges(values: list[float]):

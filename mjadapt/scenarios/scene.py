@@ -101,7 +101,7 @@ class Scene:
     def log_paths(self, rec: Any, method: str, rows: Any) -> None:
         """At close: static world entities from all of one method's steps (e.g. its path)."""
 
-    # ---- the matplotlib counterpart (plots.recording_preview)
+    # ---- the matplotlib counterpart (preview.recording_preview)
 
     def draw_world(self, ax: Any, view: Any) -> None:
         """Draw the recorded world on the matplotlib axes ``ax``.
