@@ -63,7 +63,7 @@ def trajectories(path: Path, task, traj: dict) -> Path:
     n = len(names) + (1 if plane else 0)
     cols = 2 if n > 1 else 1
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.4 * cols, 2.5 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.0 * cols, 2.5 * rows), squeeze=False)
     axes = axes.ravel()
     for i, name in enumerate(names):
         ax = axes[i]
@@ -373,8 +373,10 @@ def pareto(path: Path, task, agg: list[dict], fronts: dict[str, list[str]]) -> P
             ax.scatter([x], [y], s=60 if bad else 44, marker=_pareto_marker(m), linewidths=2.0 if bad else 0.6,
                        facecolors="none" if bad else color(m), edgecolors=UNSAFE_COLOR if bad else "black",
                        zorder=3, label=m + (" (oracle)" if oracle else "") + (" ✖" if bad else ""))
-            if m in front or m == "none":
-                ax.annotate(m, (x, y), fontsize=7, xytext=(4, 3), textcoords="offset points", color="0.2")
+            if m in front or m == "none":   # front names alternate above and below (neighbours stay apart)
+                k = front.index(m) if m in front else 0
+                ax.annotate(m, (x, y), fontsize=7, xytext=(4, 4 if k % 2 == 0 else -10),
+                            textcoords="offset points", color="0.2")
         fpts = sorted((x, y) for x, y, m, _ in pts if m in front)
         if fpts:
             fx, fy = zip(*fpts)
