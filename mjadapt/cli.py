@@ -49,14 +49,14 @@ def _task_list() -> str:
 
 def method_names() -> list[str]:
     """The optimisers a spec may name, in the tables' order (the adapter registry)."""
-    from mjadapt.adapters import OPTIMISERS  # lazy: the adapters load torch and cvxpy
+    from mjadapt.adapters import OPTIMISERS  # lazy: only help texts need it (the registry, numpy)
 
     return list(OPTIMISERS)
 
 
 def _method_help(default: str) -> _Lazy:
     def text() -> str:
-        from mjadapt.methods import ALIASES  # lazy: as the adapters
+        from mjadapt.methods import ALIASES  # lazy: as the registry
 
         aliases = ", ".join(f"{a} = {s}" for a, s in ALIASES.items())
         return (f"method spec {SPEC_GRAMMAR}, repeatable (all methods of a run share tau_opt and the "
@@ -100,7 +100,7 @@ def _cmd_list(args) -> None:
 
 def optimiser_listing() -> str:
     """``mjadapt list --methods``: every optimiser with where it comes from and what it honours."""
-    from mjadapt.adapters import catalogue  # lazy: loads every optimiser (torch, cvxpy)
+    from mjadapt.adapters import catalogue  # lazy: reads the built-ins' traits, loads the plug-ins
 
     rows = catalogue()
     width = max(len(r["name"]) for r in rows)

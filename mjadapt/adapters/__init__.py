@@ -2,7 +2,8 @@
 
 A *method* is a spec ``OPTIMISER[@H][~online][+cmp][+safe]`` composed in ``mjadapt.methods``
 (which imports this package, never the other way round); this table lists only
-the built-in optimisers. Adding one is one file plus one line here; an optimiser
+the built-in optimisers. Adding one is one file plus one line here (and a :data:`TRAITS`
+row if its class attributes differ from Optimiser's: specs are checked from it); an optimiser
 outside mjadapt is a plug-in (:mod:`mjadapt.adapters.plugins`: an entry point, or
 ``module.path:Class`` in the spec), looked up by the same :func:`optimiser_class`.
 """
