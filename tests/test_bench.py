@@ -255,6 +255,8 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
 def _agg(method, err, collisions=None, gap=None, fallbacks=0, solve=None):
     return {"method": method, "seeds": 2, "steps": 100, "tracking_error_mean": err,
             "tracking_error_std": 0.01, "tracking_error_max": 2 * err, "min_gap_m": gap,
+            "tracking_error_mean_ci_low": 0.98 * err, "tracking_error_mean_ci_high": 1.02 * err,
+            "min_gap_m_ci_low": gap, "min_gap_m_ci_high": None if gap is None else gap + 0.5,
             "collisions": collisions, "safe_gap_violation_s": None if gap is None else 1.0,
             "solve_ms_median": solve, "solve_ms_p95": solve, "fallback_steps": fallbacks,
             "certificate_self_check": 1.0, "certificate_self_check_min": 1.0}
@@ -265,8 +267,8 @@ def test_reading_states_facts_from_the_numbers():
     agg = [_agg("none", 2.0, collisions=2, gap=-1.0), _agg("paper-sdp", 2.0, 0, 3.0, 80, 30.0),
            _agg("lifted-sdp", 1.0, 0, 4.0, 5, 9.0), _agg("sim-oracle", 0.5, 0, 5.0, 0, 40.0)]
     text = " ".join(bench_mod.reading(agg, task, 2000, {"none": 183.5}))
-    assert "`sim-oracle` tracks τ_opt best" in text
-    assert "the best method on the learned surrogates is `lifted-sdp`" in text
+    assert "`sim-oracle` tracks τ_opt best of the methods that kept their hard constraints: mean 0.5 [0.49, 0.51]" in text
+    assert "on the learned surrogates: `lifted-sdp` tracks best" in text
     assert "`lifted-sdp` 0.5×" in text and "`sim-oracle` 0.25×" in text
     assert "The paper's method `paper-sdp` does not change the tracking error of `none`" in text
     assert "its solver failed in 80" in text
@@ -275,7 +277,7 @@ def test_reading_states_facts_from_the_numbers():
     assert "(The paper reports a collision without adaptation at t = 183 s.)" in text   # cruise's [bench]
     table = bench_mod.markdown_table(agg)
     lifted = next(line for line in table.splitlines() if line.startswith("| `lifted-sdp`"))
-    assert "**1 ± 0.01**" not in lifted and "| 1 ± 0.01 |" in lifted   # best is sim-oracle
+    assert "**1 [0.98, 1.02]**" not in lifted and "| 1 [0.98, 1.02] |" in lifted   # best is sim-oracle
     oracle = next(line for line in table.splitlines() if line.startswith("| `sim-oracle`"))
-    assert "**0.5 ± 0.01**" in oracle and "**5**" in oracle            # lowest error, largest gap
+    assert "**0.5 [0.49, 0.51]**" in oracle and "**5 [5, 5.5]**" in oracle   # lowest error, largest gap
     assert "**0/2**" in oracle and "**0/2**" in lifted and "2/2" in table.splitlines()[2]

@@ -227,13 +227,15 @@ def test_a_method_that_collides_is_never_called_better_in_the_tables():
     text = " ".join(reading(rows, load_task("cruise"), 2000))
     assert text.startswith("**Safety first.** Left a hard constraint")
     assert "`lifted-sdp+cmp` has the lowest tracking error (1) but left its hard constraints" in text
-    assert "`lifted-sdp+cmp+safe` tracks τ_opt best of the methods that kept their hard constraints" in text
+    assert "`lifted-sdp+cmp+safe` tracks τ_opt best of the methods that kept their hard constraints on one " \
+           "seed (mean 1.2; no interval" in text
     assert "`lifted-sdp+cmp` 0.5× (unsafe: not better)" in text
     table = markdown_table(rows).splitlines()
     head = [h.strip() for h in table[0].strip("|").split("|")]
     assert head[1:5] == ["collisions (seeds)", "min gap (m)", "hard violation (s, worst seed)", "soft violation (s)"]
-    assert head.index("+safe interventions") < head.index("tracking error (mean ± std)")
-    i = head.index("tracking error (mean ± std)")
+    assert head.index("+safe interventions") < head.index("tracking error (mean [95 % CI])")
+    i = head.index("tracking error (mean [95 % CI])")
     cells = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in table[2:]}
-    assert not cells["`lifted-sdp+cmp`"][i].startswith("**") and cells["`lifted-sdp+cmp+safe`"][i].startswith("**")
+    # one seed: no interval, so no best is bold (tests/test_bench_intervals.py: with intervals)
+    assert not cells["`lifted-sdp+cmp`"][i].startswith("**") and not cells["`lifted-sdp+cmp+safe`"][i].startswith("**")
     assert cells["`lifted-sdp+cmp`"][1] == "⚠ 1/1"

@@ -62,7 +62,10 @@ def interval(values: Sequence[float], statistic: Callable = np.mean, reps: int =
     if len(x) == 1:
         return Interval(point, None, None, 1)
     idx = _rng(salt).integers(0, len(x), size=(reps, len(x)))
-    boot = np.array([statistic(x[i]) for i in idx])
+    try:   # numpy reductions (mean, median, min, max, trim_mean) in one call over the resamples
+        boot = np.asarray(statistic(x[idx], axis=1), float)
+    except TypeError:
+        boot = np.array([statistic(x[i]) for i in idx])
     a = (1 - CONFIDENCE) / 2
     return Interval(point, float(np.quantile(boot, a)), float(np.quantile(boot, 1 - a)), len(x))
 
@@ -98,6 +101,20 @@ def probability_of_improvement(values: Sequence[float], reference: Sequence[floa
     if not len(x) or not len(y):
         return None
     d = x[:, None] - y[None, :]
+    better = (d < 0) if lower_is_better else (d > 0)
+    return float(better.mean() + 0.5 * (d == 0).mean())
+
+
+def paired_improvement(values: dict, reference: dict, lower_is_better: bool = True) -> float | None:
+    """P(the method's run beats the reference's run of the SAME seed): the fraction of the
+    seeds both finished (``{seed: value}``) where the method is better, ties counting half.
+    Pairing by seed compares runs that share tau_opt and the noise, so a method is not
+    credited for a lucky seed of its own."""
+    seeds = [s for s in values if s in reference and values[s] is not None and reference[s] is not None
+             and np.isfinite(values[s]) and np.isfinite(reference[s])]
+    if not seeds:
+        return None
+    d = np.array([values[s] - reference[s] for s in seeds], float)
     better = (d < 0) if lower_is_better else (d > 0)
     return float(better.mean() + 0.5 * (d == 0).mean())
 

@@ -13,6 +13,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from mjadapt import cache
+from mjadapt.bench import stats
 from mjadapt.bench.compare import MARKS, row_key
 from mjadapt.bench.jobs import CONFIG_FILE, ORACLES, Job, is_finished, method_order
 from mjadapt.bench.work import read_trajectories
@@ -118,7 +119,75 @@ def aggregate(rows: list[dict]) -> list[dict]:
         agg["collisions"] = int(sum(bool(c) for c in col)) if col else None
         hard = _vals(rs, "hard_violation_s")
         agg["hard_violations"] = int(sum(v > 0 for v in hard)) if hard else None   # seeds
+        agg.update(_intervals(rs, pick, [r for r in rows if r["method"] == "none"] if m != "none" else None))
         out.append(agg)
+    return out
+
+
+#: Fields with a 95 % bootstrap interval over seeds (``<field>_ci_low`` / ``_ci_high``): the
+#: interval of the statistic the column reports (the mean; the worst seed for the smallest
+#: gap and the hard-violation time, the median for the solve time).
+INTERVAL_FIELDS = ("tracking_error_mean", "tracking_error_normalized", "path_error_mean",
+                   "action_total_variation", "min_gap_m", "hard_violation_s", "soft_violation_s",
+                   "safe_gap_violation_s", "solve_ms_median")
+#: The paired comparison with pi* (``none``) on tracking error, per method.
+RATIO_FIELD = "tracking_error_ratio_vs_none"
+
+
+def _per_seed(rs: list[dict], key: str) -> dict:
+    return {r.get("seed", i): r[key] for i, r in enumerate(rs) if r.get(key) is not None}
+
+
+def _intervals(rs: list[dict], pick: dict, none_rows: list[dict] | None) -> dict:
+    """The interval columns of one method's aggregate (None bounds with fewer than 2 seeds),
+    its tracking-error ratio to ``none`` (paired by seed, paired bootstrap) and the
+    probability that its run beats ``none``'s run of the same seed."""
+    out = {}
+    for key in INTERVAL_FIELDS:
+        iv = stats.interval(list(_per_seed(rs, key).values()),
+                            np.mean if key == "tracking_error_mean" else pick[key])
+        out[f"{key}_ci_low"], out[f"{key}_ci_high"] = (None, None) if iv is None else (iv.low, iv.high)
+    mine = _per_seed(rs, "tracking_error_mean")
+    ref = _per_seed(none_rows or [], "tracking_error_mean")
+    both = [s for s in mine if s in ref]
+    iv = stats.ratio_interval([mine[s] for s in both], [ref[s] for s in both]) if none_rows else None
+    out[RATIO_FIELD] = None if iv is None else iv.point
+    out[f"{RATIO_FIELD}_ci_low"], out[f"{RATIO_FIELD}_ci_high"] = (None, None) if iv is None else (iv.low, iv.high)
+    out["p_improve_vs_none"] = stats.paired_improvement(mine, ref) if none_rows else None
+    return out
+
+
+def interval_of(a: dict, key: str) -> stats.Interval | None:
+    """An aggregate's ``key`` with its interval (no bounds when the aggregate has none)."""
+    if a.get(key) is None:
+        return None
+    return stats.Interval(a[key], a.get(f"{key}_ci_low"), a.get(f"{key}_ci_high"), a.get("seeds") or 0)
+
+
+def with_intervals(rows: list[dict]) -> list[dict]:
+    """summary.csv's per-run rows, each with the interval columns of its task x variant x
+    method group (the same on every seed's row of the group), placed after the field they
+    belong to; ``seeds``, the ratio to ``none`` and ``p_improve_vs_none`` after the tracking
+    error's."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["task"], r["variant"]), []).append(r)
+    extra = {}
+    for (t, v), rs in groups.items():
+        for a in aggregate([dict(r) for r in rs]):   # copies: aggregate adds derived keys
+            extra[(t, v, a["method"])] = a
+    out = []
+    for r in rows:
+        a, new = extra[(r["task"], r["variant"], r["method"])], {}
+        for k, val in r.items():
+            new[k] = val
+            if k in INTERVAL_FIELDS:
+                new[f"{k}_ci_low"], new[f"{k}_ci_high"] = a[f"{k}_ci_low"], a[f"{k}_ci_high"]
+            if k == "tracking_error_mean":
+                new["seeds"] = a["seeds"]
+                for c in (RATIO_FIELD, f"{RATIO_FIELD}_ci_low", f"{RATIO_FIELD}_ci_high", "p_improve_vs_none"):
+                    new[c] = a[c]
+        out.append(new)
     return out
 
 
@@ -160,7 +229,9 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
         cols += [("+safe interventions", "safety_interventions", None)]
     cols += [("action TV Σ‖Δa‖", "action_total_variation", LOWER),
              ("saturation", "action_saturation", LOWER),
-             ("tracking error (mean ± std)", "tracking_error_mean", LOWER),
+             ("tracking error (mean [95 % CI])", "tracking_error_mean", LOWER),
+             ("ratio to π* [95 % CI]", RATIO_FIELD, None),
+             ("P(beats π*)", "p_improve_vs_none", None),
              ("max error", "tracking_error_max", LOWER)]
     if has("path_error_mean"):
         cols += [("path error (m)", "path_error_mean", LOWER)]
@@ -184,8 +255,13 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
 def _cell(a: dict, key: str) -> str:
     if key == "method":
         return f"`{a['method']}`" + (f" {MARKS[a['reference']]}" if a.get("reference") else "")
-    if key == "tracking_error_mean" and a["tracking_error_std"] is not None:
-        return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
+    if key in INTERVAL_FIELDS or key == RATIO_FIELD:
+        iv = interval_of(a, key)
+        if iv is not None and iv.low is not None:
+            text = stats.cell(iv)
+            return f"{text}×" if key == RATIO_FIELD else text
+        if key == RATIO_FIELD and iv is not None:
+            return f"{fmt(iv.point)}×"
     if key == "collisions" and a[key] is not None:
         return f"⚠ {a[key]}/{a['seeds']}" if a[key] else f"{a[key]}/{a['seeds']}"
     if key == "hard_violation_s" and a.get(key):
@@ -209,15 +285,43 @@ def markdown_table(agg: list[dict]) -> str:
              "|" + "|".join(":---" if k == "method" else "---:" for _, k, _ in cols) + "|"]
     # a method that collided or left its hard constraints is never "best" at anything but safety
     safety = {"collisions", "min_gap_m", "hard_violation_s", "soft_violation_s", "safe_gap_violation_s"}
-    best = {k: best_indices([a.get(k) if k in safety or not unsafe(a) else None for a in agg], b)
-            for _, k, b in cols if b}
+    marks = {k: column_best(agg, k, b, eligible=[k in safety or not unsafe(a) for a in agg])
+             for _, k, b in cols if b}
     for i, a in enumerate(agg):
         cells = []
         for _, k, b in cols:
             c = _cell(a, k)
-            cells.append(f"**{c}**" if b and i in best[k] else c)
+            if b and i in marks[k][0]:
+                c = f"**{c}**"
+            elif b and i in marks[k][1]:
+                c = f"{c} ≈"
+            cells.append(c)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def column_best(agg: list[dict], key: str, better: str, eligible: list[bool] | None = None
+                ) -> tuple[set[int], set[int]]:
+    """(bold, tied) row indices of one column. A column with intervals bolds its best only
+    when no other eligible interval overlaps it (stats.tie_groups: the leading group is the
+    best alone); the other members of a leading group smaller than the column are "tied"
+    (≈); without intervals (one seed) nothing is bold. Columns without intervals keep the
+    plain rule (best value, ties included). Ineligible rows (unsafe, outside the safety
+    columns) are never bold nor tied."""
+    eligible = eligible or [True] * len(agg)
+    values = [a.get(key) if ok else None for a, ok in zip(agg, eligible)]
+    if key not in INTERVAL_FIELDS or better == NEAR_ONE:
+        return best_indices(values, better), set()
+    idx = [i for i, v in enumerate(values) if v is not None]
+    if len(idx) < 2 or len({values[i] for i in idx}) == 1:
+        return set(), set()
+    ivs = {str(i): interval_of(agg[i], key) for i in idx}
+    if any(iv.low is None for iv in ivs.values()):   # one seed: no interval, no supported best
+        return set(), set()
+    lead = [int(i) for i in stats.tie_groups(ivs, lower_is_better=better == LOWER)[0]]
+    if len(lead) == 1:
+        return set(lead), set()
+    return set(), (set(lead) if len(lead) < len(idx) else set())
 
 
 def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
@@ -270,16 +374,23 @@ def is_oracle(method: str) -> bool:
         return method in ORACLES
 
 
-def pareto_front(agg: list[dict], error: str, smooth: str = "action_total_variation") -> list[str]:
+def pareto_front(agg: list[dict], error: str, smooth: str = "action_total_variation",
+                 intervals: bool = False) -> list[str]:
     """The methods (oracles and unsafe methods excluded: a method that left its hard
     constraints is never on a front) that no other such method beats on both ``error`` and
-    ``smooth`` (lower is better on both; ties keep both), by increasing ``smooth``."""
-    pts = [(a[smooth], a[error], a["method"]) for a in agg
-           if a.get(error) is not None and a.get(smooth) is not None and not is_oracle(a["method"])
-           and not unsafe(a)]
-    front = [(x, y, m) for x, y, m in pts
-             if not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for x2, y2, _ in pts)]
-    return [m for _, _, m in sorted(front)]
+    ``smooth`` (lower is better on both; ties keep both), by increasing ``smooth``. With
+    ``intervals``, "beats" needs separated 95 % intervals on both axes (the front of what
+    the seeds support: it holds the point front and every method not clearly beaten)."""
+    cand = [a for a in agg if a.get(error) is not None and a.get(smooth) is not None
+            and not is_oracle(a["method"]) and not unsafe(a)]
+
+    def beats(b, a):
+        if intervals:
+            return all(interval_of(b, k).high is not None and interval_of(a, k).low is not None
+                       and interval_of(b, k).high < interval_of(a, k).low for k in (smooth, error))
+        return b[smooth] <= a[smooth] and b[error] <= a[error] and (b[smooth] < a[smooth] or b[error] < a[error])
+    front = [a for a in cand if not any(beats(b, a) for b in cand if b is not a)]
+    return [a["method"] for a in sorted(front, key=lambda a: (a[smooth], a[error], a["method"]))]
 
 
 def front_reading(agg: list[dict]) -> list[str]:
@@ -298,8 +409,66 @@ def front_reading(agg: list[dict]) -> list[str]:
                 f" ({a[key] / none[key]:.2f}× π*'s error at {a['action_total_variation'] / none['action_total_variation']:.2f}× its TV)"
             return f"`{m}`{rel}"
         out.append(f"Front of {what} against action total variation (methods on the learned surrogates "
-                   f"and π*; no other such method is better on both): " + ", ".join(cell(m) for m in front) + ".")
+                   f"and π*; no other such method has a lower mean on both): " + ", ".join(cell(m) for m in front) + ".")
+        wide = [m for m in pareto_front(agg, key, intervals=True) if m not in front]
+        if any(interval_of(a, key) is not None and interval_of(a, key).low is None for a in agg):
+            out.append("(One seed: no intervals, so the front is of single runs.)")
+        elif wide:
+            out.append(f"Within the 95 % intervals no method beats these on both either (dominated only by "
+                       f"means whose intervals overlap): " + ", ".join(f"`{m}`" for m in wide) + ".")
     return out
+
+
+def ratio_to_none(a: dict, none: dict) -> stats.Interval:
+    """A method's tracking-error ratio to ``none`` with its paired interval (from the
+    aggregate; the plain ratio of the means, without bounds, where it has none)."""
+    if a.get(RATIO_FIELD) is not None:
+        return interval_of(a, RATIO_FIELD)
+    return stats.Interval(a["tracking_error_mean"] / none["tracking_error_mean"], None, None, a.get("seeds") or 0)
+
+
+def leading_group(cands: list[dict], key: str = "tracking_error_mean") -> tuple[list[dict], bool]:
+    """The methods tied with the lowest mean of ``key`` within the 95 % intervals (lowest
+    first) and whether intervals exist (False with one seed: then only the lowest)."""
+    ivs = {a["method"]: interval_of(a, key) for a in cands if a.get(key) is not None}
+    if not ivs:
+        return [], False
+    by = {a["method"]: a for a in cands}
+    if any(iv.low is None for iv in ivs.values()):
+        return [by[min(ivs, key=lambda m: ivs[m].point)]], False
+    return [by[m] for m in stats.tie_groups(ivs)[0]], True
+
+
+def leader_sentence(cands: list[dict], verb: str, key: str = "tracking_error_mean") -> str:
+    """Who is best on ``key``, claimed only as far as the intervals separate it."""
+    lead, has_iv = leading_group(cands, key)
+    first = lead[0]
+    value = stats.cell(interval_of(first, key))
+    if not has_iv:
+        return (f"`{first['method']}` {verb} on one seed (mean {value}; no interval, so the ordering "
+                "is not established).")
+    if len(lead) == 1:
+        return f"`{first['method']}` {verb}: mean {value}, its interval clear of every other method's."
+    return (f"lowest mean `{first['method']}` ({value}), tied within the 95 % intervals with "
+            + ", ".join(f"`{a['method']}`" for a in lead[1:]) + ": no ordering among them is claimed.")
+
+
+def versus_none_sentence(cands: list[dict], none: dict) -> str:
+    """Which (safe) methods the paired intervals put below / above pi*, and how many are tied."""
+    rs = {a["method"]: ratio_to_none(a, none) for a in cands}
+    if not rs or any(r.low is None for r in rs.values()):
+        return "With one seed there are no intervals: no improvement on π* is claimed."
+    better = [m for m, r in rs.items() if r.high < 1]
+    worse = [m for m, r in rs.items() if r.low > 1]
+    tied = len(rs) - len(better) - len(worse)
+
+    def p(m):
+        v = next(a for a in cands if a["method"] == m).get("p_improve_vs_none")
+        return "" if v is None else f" (P(beats π*) {v:.2g})"
+    return ("Improves on π* within the 95 % interval (ratio below 1): "
+            + (", ".join(f"`{m}`{p(m)}" for m in better) if better else "no method") + "; worse: "
+            + (", ".join(f"`{m}`" for m in worse) if worse else "no method")
+            + f"; tied with π* within the interval: {tied} method{'s' if tied != 1 else ''}.")
 
 
 def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] | None = None) -> list[str]:
@@ -316,49 +485,46 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
     if overall["method"] in bad:
         out.append(f"`{overall['method']}` has the lowest tracking error ({fmt(overall['tracking_error_mean'])}) "
                    "but left its hard constraints, so it is not counted as tracking best.")
-    out.append(f"`{best['method']}` tracks τ_opt best"
-               + (" of the methods that kept their hard constraints" if bad and best["method"] not in bad else "")
-               + f": mean tracking error {fmt(best['tracking_error_mean'])}.")
-    if best["method"] in ORACLES:
-        adapters = [a for a in scored if a["method"] not in ORACLES]
+    kept = " of the methods that kept their hard constraints" if bad and best["method"] not in bad else ""
+    out.append(leader_sentence(scored, "tracks τ_opt best" + kept))
+    if is_oracle(best["method"]):
+        adapters = [a for a in scored if not is_oracle(a["method"])]
         if adapters:
-            b2 = min(adapters, key=lambda a: a["tracking_error_mean"])
-            if b2["method"] == "none":
-                out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); no method on the "
-                           f"learned surrogates beats `none` ({fmt(b2['tracking_error_mean'])}).")
-            else:
-                out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); the best method on "
-                           f"the learned surrogates is `{b2['method']}` ({fmt(b2['tracking_error_mean'])}).")
-    elif best["method"] == "none" and len(scored) > 1:
-        out.append("No adaptation method improves on π* unchanged here.")
+            out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); on the learned surrogates: "
+                       + leader_sentence(adapters, "tracks best"))
     none = by.get("none")
     if none and none["tracking_error_mean"]:
-        ratios = sorted((a["tracking_error_mean"] / none["tracking_error_mean"], a["method"])
-                        for a in agg if a["method"] != "none" and a["tracking_error_mean"] is not None)
+        ratios = sorted(((ratio_to_none(a, none), a["method"]) for a in agg
+                         if a["method"] != "none" and a["tracking_error_mean"] is not None),
+                        key=lambda t: (t[0].point, t[1]))
         if ratios:
             out.append("Mean tracking error relative to `none` (π* unchanged, "
                        f"{fmt(none['tracking_error_mean'])}"
-                       + (", itself unsafe here" if "none" in bad else "") + "): "
-                       + ", ".join(f"`{m}` {r:.3g}×" + (" (unsafe: not better)" if m in bad else "")
+                       + (", itself unsafe here" if "none" in bad else "")
+                       + "; paired by seed, 95 % interval): "
+                       + ", ".join(f"`{m}` {stats.cell(r)}×" + (" (unsafe: not better)" if m in bad else "")
                                    for r, m in ratios) + ".")
+            out.append(versus_none_sentence([by[m] for _, m in ratios if m not in bad], none))
         paper = by.get("paper-sdp+cmp") or by.get("paper-sdp")
         if paper and paper["tracking_error_mean"] is not None:
-            d = (paper["tracking_error_mean"] - none["tracking_error_mean"]) / none["tracking_error_mean"]
+            r = ratio_to_none(paper, none)
+            d = r.point - 1
             if paper["method"] in bad:
                 verdict = "left its hard constraints (collided or left the road), so it is not better than `none`"
             elif abs(d) < 0.01:
                 verdict = "does not change the tracking error of `none` (difference below 1 %)"
-            elif d < 0:
-                verdict = f"improves on `none` by {-100 * d:.3g} %"
+            elif r.low is None:
+                verdict = (f"has {100 * abs(d):.3g} % {'lower' if d < 0 else 'higher'} tracking error than "
+                           "`none` in one seed (no interval: no ordering claimed)")
+            elif r.high < 1:
+                verdict = f"improves on `none` by {-100 * d:.3g} % (ratio {stats.cell(r)}×: below 1 in the interval)"
+            elif r.low > 1:
+                verdict = f"is worse than `none` by {100 * d:.3g} % (ratio {stats.cell(r)}×: above 1 in the interval)"
             else:
-                verdict = f"is worse than `none` by {100 * d:.3g} %"
-            spread = [x for x in (paper["tracking_error_std"], none["tracking_error_std"]) if x is not None]
-            if spread:
-                gap = abs(paper["tracking_error_mean"] - none["tracking_error_mean"])
-                verdict += (" — more than" if gap > max(spread) else " — within") + " the spread over seeds"
-            kept, fb = paper.get("compare_kept_policy_steps"), paper["fallback_steps"]
-            tail = "" if kept is None else (f"; its comparison step kept π* in {fmt(kept)} of {steps} steps "
-                                            "on average")
+                verdict = f"is tied with `none` within the 95 % interval (ratio {stats.cell(r)}×)"
+            kept_steps, fb = paper.get("compare_kept_policy_steps"), paper["fallback_steps"]
+            tail = "" if kept_steps is None else (f"; its comparison step kept π* in {fmt(kept_steps)} of {steps} "
+                                                  "steps on average")
             tail += "" if not fb else f", its solver failed in {fmt(fb)}"
             out.append(f"The paper's method `{paper['method']}` {verdict}{tail}.")
     if any(a["collisions"] is not None for a in agg):
