@@ -51,3 +51,19 @@ def test_stratified_ratio_resamples_within_tasks():
     per_task = {"t1": ([1.0, 1.0, 1.0], [2.0, 2.0, 2.0]), "t2": ([3.0, 3.0], [3.0, 3.0])}
     iv = stats.stratified_ratio(per_task)
     assert iv.point == pytest.approx(0.75) and iv.low == pytest.approx(0.75) and iv.high == pytest.approx(0.75)
+
+
+def test_paired_improvement_compares_runs_of_the_same_seed_only():
+    # seed 0 is hard for both: unpaired, the method's good seed 1 would beat pi*'s bad seed 0 too
+    assert stats.paired_improvement({0: 5.0, 1: 1.0}, {0: 4.0, 1: 0.9}) == 0.0
+    assert stats.probability_of_improvement([5.0, 1.0], [4.0, 0.9]) == 0.25
+    assert stats.paired_improvement({0: 1.0, 1: 2.0, 2: 3.0}, {0: 2.0, 1: 2.0}) == 0.75   # seed 2 unpaired
+    assert stats.paired_improvement({0: 1.0}, {1: 2.0}) is None
+
+
+def test_vectorised_bootstrap_equals_the_per_resample_statistic():
+    x = [3.0, 1.0, 4.0, 1.0, 5.0, 9.0]
+    for fn in (np.mean, np.median, np.min, np.max):
+        fast = stats.interval(x, fn, reps=300)
+        slow = stats.interval(x, lambda v: fn(v), reps=300)   # no axis: one call per resample
+        assert (fast.low, fast.high) == pytest.approx((slow.low, slow.high))

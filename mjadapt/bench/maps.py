@@ -20,6 +20,7 @@ import matplotlib.colors as mcolors
 import numpy as np
 
 from mjadapt import plots
+from mjadapt.bench import stats
 from mjadapt.bench.jobs import method_order
 from mjadapt.bench.tables import fmt
 
@@ -53,15 +54,37 @@ def ratio_grids(rows: list[dict]) -> dict[tuple[str, str], dict]:
         if r.get("collided") or (r.get("hard_violation_s") or 0) > 0:
             g["unsafe"].setdefault(name, set()).add((r["x_value"], r["y_value"]))
         if r.get("tracking_error_mean") is not None:
-            g["samples"].setdefault(name, {}).setdefault((r["x_value"], r["y_value"]), []).append(
-                r["tracking_error_mean"])
+            g["samples"].setdefault(name, {}).setdefault((r["x_value"], r["y_value"]), {})[r["seed"]] = \
+                r["tracking_error_mean"]
     for g in out.values():
         g["xs"], g["ys"], g["seeds"] = sorted(g["xs"]), sorted(g["ys"]), sorted(g["seeds"])
         g["methods"] = method_order(g["samples"])
-        g["error"] = {m: {p: float(np.mean(v)) for p, v in pts.items()} for m, pts in g.pop("samples").items()}
+        samples = g.pop("samples")
+        g["error"] = {m: {p: float(np.mean(list(v.values()))) for p, v in pts.items()} for m, pts in samples.items()}
         none = g["error"].get("none", {})
         g["ratio"] = {m: {p: e / none[p] for p, e in pts.items() if none.get(p)}
                       for m, pts in g["error"].items() if m != "none"}
+        # the ratio's paired interval over the point's seeds (no bounds with one seed)
+        ref = samples.get("none", {})
+        g["ratio_ci"] = {m: {p: stats.ratio_interval([v[s] for s in v if s in ref.get(p, {})],
+                                                     [ref[p][s] for s in v if s in ref.get(p, {})])
+                             for p, v in pts.items() if none.get(p)}
+                         for m, pts in samples.items() if m != "none"}
+    return out
+
+
+def grid_summary(values: dict[str, dict], unsafe: dict[str, set]) -> list[dict]:
+    """Per method over a grid of shifts (robust-RL practice: the worst case over a published
+    grid, beside the mean): {"method", "points", "mean", "worst", "worst_at", "unsafe"},
+    ``unsafe`` counting the points where it collided or left a hard constraint."""
+    out = []
+    for m, pts in values.items():
+        pts = {p: v for p, v in pts.items() if v is not None}
+        if not pts:
+            continue
+        at, worst = max(pts.items(), key=lambda t: t[1])
+        out.append({"method": m, "points": len(pts), "mean": float(np.mean(list(pts.values()))),
+                    "worst": worst, "worst_at": at, "unsafe": len(unsafe.get(m, set()))})
     return out
 
 
@@ -163,6 +186,20 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
                     cells.append(f"**{c}**" if r is not None and r < 1 and (x, y) not in bad else c)
                 L.append(f"| {y:g} | " + " | ".join(cells) + " |")
             L.append("")
+        summary = grid_summary(g["ratio"], g.get("unsafe", {}))
+        if summary:
+            L += ["**Over the grid** (per method: its mean and worst ratio to `none` over the "
+                  f"{len(g['xs']) * len(g['ys'])} points, the points where it collided or left a hard "
+                  "constraint, and where it beats `none`):", "",
+                  "| method | mean ratio | worst ratio (at) | ✖ collided / left a hard constraint | beats `none` |",
+                  "|:---|---:|---:|---:|---:|"]
+            for s_ in summary:
+                m, (wx, wy) = s_["method"], s_["worst_at"]
+                bad = g.get("unsafe", {}).get(m, set())
+                helps = sum(1 for p, r in g["ratio"][m].items() if r < 1 and p not in bad)
+                L.append(f"| `{m}` | {fmt(s_['mean'])}× | {fmt(s_['worst'])}× ({g['x']} = {wx:g}, "
+                         f"{g['y']} = {wy:g}) | {s_['unsafe']} of {s_['points']} | {helps} of {s_['points']} |")
+            L.append("")
         L += ["**Reading.** " + " ".join(reading(g)), ""]
         for title, rel in figures.get(f"map {tid}/{mname}", []):
             L.append(f"* [{title}]({rel})")
@@ -171,10 +208,15 @@ def section(grids: dict, tasks: dict, figures: dict, planned: bool = True) -> li
 
 
 def reading(g: dict) -> list[str]:
-    """Where each method helps (ratio < 1 and kept its hard constraints), where it collided, its
-    best and worst points: computed, not canned."""
+    """Where each method helps (ratio < 1 and kept its hard constraints; with several seeds:
+    its paired interval below 1), where it collided, its best and worst points: computed,
+    not canned. With one seed per point the figures are single runs, and it says so."""
     out = []
     unsafe = g.get("unsafe", {})
+    one_seed = len(g.get("seeds", ())) < 2
+    if one_seed:
+        out.append("One seed per point: the ratios are single runs without an interval, so an "
+                   "ordering at a point is not established.")
     if unsafe.get("none"):
         out.append("`none` itself collided or left a hard constraint at "
                    + ", ".join(f"{g['x']} = {x:g}, {g['y']} = {y:g}" for x, y in sorted(unsafe["none"])) + ".")
@@ -190,6 +232,12 @@ def reading(g: dict) -> list[str]:
         if not ratio:
             continue
         helps = sorted(p for p, r in ratio.items() if r < 1)
+        if not one_seed:   # only where the point's paired interval lies below 1
+            ci = g.get("ratio_ci", {}).get(m, {})
+            sure = [p for p in helps if ci.get(p) is not None and ci[p].high is not None and ci[p].high < 1]
+            out.append(f"`{m}`: its 95 % interval lies below 1 at {len(sure)} of {len(ratio)} points"
+                       + (f", above 1 at {sum(1 for p in ratio if ci.get(p) is not None and ci[p].low is not None and ci[p].low > 1)}"
+                          if ci else "") + ".")
         (bx, by), best = min(ratio.items(), key=lambda t: t[1])
         (wx, wy), worst = max(ratio.items(), key=lambda t: t[1])
         where = (f"at {len(helps)} of {len(ratio)} points" if 0 < len(helps) < len(ratio)

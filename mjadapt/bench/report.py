@@ -15,7 +15,7 @@ from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished, method_order
 from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, component_effects,
                                   factorial_table, first_collisions, fmt, front_reading, load_rows,
                                   markdown_table, online_effects, online_table, pareto_front, reading,
-                                  write_csv)
+                                  with_intervals, write_csv)
 from mjadapt.bench.work import read_trajectories
 from mjadapt.tasks import DEFAULT_VARIANT, load_task
 
@@ -29,7 +29,7 @@ def write_report(out: Path, p: Plan, status: dict, scaling_result: dict | None,
     main_rows = load_rows(runs_dir, p.main)
     sweep_rows = load_rows(runs_dir, p.sweep)
     map_rows = load_rows(runs_dir, p.maps)
-    write_csv(out / "summary.csv", main_rows)
+    write_csv(out / "summary.csv", with_intervals(main_rows))
     comparison = None
     if compare_with is not None:
         comparison = compare.join(compare_with, p)
@@ -151,9 +151,16 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
           f"{status['cores']} cores: contention inflates them. `pso*` methods have a wall-clock "
           "budget, so their results depend on load; every other method is deterministic given the seed.",
           "* Tracking error at step t is ‖τ_opt(t) − s_t‖₂ over the task's state vector, "
-          "averaged over the episode; **bold** marks the best value of a column (none when all are equal).",
-          "* Per-run data: `summary.csv` (one row per run × method, every metrics field), "
-          "`runs/*/metrics.json`, `runs/*/trajectories.npz`.", ""]
+          "averaged over the episode. A cell `mean [low, high]` is the mean over seeds (the worst seed for "
+          "min gap and hard violation, the median for solve ms) with its 95 % percentile-bootstrap "
+          "interval over the seeds (none with one seed). **Bold** marks a column's best only where its "
+          "interval overlaps no other method's; ≈ marks the methods tied with the best within the intervals "
+          "(a column without either has no best the seeds support; with one seed nothing is bold there).",
+          "* Per-run data: `summary.csv` (one row per run × method, every metrics field, and each "
+          "headline field's interval over its task × variant × method's seeds as `<field>_ci_low` / "
+          "`<field>_ci_high`, with `seeds`, `tracking_error_ratio_vs_none` and `p_improve_vs_none`). "
+          "The run folders (`runs/*/metrics.json`, `runs/*/trajectories.npz`) are in the bench's output "
+          "folder; they are not committed with the repository's results.", ""]
     for note in p.notes:
         L.append(f"> {note}")
         L.append("")
@@ -184,7 +191,10 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
               "Safety first: collisions (⚠: in some seed), smallest gap, seconds in which a hard / "
               "soft `[safety]` constraint was violated (real states), `+safe`'s interventions; a method "
               "that collided or left a hard constraint is never bold. "
-              "Mean ± std over seeds of the per-run mean error; max error, min gap: worst seed; "
+              "Tracking error: mean over seeds of the per-run mean error [95 % bootstrap interval]; ratio "
+              "to π*: mean error over mean error of `none` on the same seeds, with a paired bootstrap "
+              "interval; P(beats π*): fraction of seeds whose run has a lower error than `none`'s run of "
+              "that seed (ties half); max error, min gap: worst seed; "
               "gap < D_safe, fallbacks, coverages: mean over seeds; solve ms: median of per-seed "
               "medians, largest per-seed p95. State-set coverage: fraction of steps whose real next "
               "MuJoCo state lay in Algorithm 1's predicted set (calibrated / the paper's Σ_NN; nominal "
@@ -232,8 +242,8 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
               "value the surrogate-based adapters face a model mismatch (that is the point: how does "
               "adaptation degrade when the learned model is wrong?); `~online` methods start from the "
               "`nominal` variant's and learn from the episode; the MuJoCo environment, and hence "
-              "`sim-oracle`, uses the swept value. Cells: mean tracking error; bold: best per row of "
-              "the methods that kept their hard constraints (✖: collided or left one). "
+              "`sim-oracle`, uses the swept value. Cells: mean tracking error (one seed per value: no "
+              "interval, so no cell is bold; ✖: collided or left a hard constraint, never best). "
               "All rows in `sweep.csv`.", ""]
         for (tid, param), rows in _group_sweep(sweep_rows).items():
             task = load_task(tid)
@@ -249,7 +259,9 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
                 errs = [here.get(m, {}).get("tracking_error_mean") for m in methods]
                 bad = [bool(here.get(m, {}).get("collided")) or (here.get(m, {}).get("hard_violation_s") or 0) > 0
                        for m in methods]
-                b = best_indices([None if x else e for e, x in zip(errs, bad)], LOWER)   # unsafe: never best
+                # one seed per value: no interval, so no cell is bold (unsafe ones never are)
+                b = best_indices([None if x else e for e, x in zip(errs, bad)], LOWER) \
+                    if len({r["seed"] for r in rows}) > 1 else set()
                 cells = [(f"**{fmt(e)}**" if i in b else fmt(e)) + (" ✖" if bad[i] else "")
                          for i, e in enumerate(errs)]
                 L.append(f"| {v:g}{' (deploy)' if v == dv else ''} | " + " | ".join(cells) + " |")
@@ -257,8 +269,22 @@ def _readme(out, p, status, main_rows, sweep_rows, grids, scaling_result, figure
                 if scored:
                     best_at[v] = min(scored)[1]
             L.append("")
+            summary = maps_mod.grid_summary(
+                {m: {r["value"]: r.get("tracking_error_mean") for r in rows if r["method"] == m} for m in methods},
+                {m: {r["value"] for r in rows if r["method"] == m and (
+                    r.get("collided") or (r.get("hard_violation_s") or 0) > 0)} for m in methods})
+            if summary:
+                L += [f"*Over the grid* ({len(values)} values): mean and worst tracking error per method, and "
+                      "the values where it collided or left a hard constraint.", "",
+                      "| method | mean error | worst error (at) | ✖ collided / left a hard constraint |",
+                      "|:---|---:|---:|---:|"]
+                L += [f"| `{x['method']}` | {fmt(x['mean'])} | {fmt(x['worst'])} ({param} = {x['worst_at']:g}) | "
+                      f"{x['unsafe']} of {x['points']} |" for x in summary] + [""]
+            nseeds = len({r["seed"] for r in rows})
             if best_at:
-                L += ["**Reading.** Best method per value: "
+                L += ["**Reading.** Lowest error per value"
+                      + (" (one seed per value: single runs without an interval, so not an established "
+                         "ordering)" if nseeds < 2 else "") + ": "
                       + ", ".join(f"{v:g}: `{m}`" for v, m in best_at.items()) + ".", ""]
                 for m in methods:   # diverged or missing points (no error) are left out
                     pts = sorted((r["value"], r["tracking_error_mean"]) for r in rows
@@ -314,3 +340,4 @@ def _backend(status: dict) -> str:
     if b == "ray":
         return "Ray backend" + (f" at {status['address']}" if status.get("address") else ", local Ray instance")
     return "local process pool" if status["jobs"] > 1 else "in one process"
+

@@ -157,6 +157,13 @@ def _intervals(rs: list[dict], pick: dict, none_rows: list[dict] | None) -> dict
     return out
 
 
+def ratio_text(iv: stats.Interval) -> str:
+    """A ratio to pi* with its interval: ``0.82× [0.7, 0.95]``."""
+    text = stats.cell(iv)
+    point, _, bounds = text.partition(" ")
+    return f"{point}×" + (f" {bounds}" if bounds else "")
+
+
 def interval_of(a: dict, key: str) -> stats.Interval | None:
     """An aggregate's ``key`` with its interval (no bounds when the aggregate has none)."""
     if a.get(key) is None:
@@ -176,10 +183,14 @@ def with_intervals(rows: list[dict]) -> list[dict]:
     for (t, v), rs in groups.items():
         for a in aggregate([dict(r) for r in rs]):   # copies: aggregate adds derived keys
             extra[(t, v, a["method"])] = a
+    derived = {f"{k}_ci_{e}" for k in INTERVAL_FIELDS + (RATIO_FIELD,) for e in ("low", "high")}
+    derived |= {"seeds", RATIO_FIELD, "p_improve_vs_none"}
     out = []
     for r in rows:
         a, new = extra[(r["task"], r["variant"], r["method"])], {}
         for k, val in r.items():
+            if k in derived:   # rows read back from a summary.csv: recomputed, not kept stale
+                continue
             new[k] = val
             if k in INTERVAL_FIELDS:
                 new[f"{k}_ci_low"], new[f"{k}_ci_high"] = a[f"{k}_ci_low"], a[f"{k}_ci_high"]
@@ -257,11 +268,10 @@ def _cell(a: dict, key: str) -> str:
         return f"`{a['method']}`" + (f" {MARKS[a['reference']]}" if a.get("reference") else "")
     if key in INTERVAL_FIELDS or key == RATIO_FIELD:
         iv = interval_of(a, key)
-        if iv is not None and iv.low is not None:
-            text = stats.cell(iv)
-            return f"{text}×" if key == RATIO_FIELD else text
         if key == RATIO_FIELD and iv is not None:
-            return f"{fmt(iv.point)}×"
+            return ratio_text(iv)
+        if iv is not None and iv.low is not None:
+            return stats.cell(iv)
     if key == "collisions" and a[key] is not None:
         return f"⚠ {a[key]}/{a['seeds']}" if a[key] else f"{a[key]}/{a['seeds']}"
     if key == "hard_violation_s" and a.get(key):
@@ -414,8 +424,8 @@ def front_reading(agg: list[dict]) -> list[str]:
         if any(interval_of(a, key) is not None and interval_of(a, key).low is None for a in agg):
             out.append("(One seed: no intervals, so the front is of single runs.)")
         elif wide:
-            out.append(f"Within the 95 % intervals no method beats these on both either (dominated only by "
-                       f"means whose intervals overlap): " + ", ".join(f"`{m}`" for m in wide) + ".")
+            out.append("Within the 95 % intervals no method beats these on both either (dominated only by "
+                       "means whose intervals overlap): " + ", ".join(f"`{m}`" for m in wide) + ".")
     return out
 
 
@@ -502,7 +512,7 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
                        f"{fmt(none['tracking_error_mean'])}"
                        + (", itself unsafe here" if "none" in bad else "")
                        + "; paired by seed, 95 % interval): "
-                       + ", ".join(f"`{m}` {stats.cell(r)}×" + (" (unsafe: not better)" if m in bad else "")
+                       + ", ".join(f"`{m}` {ratio_text(r)}" + (" (unsafe: not better)" if m in bad else "")
                                    for r, m in ratios) + ".")
             out.append(versus_none_sentence([by[m] for _, m in ratios if m not in bad], none))
         paper = by.get("paper-sdp+cmp") or by.get("paper-sdp")
@@ -517,11 +527,11 @@ def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] |
                 verdict = (f"has {100 * abs(d):.3g} % {'lower' if d < 0 else 'higher'} tracking error than "
                            "`none` in one seed (no interval: no ordering claimed)")
             elif r.high < 1:
-                verdict = f"improves on `none` by {-100 * d:.3g} % (ratio {stats.cell(r)}×: below 1 in the interval)"
+                verdict = f"improves on `none` by {-100 * d:.3g} % (ratio {ratio_text(r)}: below 1 in the interval)"
             elif r.low > 1:
-                verdict = f"is worse than `none` by {100 * d:.3g} % (ratio {stats.cell(r)}×: above 1 in the interval)"
+                verdict = f"is worse than `none` by {100 * d:.3g} % (ratio {ratio_text(r)}: above 1 in the interval)"
             else:
-                verdict = f"is tied with `none` within the 95 % interval (ratio {stats.cell(r)}×)"
+                verdict = f"is tied with `none` within the 95 % interval (ratio {ratio_text(r)})"
             kept_steps, fb = paper.get("compare_kept_policy_steps"), paper["fallback_steps"]
             tail = "" if kept_steps is None else (f"; its comparison step kept π* in {fmt(kept_steps)} of {steps} "
                                                   "steps on average")
