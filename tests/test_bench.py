@@ -213,7 +213,7 @@ def test_quick_plan_runs_all_methods_with_short_horizons():
         assert j.steps == load_task(j.task).bench.quick_steps   # the task file's [bench]
     assert len({(j.task, j.sweep[0]) for j in p.sweep}) == 1 and len(p.sweep) == 2
     full = bench_mod.plan(tasks=["linear-car"])
-    assert sorted(j.seed for j in full.main if j.variant == "deploy") == [0, 1, 2]
+    assert sorted(j.seed for j in full.main if j.variant == "deploy") == list(range(load_task("linear-car").bench.seeds))
     # the option variants of the task's [bench] table run on the first seed only
     assert {j.seed for j in full.main if j.variant != "deploy"} == {0}
     assert [j.sweep[1] for j in full.sweep] == [0.3, 0.4, 0.5, 0.6, 0.7]
@@ -226,8 +226,8 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     from mjadapt.paths import TASKS_DIR
 
     text = (TASKS_DIR / "linear-car.toml").read_text().replace('id = "linear-car"', 'id = "toy-bench"')
-    text = text.replace("[bench]", '[bench]\nquick_steps = 7\nseeds = 2\nsweep = false\n'
-                                   'sweep_skip_reason = "a toy"')
+    text = re.sub(r"^seeds = .*\n", "", text, flags=re.M).replace(
+        "[bench]", '[bench]\nquick_steps = 7\nseeds = 2\nsweep = false\nsweep_skip_reason = "a toy"')
     (tmp_path / "toy-bench.toml").write_text(text)
     monkeypatch.setenv("MJADAPT_TASK_PATH", str(tmp_path))
     quick = bench_mod.plan(methods=["none"], quick=True, sweep=False, maps=False)
@@ -235,7 +235,7 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     full = bench_mod.plan(methods=["none"], maps=False)
     seeds = {t: sorted(j.seed for j in full.main if j.task == t and j.variant == "deploy")
              for t in {j.task for j in full.main}}
-    assert seeds["toy-bench"] == [0, 1] and seeds["cruise"] == [0] and seeds["linear-car"] == [0, 1, 2]
+    assert seeds["toy-bench"] == [0, 1] and seeds["cruise"] == list(range(5)) and seeds["linear-car"] == list(range(10))
     # the [bench] safety_variants: main jobs of their own, seed 0, the safety methods
     declared = {(t, v) for t in {j.task for j in full.main} for v in load_task(t).bench.safety_variants}
     safety = {(j.task, j.variant): j for j in full.main if (j.task, j.variant) in declared}
@@ -244,8 +244,7 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     # [bench] variants run the roster on every seed, option_variants on the first one
     assert {(j.variant, j.seed) for j in full.main if j.task == "car" and j.variant != "deploy"
             and (j.task, j.variant) not in declared} == {
-        ("deploy+tracking=path", 0), ("deploy+tracking=path", 1), ("deploy+tracking=path", 2),
-        ("slew-limited", 0), ("slew-limited", 1), ("slew-limited", 2), ("deploy+action_box=full", 0)}
+        *((v, s) for v in ("deploy+tracking=path", "slew-limited") for s in range(10)), ("deploy+action_box=full", 0)}
     assert all(j.seed == 0 and "lifted-sdp+cmp+safe" in j.methods and "none" in j.methods
                and j.steps == load_task(j.task).episode.steps for j in safety.values())
     assert {j.task for j in full.sweep} == {"car", "linear-car"}   # car2, cruise and the toy say no

@@ -94,7 +94,7 @@ BASE = (TASKS_DIR / "linear-car.toml").read_text()
     ("[variants.nominal]     # MuJoCo with the training lag: the physics-only gap\nlag = 0.5",
      "[variants.other]\nlag = 0.5", "missing variant 'nominal'"),
     ("lag = [0.3, 0.4, 0.5, 0.6, 0.7]", "mass = [1.0]", "at least two numbers"),
-    ("[bench]", "[bench]\nseeds = 0\n#", "[bench] seeds = 0: must be in [1, 1000]"),
+    ("seeds = 10 ", "seeds = 0 ", "[bench] seeds = 0: must be in [1, 1000]"),
     ("[bench]", "[bench]\nquick_steps = 1.5\n#", "[bench] quick_steps = 1.5: expected an integer"),
     ("[bench]", "[bench]\nsweep = false\n#", "[bench] sweep = False: needs sweep_skip_reason"),
     ("[bench]", "[bench]\nsweep_skip_reason = \"x\"\n#", "sweep_skip_reason = 'x': only with sweep = false"),
@@ -154,11 +154,13 @@ def test_scenario_state_names_are_enforced(tmp_path):
 
 def test_bench_tables_say_how_the_bench_treats_each_task():
     """The bench's per-task settings live in the task files ([bench]), defaults elsewhere."""
-    assert load_task("linear-car").bench == BenchSpec(option_variants=("deploy+action_box=0.1",))
+    assert load_task("linear-car").bench == BenchSpec(seeds=10, option_variants=("deploy+action_box=0.1",))
     assert load_task("car").bench.quick_steps == 150
     assert load_task("car").bench.variants == ("deploy+tracking=path", "slew-limited")
     cruise = load_task("cruise").bench
-    assert (cruise.quick_steps, cruise.seeds, cruise.paper_collision_s) == (400, 1, 183.0)
+    assert (cruise.quick_steps, cruise.seeds, cruise.paper_collision_s) == (400, 5, 183.0)
+    # enough seeds for the tables' 95 % intervals (#36): >= 10 on the car tasks, >= 5 on cruise
+    assert all(load_task(t).bench.seeds >= 10 for t in ("car", "car2", "linear-car"))
     for tid in ("car2", "cruise"):
         bench = load_task(tid).bench
         assert not bench.sweep and bench.sweep_skip_reason
