@@ -82,7 +82,7 @@ def test_quick_bench_writes_everything(quick):
 def test_csv_and_table_agree_with_metrics(quick):
     out, _ = quick
     with open(out / "summary.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+        rows = rows_csv = list(csv.DictReader(fh))
     main = _metrics(out / "runs" / "linear-car-deploy-s0")
     assert len(rows) == len(main["runs"])
     for r, m in zip(sorted(rows, key=lambda r: r["method"]), sorted(main["runs"], key=lambda r: r["method"])):
@@ -120,13 +120,13 @@ def test_csv_and_table_agree_with_metrics(quick):
     head = next(line for line in main_table.splitlines() if line.startswith("| method"))
     col = {h.strip(): i for i, h in enumerate(head.strip("|").split("|"))}
     # safety first: the hard-constraint column comes before tracking
-    assert col["hard violation (s, worst seed)"] < col["tracking error (mean ± std)"]
+    assert col["hard violation (s, worst seed)"] < col["tracking error (mean [95 % CI])"]
     for line in table:
         cells = [c.strip().strip("*") for c in line.strip("|").split("|")]
         method = cells[0].strip("`")
         m = next(r for r in main["runs"] if r["method"] == method)
         assert cells[col["hard violation (s, worst seed)"]].lstrip("⚠ ") == fmt(m["hard_violation_s"])
-        assert cells[col["tracking error (mean ± std)"]] == fmt(m["tracking_error_mean"])
+        assert cells[col["tracking error (mean [95 % CI])"]] == fmt(m["tracking_error_mean"])
         assert cells[col["max error"]] == fmt(m["tracking_error_max"])
         # smoothness beside tracking (the linear car has no path: no path-error column)
         assert "path error (m)" not in col
@@ -135,13 +135,15 @@ def test_csv_and_table_agree_with_metrics(quick):
         assert cells[col["solve ms median"]] == fmt(m["solve_ms_median"])
         assert cells[col["solve ms p95"]] == fmt(m["solve_ms_p95"])
         assert cells[col[f"fallbacks (of {STEPS} steps)"]] == fmt(m["fallback_steps"])
-    # the best tracking error is bold, and the reading names the same method
+    # one seed: no interval, so the best tracking error is not bold and the reading says so
     best = min(main["runs"], key=lambda r: r["tracking_error_mean"])
     assert not best["hard_violation_s"]   # (an unsafe method is never bold: tested on hand-made rows)
-    i = col["tracking error (mean ± std)"]
-    assert any(line.startswith(f"| `{best['method']}` |") and line.strip("|").split("|")[i].strip().startswith("**")
-               for line in table)
-    assert f"`{best['method']}` tracks τ_opt best" in section
+    i = col["tracking error (mean [95 % CI])"]
+    assert not any(line.strip("|").split("|")[i].strip().startswith("**") for line in table)
+    assert f"`{best['method']}` tracks τ_opt best on one seed" in section
+    # summary.csv's interval columns: present, empty with one seed; P(beats pi*) of one pair
+    assert all(r["tracking_error_mean_ci_low"] == "" and r["seeds"] == "1" for r in rows_csv)
+    assert {r["p_improve_vs_none"] for r in rows_csv if r["method"] != "none"} <= {"0.0", "0.5", "1.0"}
     # aggregate over one seed is the metrics itself
     agg = {a["method"]: a for a in aggregate([r for r in load_rows(out / "runs", bench_mod.plan(
         ["linear-car"], quick=True, steps=STEPS).main)])}

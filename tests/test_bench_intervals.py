@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjadapt.bench import maps as maps_mod
-from mjadapt.bench import tables
+from mjadapt.bench import readings, tables
 from mjadapt.tasks import load_task
 
 
@@ -72,7 +72,7 @@ def test_bold_only_where_the_interval_clears_every_other_and_ties_marked():
     table = tables.markdown_table(tied)
     assert not _cells(table, "a", col).startswith("**") and _cells(table, "a", col).endswith("≈")
     assert _cells(table, "c", col).endswith("≈") and not _cells(table, "none", col).endswith("≈")
-    text = " ".join(tables.reading(tied, load_task("car"), 100))
+    text = " ".join(readings.reading(tied, load_task("car"), 100))
     assert "lowest mean `a`" in text and "tied within the 95 % intervals with `c`" in text
     assert "tracks τ_opt best" not in text
 
@@ -81,7 +81,7 @@ def test_a_method_that_collided_is_never_bold_nor_better_whatever_its_interval()
     agg = tables.aggregate(_rows("none", NONE) + _rows("a", CLEAR, collided=True) + _rows("b", NOISY))
     table = tables.markdown_table(agg)
     assert not _cells(table, "a", "tracking error (mean [95 % CI])").startswith("**")
-    text = " ".join(tables.reading(agg, load_task("car"), 100))
+    text = " ".join(readings.reading(agg, load_task("car"), 100))
     assert "`a` 0.5× [0.5, 0.5] (unsafe: not better)" in text
     assert "Improves on π* within the 95 % interval (ratio below 1): no method" in text
     assert "tied with π* within the interval: 1 method" in text   # b
@@ -89,11 +89,11 @@ def test_a_method_that_collided_is_never_bold_nor_better_whatever_its_interval()
 
 def test_reading_claims_an_improvement_on_pi_star_only_where_the_paired_interval_is_below_one():
     agg = tables.aggregate(_rows("none", NONE) + _rows("a", CLEAR) + _rows("paper-sdp+cmp", NOISY))
-    text = " ".join(tables.reading(agg, load_task("car"), 100))
+    text = " ".join(readings.reading(agg, load_task("car"), 100))
     assert "Improves on π* within the 95 % interval (ratio below 1): `a` (P(beats π*) 1)" in text
     assert "The paper's method `paper-sdp+cmp` is tied with `none` within the 95 % interval" in text
     one = tables.aggregate(_rows("none", NONE[:1]) + _rows("a", CLEAR[:1]))
-    text = " ".join(tables.reading(one, load_task("car"), 100))
+    text = " ".join(readings.reading(one, load_task("car"), 100))
     assert "no interval" in text and "With one seed there are no intervals" in text
 
 
@@ -101,8 +101,8 @@ def test_front_reading_names_methods_the_intervals_cannot_separate_from_the_fron
     agg = tables.aggregate(_rows("none", NONE, tv=1.0) + _rows("a", CLEAR, tv=3.0) + _rows("c", CLOSE, tv=3.05))
     assert tables.pareto_front(agg, "tracking_error_mean") == ["none", "a"]
     assert set(tables.pareto_front(agg, "tracking_error_mean", intervals=True)) == {"none", "a", "c"}
-    assert "no method beats these on both either" in " ".join(tables.front_reading(agg)) and \
-        "`c`" in tables.front_reading(agg)[-1]
+    assert "no method beats these on both either" in " ".join(readings.front_reading(agg)) and \
+        "`c`" in readings.front_reading(agg)[-1]
 
 
 def test_map_section_reports_each_methods_mean_and_worst_over_the_grid_with_collisions():

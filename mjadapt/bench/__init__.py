@@ -52,7 +52,8 @@ from mjadapt.bench import backends, work
 from mjadapt.bench.backends import BACKENDS, make_backend
 from mjadapt.bench.jobs import MAP_METHODS, ORACLES, SWEEP_METHODS, Job, Plan, config_key, is_finished, order, plan
 from mjadapt.bench.report import write_report
-from mjadapt.bench.tables import aggregate, first_collisions, fmt, load_rows, markdown_table, reading
+from mjadapt.bench.readings import reading
+from mjadapt.bench.tables import aggregate, first_collisions, fmt, load_rows, markdown_table
 from mjadapt.bench.work import code_hash, read_trajectories, run_job, write_trajectories
 from mjadapt.policy import resolve_source, user_policy_key
 from mjadapt.schema import TaskError

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from mjadapt import cache
 from mjadapt.bench import compare, stats
-from mjadapt.bench.tables import (aggregate, interval_of, is_oracle, leading_group, ratio_text, ratio_to_none,
-                                  unsafe)
+from mjadapt.bench.readings import leading_group, ratio_to_none
+from mjadapt.bench.tables import aggregate, interval_of, is_oracle, ratio_text, unsafe
 from mjadapt.schema import TaskError
 from mjadapt.tasks import DEFAULT_VARIANT
 

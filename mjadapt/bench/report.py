@@ -12,9 +12,9 @@ from mjadapt import cache, plots
 from mjadapt.bench import compare
 from mjadapt.bench import maps as maps_mod
 from mjadapt.bench.jobs import CONFIG_FILE, Job, Plan, is_finished, method_order
-from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, component_effects,
-                                  factorial_table, first_collisions, fmt, front_reading, load_rows,
-                                  markdown_table, online_effects, online_table, pareto_front, reading,
+from mjadapt.bench.readings import component_effects, front_reading, online_effects, reading
+from mjadapt.bench.tables import (FACTORIAL_METRICS, LOWER, aggregate, best_indices, factorial_table,
+                                  first_collisions, fmt, load_rows, markdown_table, online_table, pareto_front,
                                   with_intervals, write_csv)
 from mjadapt.bench.work import read_trajectories
 from mjadapt.tasks import DEFAULT_VARIANT, load_task
