@@ -13,6 +13,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from mjadapt import cache
+from mjadapt.bench import stats
 from mjadapt.bench.compare import MARKS, row_key
 from mjadapt.bench.jobs import CONFIG_FILE, ORACLES, Job, is_finished, method_order
 from mjadapt.bench.work import read_trajectories
@@ -118,7 +119,86 @@ def aggregate(rows: list[dict]) -> list[dict]:
         agg["collisions"] = int(sum(bool(c) for c in col)) if col else None
         hard = _vals(rs, "hard_violation_s")
         agg["hard_violations"] = int(sum(v > 0 for v in hard)) if hard else None   # seeds
+        agg.update(_intervals(rs, pick, [r for r in rows if r["method"] == "none"] if m != "none" else None))
         out.append(agg)
+    return out
+
+
+#: Fields with a 95 % bootstrap interval over seeds (``<field>_ci_low`` / ``_ci_high``): the
+#: interval of the statistic the column reports (the mean; the worst seed for the smallest
+#: gap and the hard-violation time, the median for the solve time).
+INTERVAL_FIELDS = ("tracking_error_mean", "tracking_error_normalized", "path_error_mean",
+                   "action_total_variation", "min_gap_m", "hard_violation_s", "soft_violation_s",
+                   "safe_gap_violation_s", "solve_ms_median")
+#: The paired comparison with pi* (``none``) on tracking error, per method.
+RATIO_FIELD = "tracking_error_ratio_vs_none"
+
+
+def _per_seed(rs: list[dict], key: str) -> dict:
+    return {r.get("seed", i): r[key] for i, r in enumerate(rs) if r.get(key) is not None}
+
+
+def _intervals(rs: list[dict], pick: dict, none_rows: list[dict] | None) -> dict:
+    """The interval columns of one method's aggregate (None bounds with fewer than 2 seeds),
+    its tracking-error ratio to ``none`` (paired by seed, paired bootstrap) and the
+    probability that its run beats ``none``'s run of the same seed."""
+    out = {}
+    for key in INTERVAL_FIELDS:
+        iv = stats.interval(list(_per_seed(rs, key).values()),
+                            np.mean if key == "tracking_error_mean" else pick[key])
+        out[f"{key}_ci_low"], out[f"{key}_ci_high"] = (None, None) if iv is None else (iv.low, iv.high)
+    mine = _per_seed(rs, "tracking_error_mean")
+    ref = _per_seed(none_rows or [], "tracking_error_mean")
+    both = [s for s in mine if s in ref]
+    iv = stats.ratio_interval([mine[s] for s in both], [ref[s] for s in both]) if none_rows else None
+    out[RATIO_FIELD] = None if iv is None else iv.point
+    out[f"{RATIO_FIELD}_ci_low"], out[f"{RATIO_FIELD}_ci_high"] = (None, None) if iv is None else (iv.low, iv.high)
+    out["p_improve_vs_none"] = stats.paired_improvement(mine, ref) if none_rows else None
+    return out
+
+
+def ratio_text(iv: stats.Interval) -> str:
+    """A ratio to pi* with its interval: ``0.82× [0.7, 0.95]``."""
+    text = stats.cell(iv)
+    point, _, bounds = text.partition(" ")
+    return f"{point}×" + (f" {bounds}" if bounds else "")
+
+
+def interval_of(a: dict, key: str) -> stats.Interval | None:
+    """An aggregate's ``key`` with its interval (no bounds when the aggregate has none)."""
+    if a.get(key) is None:
+        return None
+    return stats.Interval(a[key], a.get(f"{key}_ci_low"), a.get(f"{key}_ci_high"), a.get("seeds") or 0)
+
+
+def with_intervals(rows: list[dict]) -> list[dict]:
+    """summary.csv's per-run rows, each with the interval columns of its task x variant x
+    method group (the same on every seed's row of the group), placed after the field they
+    belong to; ``seeds``, the ratio to ``none`` and ``p_improve_vs_none`` after the tracking
+    error's."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["task"], r["variant"]), []).append(r)
+    extra = {}
+    for (t, v), rs in groups.items():
+        for a in aggregate([dict(r) for r in rs]):   # copies: aggregate adds derived keys
+            extra[(t, v, a["method"])] = a
+    derived = {f"{k}_ci_{e}" for k in INTERVAL_FIELDS + (RATIO_FIELD,) for e in ("low", "high")}
+    derived |= {"seeds", RATIO_FIELD, "p_improve_vs_none"}
+    out = []
+    for r in rows:
+        a, new = extra[(r["task"], r["variant"], r["method"])], {}
+        for k, val in r.items():
+            if k in derived:   # rows read back from a summary.csv: recomputed, not kept stale
+                continue
+            new[k] = val
+            if k in INTERVAL_FIELDS:
+                new[f"{k}_ci_low"], new[f"{k}_ci_high"] = a[f"{k}_ci_low"], a[f"{k}_ci_high"]
+            if k == "tracking_error_mean":
+                new["seeds"] = a["seeds"]
+                for c in (RATIO_FIELD, f"{RATIO_FIELD}_ci_low", f"{RATIO_FIELD}_ci_high", "p_improve_vs_none"):
+                    new[c] = a[c]
+        out.append(new)
     return out
 
 
@@ -160,7 +240,9 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
         cols += [("+safe interventions", "safety_interventions", None)]
     cols += [("action TV Σ‖Δa‖", "action_total_variation", LOWER),
              ("saturation", "action_saturation", LOWER),
-             ("tracking error (mean ± std)", "tracking_error_mean", LOWER),
+             ("tracking error (mean [95 % CI])", "tracking_error_mean", LOWER),
+             ("ratio to π* [95 % CI]", RATIO_FIELD, None),
+             ("P(beats π*)", "p_improve_vs_none", None),
              ("max error", "tracking_error_max", LOWER)]
     if has("path_error_mean"):
         cols += [("path error (m)", "path_error_mean", LOWER)]
@@ -184,8 +266,12 @@ def task_columns(agg: list[dict]) -> list[tuple[str, str, str | None]]:
 def _cell(a: dict, key: str) -> str:
     if key == "method":
         return f"`{a['method']}`" + (f" {MARKS[a['reference']]}" if a.get("reference") else "")
-    if key == "tracking_error_mean" and a["tracking_error_std"] is not None:
-        return f"{fmt(a[key])} ± {fmt(a['tracking_error_std'])}"
+    if key in INTERVAL_FIELDS or key == RATIO_FIELD:
+        iv = interval_of(a, key)
+        if key == RATIO_FIELD and iv is not None:
+            return ratio_text(iv)
+        if iv is not None and iv.low is not None:
+            return stats.cell(iv)
     if key == "collisions" and a[key] is not None:
         return f"⚠ {a[key]}/{a['seeds']}" if a[key] else f"{a[key]}/{a['seeds']}"
     if key == "hard_violation_s" and a.get(key):
@@ -209,15 +295,43 @@ def markdown_table(agg: list[dict]) -> str:
              "|" + "|".join(":---" if k == "method" else "---:" for _, k, _ in cols) + "|"]
     # a method that collided or left its hard constraints is never "best" at anything but safety
     safety = {"collisions", "min_gap_m", "hard_violation_s", "soft_violation_s", "safe_gap_violation_s"}
-    best = {k: best_indices([a.get(k) if k in safety or not unsafe(a) else None for a in agg], b)
-            for _, k, b in cols if b}
+    marks = {k: column_best(agg, k, b, eligible=[k in safety or not unsafe(a) for a in agg])
+             for _, k, b in cols if b}
     for i, a in enumerate(agg):
         cells = []
         for _, k, b in cols:
             c = _cell(a, k)
-            cells.append(f"**{c}**" if b and i in best[k] else c)
+            if b and i in marks[k][0]:
+                c = f"**{c}**"
+            elif b and i in marks[k][1]:
+                c = f"{c} ≈"
+            cells.append(c)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def column_best(agg: list[dict], key: str, better: str, eligible: list[bool] | None = None
+                ) -> tuple[set[int], set[int]]:
+    """(bold, tied) row indices of one column. A column with intervals bolds its best only
+    when no other eligible interval overlaps it (stats.tie_groups: the leading group is the
+    best alone); the other members of a leading group smaller than the column are "tied"
+    (≈); without intervals (one seed) nothing is bold. Columns without intervals keep the
+    plain rule (best value, ties included). Ineligible rows (unsafe, outside the safety
+    columns) are never bold nor tied."""
+    eligible = eligible or [True] * len(agg)
+    values = [a.get(key) if ok else None for a, ok in zip(agg, eligible)]
+    if key not in INTERVAL_FIELDS or better == NEAR_ONE:
+        return best_indices(values, better), set()
+    idx = [i for i, v in enumerate(values) if v is not None]
+    if len(idx) < 2 or len({values[i] for i in idx}) == 1:
+        return set(), set()
+    ivs = {str(i): interval_of(agg[i], key) for i in idx}
+    if any(iv.low is None for iv in ivs.values()):   # one seed: no interval, no supported best
+        return set(), set()
+    lead = [int(i) for i in stats.tie_groups(ivs, lower_is_better=better == LOWER)[0]]
+    if len(lead) == 1:
+        return set(lead), set()
+    return set(), (set(lead) if len(lead) < len(idx) else set())
 
 
 def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
@@ -236,32 +350,6 @@ def first_collisions(runs_dir: Path, jobs: Iterable[Job]) -> dict[str, float]:
     return out
 
 
-def safety_reading(agg: list[dict]) -> list[str]:
-    """Safety first: who left its hard constraints, how close the closest came, what +safe did."""
-    out = []
-    checked = [a for a in agg if a.get("hard_violation_s") is not None]
-    if not checked:
-        return out
-    bad = [a for a in checked if unsafe(a)]
-    if bad:
-        out.append("**Safety first.** Left a hard constraint (collided or left the road) in some seed: "
-                   + ", ".join(f"`{a['method']}` ({fmt(a['hard_violation_s'])} s"
-                               + (f", min gap {fmt(a['min_gap_m'])} m" if a.get("min_gap_m") is not None else "")
-                               + ")" for a in bad) + ".")
-    else:
-        out.append("**Safety first.** No method left a hard constraint"
-                   + (f"; smallest gap {fmt(min(a['min_gap_m'] for a in checked if a.get('min_gap_m') is not None))} m"
-                      if any(a.get("min_gap_m") is not None for a in checked) else "") + ".")
-    safe = [a for a in checked if a.get("safety_interventions") is not None]
-    if safe:
-        out.append("`+safe` intervened in " + ", ".join(
-            f"`{a['method']}` {fmt(a['safety_interventions'])}" for a in safe) + " steps (mean over seeds); "
-            + ("every `+safe` method kept its hard constraints." if not any(unsafe(a) for a in safe)
-               else "**a `+safe` method left its hard constraints**: " + ", ".join(
-                   f"`{a['method']}`" for a in safe if unsafe(a)) + "."))
-    return out
-
-
 def is_oracle(method: str) -> bool:
     """Reads the real deployment model (a physical limit, not an adapter)."""
     try:
@@ -270,152 +358,23 @@ def is_oracle(method: str) -> bool:
         return method in ORACLES
 
 
-def pareto_front(agg: list[dict], error: str, smooth: str = "action_total_variation") -> list[str]:
+def pareto_front(agg: list[dict], error: str, smooth: str = "action_total_variation",
+                 intervals: bool = False) -> list[str]:
     """The methods (oracles and unsafe methods excluded: a method that left its hard
     constraints is never on a front) that no other such method beats on both ``error`` and
-    ``smooth`` (lower is better on both; ties keep both), by increasing ``smooth``."""
-    pts = [(a[smooth], a[error], a["method"]) for a in agg
-           if a.get(error) is not None and a.get(smooth) is not None and not is_oracle(a["method"])
-           and not unsafe(a)]
-    front = [(x, y, m) for x, y, m in pts
-             if not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for x2, y2, _ in pts)]
-    return [m for _, _, m in sorted(front)]
+    ``smooth`` (lower is better on both; ties keep both), by increasing ``smooth``. With
+    ``intervals``, "beats" needs separated 95 % intervals on both axes (the front of what
+    the seeds support: it holds the point front and every method not clearly beaten)."""
+    cand = [a for a in agg if a.get(error) is not None and a.get(smooth) is not None
+            and not is_oracle(a["method"]) and not unsafe(a)]
 
-
-def front_reading(agg: list[dict]) -> list[str]:
-    """Sentences naming the methods on the tracking-vs-smoothness fronts (the Pareto plot)."""
-    out = []
-    by = {a["method"]: a for a in agg}
-    none = by.get("none")
-    for key, what in (("tracking_error_mean", "tracking error"), ("path_error_mean", "path error")):
-        front = pareto_front(agg, key)
-        if not front:
-            continue
-
-        def cell(m):
-            a = by[m]
-            rel = "" if not none or not none.get(key) or not none.get("action_total_variation") else \
-                f" ({a[key] / none[key]:.2f}× π*'s error at {a['action_total_variation'] / none['action_total_variation']:.2f}× its TV)"
-            return f"`{m}`{rel}"
-        out.append(f"Front of {what} against action total variation (methods on the learned surrogates "
-                   f"and π*; no other such method is better on both): " + ", ".join(cell(m) for m in front) + ".")
-    return out
-
-
-def reading(agg: list[dict], task, steps: int, collisions_at: dict[str, float] | None = None) -> list[str]:
-    """Plain-language facts computed from the aggregated table (no canned claims)."""
-    by = {a["method"]: a for a in agg}
-    scored = [a for a in agg if a["tracking_error_mean"] is not None]
-    if not scored:
-        return ["No finished runs."]
-    out = safety_reading(agg)
-    bad = {a["method"] for a in scored if unsafe(a)}
-    overall = min(scored, key=lambda a: a["tracking_error_mean"])
-    scored = [a for a in scored if a["method"] not in bad] or scored   # safety first: unsafe never "best"
-    best = min(scored, key=lambda a: a["tracking_error_mean"])
-    if overall["method"] in bad:
-        out.append(f"`{overall['method']}` has the lowest tracking error ({fmt(overall['tracking_error_mean'])}) "
-                   "but left its hard constraints, so it is not counted as tracking best.")
-    out.append(f"`{best['method']}` tracks τ_opt best"
-               + (" of the methods that kept their hard constraints" if bad and best["method"] not in bad else "")
-               + f": mean tracking error {fmt(best['tracking_error_mean'])}.")
-    if best["method"] in ORACLES:
-        adapters = [a for a in scored if a["method"] not in ORACLES]
-        if adapters:
-            b2 = min(adapters, key=lambda a: a["tracking_error_mean"])
-            if b2["method"] == "none":
-                out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); no method on the "
-                           f"learned surrogates beats `none` ({fmt(b2['tracking_error_mean'])}).")
-            else:
-                out.append(f"`{best['method']}` reads the real MuJoCo model (an oracle); the best method on "
-                           f"the learned surrogates is `{b2['method']}` ({fmt(b2['tracking_error_mean'])}).")
-    elif best["method"] == "none" and len(scored) > 1:
-        out.append("No adaptation method improves on π* unchanged here.")
-    none = by.get("none")
-    if none and none["tracking_error_mean"]:
-        ratios = sorted((a["tracking_error_mean"] / none["tracking_error_mean"], a["method"])
-                        for a in agg if a["method"] != "none" and a["tracking_error_mean"] is not None)
-        if ratios:
-            out.append("Mean tracking error relative to `none` (π* unchanged, "
-                       f"{fmt(none['tracking_error_mean'])}"
-                       + (", itself unsafe here" if "none" in bad else "") + "): "
-                       + ", ".join(f"`{m}` {r:.3g}×" + (" (unsafe: not better)" if m in bad else "")
-                                   for r, m in ratios) + ".")
-        paper = by.get("paper-sdp+cmp") or by.get("paper-sdp")
-        if paper and paper["tracking_error_mean"] is not None:
-            d = (paper["tracking_error_mean"] - none["tracking_error_mean"]) / none["tracking_error_mean"]
-            if paper["method"] in bad:
-                verdict = "left its hard constraints (collided or left the road), so it is not better than `none`"
-            elif abs(d) < 0.01:
-                verdict = "does not change the tracking error of `none` (difference below 1 %)"
-            elif d < 0:
-                verdict = f"improves on `none` by {-100 * d:.3g} %"
-            else:
-                verdict = f"is worse than `none` by {100 * d:.3g} %"
-            spread = [x for x in (paper["tracking_error_std"], none["tracking_error_std"]) if x is not None]
-            if spread:
-                gap = abs(paper["tracking_error_mean"] - none["tracking_error_mean"])
-                verdict += (" — more than" if gap > max(spread) else " — within") + " the spread over seeds"
-            kept, fb = paper.get("compare_kept_policy_steps"), paper["fallback_steps"]
-            tail = "" if kept is None else (f"; its comparison step kept π* in {fmt(kept)} of {steps} steps "
-                                            "on average")
-            tail += "" if not fb else f", its solver failed in {fmt(fb)}"
-            out.append(f"The paper's method `{paper['method']}` {verdict}{tail}.")
-    if any(a["collisions"] is not None for a in agg):
-        n = agg[0]["seeds"]
-        hit = [a["method"] for a in agg if a["collisions"]]
-        safe = [a["method"] for a in agg if a["collisions"] == 0]
-        when = collisions_at or {}
-        if none and none["collisions"]:
-            out.append(f"`none` collided with the lead car in {none['collisions']} of {n} seeds"
-                       + (f" (first at t = {when['none']:g} s)" if "none" in when else "")
-                       + "; collision-free in every seed: "
-                       + (", ".join(f"`{m}`" for m in safe) or "no method") + ".")
-            others = [m for m in hit if m != "none"]
-            if others:
-                out.append("Also collided: " + ", ".join(
-                    f"`{m}`" + (f" (t = {when[m]:g} s)" if m in when else "") for m in others) + ".")
-        elif hit:
-            out.append("Collisions in some seed: " + ", ".join(
-                f"`{m}`" + (f" (t = {when[m]:g} s)" if m in when else "") for m in hit) + ".")
-        else:
-            gaps = [a["min_gap_m"] for a in agg if a["min_gap_m"] is not None]
-            out.append(f"No method collided in this horizon ({steps} steps = {steps * task.episode.dt:g} s); "
-                       f"smallest gap {fmt(min(gaps) if gaps else None)} m.")
-        paper_t = task.bench.paper_collision_s
-        if paper_t is not None and steps * task.episode.dt < paper_t:
-            out.append(f"The horizon ({steps * task.episode.dt:g} s) ends before the paper's collision "
-                       f"without adaptation (t = {paper_t:g} s), so collisions cannot be compared with it here.")
-        elif paper_t is not None:
-            out.append(f"(The paper reports a collision without adaptation at t = {paper_t:g} s.)")
-    outside = sum(a.get("certificate_soundness_outside") or 0 for a in agg)
-    fails = sum(a.get("certificate_failures") or 0 for a in agg)
-    checked = [a for a in agg if a.get("certificate_soundness_outside") is not None]
-    if checked:
-        out.append(("No sample of the true state set left the certified reach set in any run"
-                    if outside == 0 else f"**{fmt(outside)} samples of the true state set left the "
-                    "certified reach set**: the certificate is wrong there")
-                   + (f"; certificate SDPs failed {fmt(fails)} times (counted, π*'s step unaffected)."
-                      if fails else "; no certificate SDP failed."))
-    reach = [a["reach_coverage"] for a in agg if a.get("reach_coverage") is not None]
-    if reach:
-        out.append(f"Against the real MuJoCo state the certified reach set held the next state in "
-                   f"{min(reach):.0%}–{max(reach):.0%} of certified steps (it bounds μ_NN's prediction, "
-                   "not the noise or the surrogate's error).")
-    if none and none.get("state_set_coverage") is not None:
-        unc = none.get("state_set_coverage_uncalibrated")
-        out.append(f"Algorithm 1's calibrated state set held the real next state in "
-                   f"{none['state_set_coverage']:.1%} of `none`'s steps (nominal 90 %)"
-                   + ("" if unc is None else f"; the paper's uncalibrated set in {unc:.1%}") + ".")
-    timed = [(a["solve_ms_median"], a["method"]) for a in agg if a["solve_ms_median"] is not None]
-    if len(timed) > 1:
-        (lo, mlo), (hi, mhi) = min(timed), max(timed)
-        out.append(f"Per-step decision time (median): fastest `{mlo}` {fmt(lo)} ms, slowest `{mhi}` {fmt(hi)} ms.")
-    if steps < task.episode.steps:
-        out.append(f"Horizon shortened to {steps} of {task.episode.steps} steps "
-                   f"({steps * task.episode.dt:g} s of {task.episode.steps * task.episode.dt:g} s).")
-    return out
-
+    def beats(b, a):
+        if intervals:
+            return all(interval_of(b, k).high is not None and interval_of(a, k).low is not None
+                       and interval_of(b, k).high < interval_of(a, k).low for k in (smooth, error))
+        return b[smooth] <= a[smooth] and b[error] <= a[error] and (b[smooth] < a[smooth] or b[error] < a[error])
+    front = [a for a in cand if not any(beats(b, a) for b in cand if b is not a)]
+    return [a["method"] for a in sorted(front, key=lambda a: (a[smooth], a[error], a["method"]))]
 
 
 #: Metrics of the factorial tables: (title, key, unit note).
@@ -510,42 +469,3 @@ def online_table(agg: list[dict]) -> str | None:
     return "\n".join(lines)
 
 
-def online_effects(agg: list[dict]) -> list[str]:
-    """What ``~online`` changes, computed from the pairs (online / fixed tracking error)."""
-    ratios = [(o["method"], o["tracking_error_mean"] / f["tracking_error_mean"]) for o, f in online_pairs(agg)
-              if f and f.get("tracking_error_mean") and o.get("tracking_error_mean") is not None]
-    if not ratios:
-        return []
-    better = [m for m, r in ratios if r < 1]
-    return [f"Learning online instead of using the `deploy` variant's fixed surrogates lowers the tracking "
-            f"error for {len(better)} of {len(ratios)} methods ("
-            + ", ".join(f"`{m}` {r:.3g}×" for m, r in ratios) + ")."]
-
-
-def component_effects(agg: list[dict], key: str = "tracking_error_mean") -> list[str]:
-    """Sentences re-derived from the factorial table: what +cmp and the horizon change,
-    optimiser by optimiser (ratios of the same optimiser with and without the component)."""
-    cells, opts, hs = _factorial_cells(agg)
-    out = []
-
-    def effect(pairs, what):
-        ratios = [(o, b[key] / a[key]) for o, a, b in pairs
-                  if a.get(key) not in (None, 0) and b.get(key) is not None]
-        if not ratios:
-            return
-        better = [o for o, r in ratios if r < 1]
-        best = min(ratios, key=lambda t: t[1])
-        worst = max(ratios, key=lambda t: t[1])
-        out.append(f"{what} lowers it for {len(better)} of {len(ratios)} optimisers "
-                   f"(median ratio {np.median([r for _, r in ratios]):.2f}×; best `{best[0]}` "
-                   f"{best[1]:.2f}×, worst `{worst[0]}` {worst[1]:.2f}×).")
-
-    for h in hs:
-        effect([(o, cells[(o, h, False)], cells[(o, h, True)]) for o in opts
-                if (o, h, False) in cells and (o, h, True) in cells],
-               f"Adding `+cmp` (eq. 12) at H={h}")
-    for h in hs[1:]:
-        effect([(o, cells[(o, 1, False)], cells[(o, h, False)]) for o in opts
-                if (o, 1, False) in cells and (o, h, False) in cells],
-               f"Looking ahead H={h} instead of 1 (without `+cmp`)")
-    return out
