@@ -82,7 +82,7 @@ def test_quick_bench_writes_everything(quick):
 def test_csv_and_table_agree_with_metrics(quick):
     out, _ = quick
     with open(out / "summary.csv", newline="") as fh:
-        rows = list(csv.DictReader(fh))
+        rows = rows_csv = list(csv.DictReader(fh))
     main = _metrics(out / "runs" / "linear-car-deploy-s0")
     assert len(rows) == len(main["runs"])
     for r, m in zip(sorted(rows, key=lambda r: r["method"]), sorted(main["runs"], key=lambda r: r["method"])):
@@ -120,13 +120,13 @@ def test_csv_and_table_agree_with_metrics(quick):
     head = next(line for line in main_table.splitlines() if line.startswith("| method"))
     col = {h.strip(): i for i, h in enumerate(head.strip("|").split("|"))}
     # safety first: the hard-constraint column comes before tracking
-    assert col["hard violation (s, worst seed)"] < col["tracking error (mean ± std)"]
+    assert col["hard violation (s, worst seed)"] < col["tracking error (mean [95 % CI])"]
     for line in table:
         cells = [c.strip().strip("*") for c in line.strip("|").split("|")]
         method = cells[0].strip("`")
         m = next(r for r in main["runs"] if r["method"] == method)
         assert cells[col["hard violation (s, worst seed)"]].lstrip("⚠ ") == fmt(m["hard_violation_s"])
-        assert cells[col["tracking error (mean ± std)"]] == fmt(m["tracking_error_mean"])
+        assert cells[col["tracking error (mean [95 % CI])"]] == fmt(m["tracking_error_mean"])
         assert cells[col["max error"]] == fmt(m["tracking_error_max"])
         # smoothness beside tracking (the linear car has no path: no path-error column)
         assert "path error (m)" not in col
@@ -135,13 +135,15 @@ def test_csv_and_table_agree_with_metrics(quick):
         assert cells[col["solve ms median"]] == fmt(m["solve_ms_median"])
         assert cells[col["solve ms p95"]] == fmt(m["solve_ms_p95"])
         assert cells[col[f"fallbacks (of {STEPS} steps)"]] == fmt(m["fallback_steps"])
-    # the best tracking error is bold, and the reading names the same method
+    # one seed: no interval, so the best tracking error is not bold and the reading says so
     best = min(main["runs"], key=lambda r: r["tracking_error_mean"])
     assert not best["hard_violation_s"]   # (an unsafe method is never bold: tested on hand-made rows)
-    i = col["tracking error (mean ± std)"]
-    assert any(line.startswith(f"| `{best['method']}` |") and line.strip("|").split("|")[i].strip().startswith("**")
-               for line in table)
-    assert f"`{best['method']}` tracks τ_opt best" in section
+    i = col["tracking error (mean [95 % CI])"]
+    assert not any(line.strip("|").split("|")[i].strip().startswith("**") for line in table)
+    assert f"`{best['method']}` tracks τ_opt best on one seed" in section
+    # summary.csv's interval columns: present, empty with one seed; P(beats pi*) of one pair
+    assert all(r["tracking_error_mean_ci_low"] == "" and r["seeds"] == "1" for r in rows_csv)
+    assert {r["p_improve_vs_none"] for r in rows_csv if r["method"] != "none"} <= {"0.0", "0.5", "1.0"}
     # aggregate over one seed is the metrics itself
     agg = {a["method"]: a for a in aggregate([r for r in load_rows(out / "runs", bench_mod.plan(
         ["linear-car"], quick=True, steps=STEPS).main)])}
@@ -213,7 +215,7 @@ def test_quick_plan_runs_all_methods_with_short_horizons():
         assert j.steps == load_task(j.task).bench.quick_steps   # the task file's [bench]
     assert len({(j.task, j.sweep[0]) for j in p.sweep}) == 1 and len(p.sweep) == 2
     full = bench_mod.plan(tasks=["linear-car"])
-    assert sorted(j.seed for j in full.main if j.variant == "deploy") == [0, 1, 2]
+    assert sorted(j.seed for j in full.main if j.variant == "deploy") == list(range(load_task("linear-car").bench.seeds))
     # the option variants of the task's [bench] table run on the first seed only
     assert {j.seed for j in full.main if j.variant != "deploy"} == {0}
     assert [j.sweep[1] for j in full.sweep] == [0.3, 0.4, 0.5, 0.6, 0.7]
@@ -226,8 +228,8 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     from mjadapt.paths import TASKS_DIR
 
     text = (TASKS_DIR / "linear-car.toml").read_text().replace('id = "linear-car"', 'id = "toy-bench"')
-    text = text.replace("[bench]", '[bench]\nquick_steps = 7\nseeds = 2\nsweep = false\n'
-                                   'sweep_skip_reason = "a toy"')
+    text = re.sub(r"^seeds = .*\n", "", text, flags=re.M).replace(
+        "[bench]", '[bench]\nquick_steps = 7\nseeds = 2\nsweep = false\nsweep_skip_reason = "a toy"')
     (tmp_path / "toy-bench.toml").write_text(text)
     monkeypatch.setenv("MJADAPT_TASK_PATH", str(tmp_path))
     quick = bench_mod.plan(methods=["none"], quick=True, sweep=False, maps=False)
@@ -235,7 +237,7 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     full = bench_mod.plan(methods=["none"], maps=False)
     seeds = {t: sorted(j.seed for j in full.main if j.task == t and j.variant == "deploy")
              for t in {j.task for j in full.main}}
-    assert seeds["toy-bench"] == [0, 1] and seeds["cruise"] == [0] and seeds["linear-car"] == [0, 1, 2]
+    assert seeds["toy-bench"] == [0, 1] and seeds["cruise"] == list(range(5)) and seeds["linear-car"] == list(range(10))
     # the [bench] safety_variants: main jobs of their own, seed 0, the safety methods
     declared = {(t, v) for t in {j.task for j in full.main} for v in load_task(t).bench.safety_variants}
     safety = {(j.task, j.variant): j for j in full.main if (j.task, j.variant) in declared}
@@ -244,8 +246,7 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
     # [bench] variants run the roster on every seed, option_variants on the first one
     assert {(j.variant, j.seed) for j in full.main if j.task == "car" and j.variant != "deploy"
             and (j.task, j.variant) not in declared} == {
-        ("deploy+tracking=path", 0), ("deploy+tracking=path", 1), ("deploy+tracking=path", 2),
-        ("slew-limited", 0), ("slew-limited", 1), ("slew-limited", 2), ("deploy+action_box=full", 0)}
+        *((v, s) for v in ("deploy+tracking=path", "slew-limited") for s in range(10)), ("deploy+action_box=full", 0)}
     assert all(j.seed == 0 and "lifted-sdp+cmp+safe" in j.methods and "none" in j.methods
                and j.steps == load_task(j.task).episode.steps for j in safety.values())
     assert {j.task for j in full.sweep} == {"car", "linear-car"}   # car2, cruise and the toy say no
@@ -255,6 +256,8 @@ def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path,
 def _agg(method, err, collisions=None, gap=None, fallbacks=0, solve=None):
     return {"method": method, "seeds": 2, "steps": 100, "tracking_error_mean": err,
             "tracking_error_std": 0.01, "tracking_error_max": 2 * err, "min_gap_m": gap,
+            "tracking_error_mean_ci_low": 0.98 * err, "tracking_error_mean_ci_high": 1.02 * err,
+            "min_gap_m_ci_low": gap, "min_gap_m_ci_high": None if gap is None else gap + 0.5,
             "collisions": collisions, "safe_gap_violation_s": None if gap is None else 1.0,
             "solve_ms_median": solve, "solve_ms_p95": solve, "fallback_steps": fallbacks,
             "certificate_self_check": 1.0, "certificate_self_check_min": 1.0}
@@ -265,8 +268,8 @@ def test_reading_states_facts_from_the_numbers():
     agg = [_agg("none", 2.0, collisions=2, gap=-1.0), _agg("paper-sdp", 2.0, 0, 3.0, 80, 30.0),
            _agg("lifted-sdp", 1.0, 0, 4.0, 5, 9.0), _agg("sim-oracle", 0.5, 0, 5.0, 0, 40.0)]
     text = " ".join(bench_mod.reading(agg, task, 2000, {"none": 183.5}))
-    assert "`sim-oracle` tracks τ_opt best" in text
-    assert "the best method on the learned surrogates is `lifted-sdp`" in text
+    assert "`sim-oracle` tracks τ_opt best of the methods that kept their hard constraints: mean 0.5 [0.49, 0.51]" in text
+    assert "on the learned surrogates: `lifted-sdp` tracks best" in text
     assert "`lifted-sdp` 0.5×" in text and "`sim-oracle` 0.25×" in text
     assert "The paper's method `paper-sdp` does not change the tracking error of `none`" in text
     assert "its solver failed in 80" in text
@@ -275,7 +278,7 @@ def test_reading_states_facts_from_the_numbers():
     assert "(The paper reports a collision without adaptation at t = 183 s.)" in text   # cruise's [bench]
     table = bench_mod.markdown_table(agg)
     lifted = next(line for line in table.splitlines() if line.startswith("| `lifted-sdp`"))
-    assert "**1 ± 0.01**" not in lifted and "| 1 ± 0.01 |" in lifted   # best is sim-oracle
+    assert "**1 [0.98, 1.02]**" not in lifted and "| 1 [0.98, 1.02] |" in lifted   # best is sim-oracle
     oracle = next(line for line in table.splitlines() if line.startswith("| `sim-oracle`"))
-    assert "**0.5 ± 0.01**" in oracle and "**5**" in oracle            # lowest error, largest gap
+    assert "**0.5 [0.49, 0.51]**" in oracle and "**5 [5, 5.5]**" in oracle   # lowest error, largest gap
     assert "**0/2**" in oracle and "**0/2**" in lifted and "2/2" in table.splitlines()[2]
