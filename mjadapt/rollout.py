@@ -82,29 +82,25 @@ class Rollout:
 
     def _controls_read_step(self, task) -> bool:
         """Do the controls for one action differ between two control steps (a declaration's check)?"""
-        a = 0.5 * (np.asarray(task.task.episode.action_low, float) + np.asarray(task.task.episode.action_high, float))
-        saved = dict(vars(task))
-        out = []
-        try:
-            for k in (saved.get("k", 0), saved.get("k", 0) + 17):
-                task.k = k
-                task.before_step(a, self.scratch)
-                out.append(np.array(self.scratch.data.ctrl))
-        finally:
-            vars(task).clear()
-            vars(task).update(saved)
-        return not np.array_equal(out[0], out[1])
+        k = getattr(task, "k", 0)
+        return self._controls_differ(task, [lambda: setattr(task, "k", k), lambda: setattr(task, "k", k + 17)])
 
     def _controls_read_state(self, task) -> bool:
         """Do the controls for one action differ between two different MuJoCo states?"""
         x = np.empty(self.nstate)
         mujoco.mj_getState(self.model, self.env.physics.data.ptr, x, FULL)
+        shifted = lambda shift: lambda: self._set(x + shift * (1.0 + np.abs(x)) * (np.arange(len(x)) > 0))  # not time
+        return self._controls_differ(task, [shifted(0.0), shifted(0.1)])
+
+    def _controls_differ(self, task, setups) -> bool:
+        """The scratch controls of the mid-box action after each setup differ; the task's
+        own state is restored whatever happens."""
         a = 0.5 * (np.asarray(task.task.episode.action_low, float) + np.asarray(task.task.episode.action_high, float))
         saved = dict(vars(task))
         out = []
         try:
-            for shift in (0.0, 0.1):
-                self._set(x + shift * (1.0 + np.abs(x)) * (np.arange(len(x)) > 0))  # all but time
+            for setup in setups:
+                setup()
                 task.before_step(a, self.scratch)
                 out.append(np.array(self.scratch.data.ctrl))
         finally:
