@@ -256,3 +256,35 @@ def test_rollout_refuses_controls_that_read_the_state():
         Rollout(env, threads=1)
     oracle = SimOracleAdapter.__new__(SimOracleAdapter)
     assert oracle._rollout(env) is None and oracle._rollout(env) is None
+
+
+def test_rollouts_refuse_controls_they_cannot_precompute(monkeypatch):
+    """Batched rollouts precompute each candidate's controls: a task whose controls read the
+    MuJoCo state (the slew-limited rack writes rates from the servos' state) is refused, and a
+    declaration of step-independent controls is checked (the state is restored either way)."""
+    from mjadapt.rollout import Rollout, StateDependentControls
+    from mjadapt.scenarios import make_env
+
+    task = load_task("car")
+    env = make_env(task, "deployment", "slew-limited", seed=0, steps=5)
+    env.reset()
+    with pytest.raises(StateDependentControls):
+        Rollout(env, threads=1)
+    env = make_env(task, "deployment", "deploy", seed=0, steps=5)
+    env.reset()
+    before = dict(vars(env.task))
+    ro = Rollout(env, threads=1)   # the deploy car's servo targets depend on the action alone
+    try:
+        assert ro.step_dependent is False and not ro._controls_read_step(env.task)
+    finally:
+        ro.close()
+    assert vars(env.task).keys() == before.keys()
+    env.task.step_dependent_controls = False   # a false declaration on a step-dependent task
+    original = type(env.task).before_step
+
+    def by_step(self, action, physics):
+        original(self, action, physics)
+        physics.data.ctrl[0] = float(getattr(self, "k", 0))   # controls that change with the step
+    monkeypatch.setattr(type(env.task), "before_step", by_step)
+    with pytest.raises(ValueError, match="step_dependent_controls = False"):
+        Rollout(env, threads=1)
