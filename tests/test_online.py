@@ -135,10 +135,11 @@ def test_exported_net_is_the_current_mu_and_keeps_its_hidden_layers():
 @pytest.mark.slow
 def test_updates_never_make_a_certificate_unsound():
     """After each batch of updates the certificate is computed on the current net by the SAME
-    certifier (programs kept: the output map is a parameter), agrees with a fresh certifier,
-    and every sampled residual of the state set through the current mu_NN lies inside it."""
+    certifier, agrees with a fresh certifier, and every sampled residual of the state set
+    through the current mu_NN lies inside it. The compiled cvxpy path (direct=False) keeps its
+    programs (the output map is a parameter); the default direct path assembles per call."""
     online = OnlineSurrogates.start_from(_linear_surrogates(), SETTINGS)
-    certifier = ReachCertifier(online.relu_net, parametric_output=True)
+    certifier = ReachCertifier(online.relu_net, parametric_output=True, direct=False)
     rng = np.random.default_rng(4)
     mean, cov, rho, action = np.array([1.0, 0.5, 0.2]), np.diag([0.04, 0.02, 0.05]), 6.25, np.array([0.7])
     stream = _stream(JUMP + 60, seed=5)

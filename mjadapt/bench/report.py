@@ -78,6 +78,10 @@ def _make_plots(out, p, main_rows, sweep_rows, grids, scaling_result):
             attempt(group, f"gap and relative speed with D_safe (seed {min(trajs)})", plots.cruise_gap,
                     pdir / f"{stem}-gap.png", task, first)
         attempt(group, "tracking error over time", plots.tracking_error, pdir / f"{stem}-error.png", task, trajs)
+        every = pdir / f"{stem}-error-all.png"   # written beside it by plots.tracking_error
+        if every.is_file():
+            figures.setdefault(group, []).append(("tracking error over time, every method (one panel per family)",
+                                                  every.relative_to(out).as_posix()))
         agg = aggregate([r for r in main_rows if r["task"] == tid and r["variant"] == variant])
         fronts = {k: pareto_front(agg, k) for k in ("tracking_error_mean", "path_error_mean")}
         attempt(group, "tracking against smoothness (Pareto front)", plots.pareto, pdir / f"{stem}-pareto.png",
