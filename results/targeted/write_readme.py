@@ -1,0 +1,87 @@
+"""Write results/targeted/README.md from the metrics.json of the targeted runs.
+
+    python results/targeted/write_readme.py results/targeted
+
+Each run is one command (listed below); rerun it with ``--out results/targeted/NAME
+--no-record`` and this script rewrites the tables from the new metrics.json.
+"""
+import json
+import sys
+from pathlib import Path
+
+from mjadapt.style import number as fmt
+
+ROOT = Path(sys.argv[1])
+RUNS = [  # (folder, what it measures, the command)
+    ("car-path", "#31: the path objective on the car (whole roster)",
+     "mjadapt run car --set objective.tracking=path"),
+    ("car-heldout-path", "#31: the held-out setting wheelbase 1.9 m, speed 5.4 m/s, path objective",
+     "mjadapt run car --set deployment.wheelbase=1.9 --set deployment.speed=5.4 --set objective.tracking=path "
+     "--method none --method lifted-sdp+cmp --method lifted-sdp@10 --method grid@10 --method cem@10 "
+     "--method icem@10 --method smppi@10 --method mppi@10"),
+    ("car2-deploy", "#31: car2 `deploy` (time objective), the full 500 steps",
+     "mjadapt run car2 --method none --method lifted-sdp+cmp --method lifted-sdp@10 --method grid@10+cmp "
+     "--method mppi@10 --method cem@10 --method icem@10 --method smppi@10"),
+    ("car-off-road", "#30: the car's off-road variant with the safety methods", "mjadapt run car --variant off-road SAFETY"),
+    ("cruise-lead-brakes", "#30: cruise, the lead brakes", "mjadapt run cruise --variant lead-brakes SAFETY"),
+    ("cruise-cut-in", "#30: cruise, a car cuts in", "mjadapt run cruise --variant cut-in SAFETY"),
+    ("cruise-brake-hard", "#30: cruise, the lead brakes harder than the ego can", "mjadapt run cruise --variant brake-hard SAFETY"),
+    ("car-speed-step", "#32: the car's speed drops mid-episode (fixed vs online surrogates)",
+     "mjadapt run car --variant speed-step --method none --method lifted-sdp+cmp --method lifted-sdp~online+cmp "
+     "--method cem@10 --method cem@10~online"),
+    ("cruise-lag-step", "#32: cruise, the ego's lag grows mid-episode (fixed vs online surrogates)",
+     "mjadapt run cruise --variant lag-step --method none --method lifted-sdp+cmp --method lifted-sdp~online+cmp "
+     "--method cem@10 --method cem@10~online"),
+]
+SAFETY = ("--method none --method none+safe --method grid@10 --method grid@10+safe --method cem@10 --method "
+          "cem@10+safe --method lifted-sdp+cmp --method lifted-sdp+cmp+safe --method lifted-sdp@10 --method "
+          "lifted-sdp@10+safe --method pso+cmp --method pso+cmp+safe")
+COLS = [("collided", "collided"), ("min gap (m)", "min_gap_m"), ("hard violation (s)", "hard_violation_s"),
+        ("+safe interventions", "safety_interventions"), ("tracking error", "tracking_error_mean"),
+        ("ratio to π*", None), ("after the change", "tracking_error_after_change"),
+        ("path error (m)", "path_error_mean"), ("path ratio to π*", "path"), ("action TV", "action_total_variation"),
+        ("TV ratio to π*", "tv"), ("saturation", "action_saturation"), ("μ_NN error first → last 10 %", "model"),
+        ("update ms", "online_update_ms_median"), ("+safe ms", "safety_ms_median"),
+        ("solve ms median", "solve_ms_median"), ("world reach coverage", "world_reach_coverage")]
+
+L = ["# Targeted runs", "",
+     "What `mjadapt bench --quick` leaves out (full horizons, the safety variants, the path objective, the",
+     "held-out setting, the scheduled shifts), one `mjadapt run` each, seed 0, made at git `2d2a042` (the",
+     "code after it changes no run's numbers: tables, plots, lazy imports, tests). Each folder holds the run's",
+     "`metrics.json` (every field, docs/design.md §2.4); the tables below are written from them by",
+     "`python results/targeted/write_readme.py results/targeted`. `SAFETY`",
+     f"stands for the safety methods: `{SAFETY}`.", ""]
+for name, what, cmd in RUNS:
+    path = ROOT / name / "metrics.json"
+    if not path.is_file():
+        continue
+    d = json.loads(path.read_text())
+    runs = d["runs"]
+    none = next((r for r in runs if r["method"] == "none"), None)
+    cols = [(h, k) for h, k in COLS if k is None or k in ("path", "tv", "model") and none is not None
+            or k in ("path", "tv", "model") or any(r.get(k) is not None for r in runs)]
+    cols = [(h, k) for h, k in cols if not (k == "path" and none and none.get("path_error_mean") is None)
+            and not (k == "model" and all(r.get("online_update_ms_median") is None for r in runs))
+            and not (k is None and none is None)]
+    L += [f"## `{name}`: {what}", "", f"`{cmd.replace('SAFETY', SAFETY)}` ("
+          f"{d['steps']} steps, seed {d['seed']}, variant `{d['variant']}`)", "",
+          "| method | " + " | ".join(h for h, _ in cols) + " |", "|:---|" + "---:|" * len(cols)]
+    for r in runs:
+        cells = []
+        for h, k in cols:
+            if k is None:
+                v = r["tracking_error_mean"] / none["tracking_error_mean"] if none and none["tracking_error_mean"] else None
+                cells.append(f"{fmt(v)}×" if v is not None else "—")
+            elif k == "path":
+                v = r.get("path_error_mean")
+                cells.append(f"{fmt(v / none['path_error_mean'])}×" if v is not None and none else "—")
+            elif k == "tv":
+                cells.append(f"{fmt(r['action_total_variation'] / none['action_total_variation'])}×" if none else "—")
+            elif k == "model":
+                cells.append(f"{fmt(r.get('model_error_first'))} → {fmt(r.get('model_error_last'))}")
+            else:
+                cells.append(fmt(r.get(k)))
+        L.append(f"| `{r['method']}` | " + " | ".join(cells) + " |")
+    L.append("")
+(ROOT / "README.md").write_text("\n".join(L))
+print("wrote", ROOT / "README.md")
