@@ -47,7 +47,8 @@ COLS = [("collided", "collided"), ("min gap (m)", "min_gap_m"), ("hard violation
 L = ["# Targeted runs", "",
      "What `mjadapt bench --quick` leaves out (full horizons, the safety variants, the path objective, the",
      "held-out setting, the scheduled shifts), one `mjadapt run` each, seed 0, made at git `2d2a042` (the",
-     "code after it changes no run's numbers: tables, plots, lazy imports, tests). Each folder holds the run's",
+     "code after it changes no run's numbers: the quick bench at both commits agrees in every field but",
+     "timings and the wall-clock-budgeted PSO's). Each folder holds the run's",
      "`metrics.json` (every field, docs/design.md §2.4); the tables below are written from them by",
      "`python results/targeted/write_readme.py results/targeted`. `SAFETY`",
      f"stands for the safety methods: `{SAFETY}`.", ""]
