@@ -287,7 +287,7 @@ def test_data_collection_that_meets_a_physics_error_names_the_setting(tmp_path, 
                              ["run", "car", "--seed", "x"], ["bench", "--backend", "slurm"], ["inspect"],
                              ["describe"], ["train"], ["run", "car", "--env", "sim"], ["bench", "--jobs", "1.5"],
                              ["list", "extra"], ["--nope"]]),
-       junk=st.lists(st.sampled_from(["--zz", "-q", "1", "@x"]), max_size=2))
+       junk=st.lists(st.sampled_from(["--zz", "-q", "1x", "@x"]), max_size=2))   # none completes an option
 def test_argparse_errors_are_one_line(argv, junk):
     code, stderr = _call([*argv, *junk])
     _one_error(code, stderr, ["error"])

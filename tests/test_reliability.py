@@ -133,7 +133,9 @@ def bad_task_file(draw) -> tuple[str, str, list[str]]:
         current = list(getattr(default, f.name, ()) or ()) or [0.0]
         i = draw(st.integers(0, len(current) - 1))
         current = [repr(float(v)) for v in current]
-        current[i] = draw(st.sampled_from(NON_FINITE))
+        # a rate limit of inf means "no limit" (a valid value): only the other non-finite ones
+        bad = [v for v in NON_FINITE if not (f.name == "action_rate_limit" and v == "inf")]
+        current[i] = draw(st.sampled_from(bad))
         return tid, _set(text, t, f.name, "[" + ", ".join(current) + "]"), [f.name]
     numeric = [(t, f) for t, f in fields if f.type in ("float", "int", float, int, "float | None")]
     if kind in ("variant-value", "sweep"):
