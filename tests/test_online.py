@@ -136,10 +136,12 @@ def test_exported_net_is_the_current_mu_and_keeps_its_hidden_layers():
 def test_updates_never_make_a_certificate_unsound():
     """After each batch of updates the certificate is computed on the current net by the SAME
     certifier, agrees with a fresh certifier, and every sampled residual of the state set
-    through the current mu_NN lies inside it. The compiled cvxpy path (direct=False) keeps its
-    programs (the output map is a parameter); the default direct path assembles per call."""
+    through the current mu_NN lies inside it: on the compiled cvxpy path (direct=False, which
+    keeps its programs: the output map is a parameter) and on the default direct path that
+    runs use (its programs are rebuilt on the new net, compiling nothing)."""
     online = OnlineSurrogates.start_from(_linear_surrogates(), SETTINGS)
-    certifier = ReachCertifier(online.relu_net, parametric_output=True, direct=False)
+    certifiers = {"compiled": ReachCertifier(online.relu_net, parametric_output=True, direct=False),
+                  "direct": ReachCertifier(online.relu_net, parametric_output=True)}
     rng = np.random.default_rng(4)
     mean, cov, rho, action = np.array([1.0, 0.5, 0.2]), np.diag([0.04, 0.02, 0.05]), 6.25, np.array([0.7])
     stream = _stream(JUMP + 60, seed=5)
@@ -147,16 +149,18 @@ def test_updates_never_make_a_certificate_unsound():
     for i, chunk in enumerate(range(0, len(stream), 60)):
         for s, a, s1 in stream[chunk:chunk + 60]:
             online.learn(s, a, s1)
-        certifier.update_net(online.relu_net)
         target = online.mu(mean, action) + 0.05
-        res = certifier.certify(mean, cov, rho, action, target)
-        assert res.ok, res.reason
         pts = sample_ellipsoid(mean, cov, rho, 4000, rng)
         r = target - online.mu(pts, np.broadcast_to(action, (len(pts), 1)))
-        assert np.all(ellipsoid_form(r, res.omega, res.centre) <= 1.0 + 1e-6)
         fresh = ReachCertifier(online.relu_net).certify(mean, cov, rho, action, target)
-        assert np.linalg.slogdet(res.omega)[1] == pytest.approx(np.linalg.slogdet(fresh.omega)[1], abs=1e-3)
-        builds.append(certifier.programs.builds)
+        for name, certifier in certifiers.items():
+            certifier.update_net(online.relu_net)
+            res = certifier.certify(mean, cov, rho, action, target)
+            assert res.ok, (name, res.reason)
+            assert np.all(ellipsoid_form(r, res.omega, res.centre) <= 1.0 + 1e-6), name
+            assert np.linalg.slogdet(res.omega)[1] == pytest.approx(np.linalg.slogdet(fresh.omega)[1],
+                                                                    abs=1e-3), name
+        builds.append(certifiers["compiled"].programs.builds)
     assert builds[-1] == builds[0]   # no recompilation for a new last layer
 
 
