@@ -26,6 +26,11 @@ Both least-squares fits are :class:`ForgettingLeastSquares`: exponential forgett
 weighted like ``online_prior_samples`` nominal transitions. Everything is deterministic
 given the stream. Settings: ``[adapter] online_forgetting``, ``online_prior_samples``,
 ``online_conformal_rate``.
+
+Known limit (docs/design.md §3.13): the correction is local to the stream; where a task's
+objective multiplies a small model error by a large residual no action removes (cruise's
+integral of v_err), the closed loop can be worse than the fixed surrogates' although the
+one-step error on the stream is small.
 """
 
 from __future__ import annotations
