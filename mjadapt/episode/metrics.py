@@ -57,6 +57,7 @@ SAFETY_FIELDS = ("world_reach_coverage", "world_reach_coverage_static", "world_r
                  "world_reach_radius_ratio", "world_tube_coverage", "world_tube_coverage_static",
                  "world_tube_nominal", "world_tube_horizon", "world_certified_coverage",
                  "safety_certified_steps", "safety_uncertified_steps", "safety_interventions",
+                 "safety_outside_domain_steps",
                  "violations_while_certified", "violations_while_certified_rate", "safety_ms_median")
 
 

@@ -40,10 +40,12 @@ class RoadCurve:
 
 
 class Halfspace:
-    """a . s <= b; g(s) = a . s - b."""
+    """a . s <= b; g(s) = a . s - b. ``arrest``: a tube checked against it must also end with
+    g no longer rising along its centres (world.WorldSets.margins: the braking-distance condition)."""
 
-    def __init__(self, name: str, a: np.ndarray, b: float, hard: bool):
+    def __init__(self, name: str, a: np.ndarray, b: float, hard: bool, arrest: bool = False):
         self.name, self.a, self.b, self.hard = name, np.asarray(a, float), float(b), bool(hard)
+        self.arrest = bool(arrest)
 
     def values(self, states: np.ndarray) -> np.ndarray:
         return np.asarray(states, float) @ self.a - self.b
@@ -55,6 +57,8 @@ class Halfspace:
 
 class RoadBand:
     """|y - y_r(x)| <= w (see the module doc for the sound bound over an ellipsoid)."""
+
+    arrest = False
 
     def __init__(self, name: str, ix: int, iy: int, road: RoadCurve, half_width: float, hard: bool):
         self.name, self.ix, self.iy, self.road = name, int(ix), int(iy), road
@@ -94,7 +98,7 @@ def _one(task, c: ConstraintSpec, names: list[str]) -> Constraint:
         a = np.zeros(len(names))
         for key, value in c.coefficients:
             a[names.index(key)] = value
-        return Halfspace(c.name, a, c.bound, c.hard)
+        return Halfspace(c.name, a, c.bound, c.hard, c.arrest)
     road: RoadCurve = scenario_module(task.scenario).safety_road(task)
     return RoadBand(c.name, names.index(road.x), names.index(road.y), road, c.half_width, c.hard)
 

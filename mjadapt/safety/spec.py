@@ -8,11 +8,14 @@ checked *exactly* on an ellipsoid (constraints.py):
     backup_action = [-3.0]       # an action of the box, or "hold" (the candidate held)
     online_rate = 0.0            # eta of the online radius; 0: the rule (tubes.online_rate)
     search_points = 21           # backup search: grid points per action dimension
+    model_domain = ["a_lead"]    # states whose range in mu_NN's data bounds where a tube is
+                                 # trusted: a real state outside it certifies nothing (the backup)
 
     [safety.constraints.collision]     # a . s <= bound
     coefficients = { d_rel = -1.0 }
     bound = 0.0
     hard = true                        # hard: +safe enforces it; soft: reported only
+    arrest = true                      # the backup must also arrest the approach within H_s
 
     [safety.constraints.road]          # |y - y_r(x)| <= half_width (car scenarios)
     kind = "road"
@@ -40,11 +43,15 @@ class _ConstraintTable:
     hard: bool = True
     bound: float = 0.0
     half_width: float = 0.0
+    arrest: bool = False
 
     def check(self) -> None:
         require(self.kind in CONSTRAINT_KINDS, "kind", self.kind, f"must be one of {', '.join(CONSTRAINT_KINDS)}")
         if self.kind == "road":
             require(self.half_width > 0, "half_width", self.half_width, "must be positive (m)")
+        if self.arrest:
+            require(self.kind == "halfspace" and self.hard, "arrest", self.arrest,
+                    "only a hard halfspace constraint can require the backup to arrest its approach")
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,7 @@ class ConstraintSpec:
     coefficients: tuple[tuple[str, float], ...] = ()
     bound: float = 0.0
     half_width: float = 0.0
+    arrest: bool = False     # the backup's tube must end with this constraint's value not rising
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,7 @@ class _SafetyTable:
     backup_action: tuple[float, ...] | str = "hold"
     online_rate: float = 0.0
     search_points: int = 21
+    model_domain: tuple[str, ...] = ()
 
     def check(self) -> None:
         require_range(self, "horizon", 1, MAX_HORIZON)
@@ -85,6 +94,7 @@ class SafetySpec:
     online_rate: float
     search_points: int
     constraints: tuple[ConstraintSpec, ...]
+    model_domain: tuple[str, ...] = ()           # states whose data range bounds the trusted model
 
     @property
     def hard(self) -> tuple[ConstraintSpec, ...]:
@@ -115,6 +125,9 @@ def parse_safety(file: str, table, state_names, action_low, action_high, has_roa
     if not isinstance(constraints_raw, dict) or not constraints_raw:
         raise TaskError(f"{where}: declare at least one constraint as [safety.constraints.NAME]")
     names = list(state_names)
+    for key in head.model_domain:
+        if key not in names:
+            raise TaskError(f"{where} model_domain: unknown state {key!r} (known: {', '.join(names)})")
     out = []
     for cname, spec in constraints_raw.items():
         cwhere = f"{file}: [safety.constraints.{cname}]"
@@ -149,7 +162,8 @@ def parse_safety(file: str, table, state_names, action_low, action_high, has_roa
             if not has_road:
                 raise TaskError(f"{cwhere} kind = \"road\": this task's scenario declares no road "
                                 f"(its module has no safety_road)")
-        out.append(ConstraintSpec(cname, c.kind, c.hard, pairs, c.bound, c.half_width))
+        out.append(ConstraintSpec(cname, c.kind, c.hard, pairs, c.bound, c.half_width, c.arrest))
     if not any(c.hard for c in out):
         raise TaskError(f"{where}: at least one constraint must be hard (+safe enforces the hard ones)")
-    return SafetySpec(head.horizon, backup, head.online_rate, head.search_points, tuple(out))
+    return SafetySpec(head.horizon, backup, head.online_rate, head.search_points, tuple(out),
+                      tuple(head.model_domain))

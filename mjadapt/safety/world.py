@@ -10,9 +10,16 @@ Every step of every method with surrogates (docs/design.md §3.12):
 * the **a-posteriori tube** W_1..W_H of the actions actually applied from s_t, scored
   as each k-step prediction comes due (the delayed feedback of the online tube radius);
 * the **safety check** of the applied action: the tube of the plan [a_t, backup, ...]
-  over H_s must stay inside every hard constraint ("certified"). ``+safe`` (``filter``)
-  makes it a condition: a proposal that fails is replaced by the certified candidate
-  of a backup search closest to it (minimal intervention), or by the backup action.
+  over H_s must stay inside every hard constraint, end with every ``arrest`` constraint's
+  value no longer rising along its centres (the backup has stopped the approach within
+  H_s: a braking distance longer than H_s is not certified, however far the constraint
+  still is at H_s), and start from a real state inside mu_NN's data domain (the declared
+  ``model_domain`` states within the range of the surrogates' held-out data, widened by
+  DOMAIN_SLACK: outside it mu_NN extrapolates, e.g. a lead braking harder than its data
+  ever did, and no tube calibrated on that data is trusted) -- "certified".
+  ``+safe`` (``filter``) makes it a condition: a proposal that fails is replaced by the
+  certified candidate of a backup search closest to it (minimal intervention), or by
+  the backup action.
 
 ``summary`` gives the metrics; ``record`` what the recording draws for the last step.
 """
@@ -30,6 +37,9 @@ from mjadapt.safety.spec import SafetySpec
 from mjadapt.safety.tubes import TubeModel, online_rate, rollout_centres
 from mjadapt.sdp.ellipsoids import minkowski_outer
 
+#: The data domain of mu_NN: the held-out states' range, widened by this fraction of it each side.
+DOMAIN_SLACK = 0.1
+
 
 @dataclass
 class SafetyKit:
@@ -38,14 +48,29 @@ class SafetyKit:
     spec: SafetySpec
     constraints: list
     tubes: TubeModel | None = None        # None without surrogates (the training env)
+    domain_index: tuple[int, ...] = ()    # the state indices of spec.model_domain
 
     @classmethod
     def of(cls, task, tubes: TubeModel | None = None) -> "SafetyKit | None":
-        return None if task.safety is None else cls(task.safety, build_constraints(task), tubes)
+        if task.safety is None:
+            return None
+        names = list(task.episode.state_names)
+        index = tuple(names.index(n) for n in task.safety.model_domain)
+        return cls(task.safety, build_constraints(task), tubes, index)
 
     @property
     def hard(self) -> list:
         return [c for c in self.constraints if c.hard]
+
+
+def _domain(surrogates, index: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box [lo, hi] of the ``index`` states in mu_NN's held-out data, widened by DOMAIN_SLACK."""
+    states = np.asarray(getattr(surrogates, "heldout", {}).get("states", np.zeros((0, 0))), float)
+    if not index or states.ndim != 2 or not len(states):
+        return None
+    lo, hi = states[:, list(index)].min(0), states[:, list(index)].max(0)
+    pad = DOMAIN_SLACK * (hi - lo)
+    return lo - pad, hi + pad
 
 
 def _grid(low: np.ndarray, high: np.ndarray, points: int) -> np.ndarray:
@@ -71,6 +96,9 @@ class WorldSets:
         self.inv = np.linalg.inv(self.model.shapes)             # (H, n, n)
         extra = [self.backup] if self.backup is not None else []
         self.candidates = np.vstack([_grid(self.low, self.high, kit.spec.search_points), *extra])
+        self.index = list(kit.domain_index)
+        self.domain = _domain(surrogates, kit.domain_index)
+        self.arrest = [c for c in self.hard if c.arrest]
         # per-step bookkeeping
         self.reach_hits: list[bool] = []
         self.reach_hits_static: list[bool] = []
@@ -82,6 +110,7 @@ class WorldSets:
         self.certified: dict[int, bool] = {}
         self.violated: set[int] = set()
         self.interventions = 0
+        self.outside_domain = 0
         self.filter_ms: list[float] = []
         self._checked = None       # (action, margin, centres) of the plan the filter last checked
         self._now: dict | None = None
@@ -97,8 +126,17 @@ class WorldSets:
             plans[:, 1:] = self.backup
         return plans
 
+    def in_domain(self, state: np.ndarray) -> bool:
+        """Is the real state inside mu_NN's data domain (always, without a declared one)?"""
+        if self.domain is None:
+            return True
+        x = np.asarray(state, float)[self.index]
+        return bool(np.all((x >= self.domain[0]) & (x <= self.domain[1])))
+
     def margins(self, state: np.ndarray, first: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """Worst hard-constraint margin over each plan's tube (<= 0: inside), and the centres (B, H, n)."""
+        """Worst hard-constraint margin over each plan's tube (<= 0: inside), and the centres (B, H, n).
+        An ``arrest`` constraint adds the rise of its value over the tube's last step (<= 0: the
+        backup has stopped the approach by H_s), so the margin is the larger of the two."""
         plans = self.plans(first)
         start = np.broadcast_to(np.asarray(state, float), (len(plans), len(state)))
         centres = rollout_centres(self.mu, start, plans)
@@ -106,26 +144,31 @@ class WorldSets:
         worst = np.full(len(plans), -np.inf)
         for c in self.hard:
             worst = np.maximum(worst, c.sup(centres, shapes).max(axis=1))
+        if self.H > 1:
+            for c in self.arrest:
+                worst = np.maximum(worst, c.values(centres[:, -1]) - c.values(centres[:, -2]))
         return worst, centres
 
     def filter(self, state: np.ndarray, proposal: np.ndarray, policy_action: np.ndarray
                ) -> tuple[np.ndarray, dict]:
         """+safe: the proposal if its plan certifies, else the certified candidate closest to it
         (the action box grid, the backup and pi*'s action, each continued with the backup),
-        else the backup action ("hold": the least violating candidate)."""
+        else the backup action ("hold": the least violating candidate). Outside mu_NN's data
+        domain nothing certifies."""
         t0 = time.perf_counter()
         proposal = np.asarray(proposal, float).reshape(-1)
         radius = self.tube.radius
+        inside = self.in_domain(state)
         m0, c0 = self.margins(state, proposal[None], radius)
-        info = {"proposal": proposal.copy(), "certified": bool(m0[0] <= 0), "intervened": False}
+        info = {"proposal": proposal.copy(), "certified": bool(inside and m0[0] <= 0), "intervened": False}
         action = proposal
-        if m0[0] <= 0:
+        if info["certified"]:
             self._checked = (action, float(m0[0]), c0[0])
         else:
             cands = np.vstack([self.candidates, np.clip(np.asarray(policy_action, float).reshape(1, -1),
                                                         self.low, self.high)])
             m, cen = self.margins(state, cands, radius)
-            ok = m <= 0
+            ok = (m <= 0) & inside
             if ok.any():
                 dist = np.linalg.norm((cands - proposal) / (self.high - self.low), axis=1)
                 i = int(np.argmin(np.where(ok, dist, np.inf)))
@@ -153,7 +196,10 @@ class WorldSets:
         else:
             m, c = self.margins(state, a[None], self.tube.radius)
             margin, centres = float(m[0]), c[0]
-        self.certified[k] = margin <= 0
+        inside = self.in_domain(state)
+        self.outside_domain += not inside
+        certified = bool(margin <= 0 and inside)
+        self.certified[k] = certified
         c1 = centres[0]
         r_on = self.reach.radius
         cert_set = None
@@ -171,7 +217,7 @@ class WorldSets:
         self._now = {"k": k, "c1": c1, "reach_radius": r_on, "cert_set": cert_set}
         self.last = {"reach": (c1, self.model.reach_shape(r_on)), "certified_world": cert_set,
                      "tube": (centres, self.tube.radius * self.model.scale), "margin": margin,
-                     "certified": margin <= 0}
+                     "certified": certified}
 
     def arrived(self, k1: int, state: np.ndarray) -> list[str]:
         """The real s_{k1}: scores every prediction that comes due; the hard constraints it violates."""
@@ -233,6 +279,7 @@ class WorldSets:
             "safety_certified_steps": int(certified),
             "safety_uncertified_steps": int(len(self.certified) - certified),
             "safety_interventions": self.interventions if self.safe else None,
+            "safety_outside_domain_steps": self.outside_domain if self.domain is not None else None,
             "violations_while_certified": len(self.violated),
             "violations_while_certified_rate": len(self.violated) / certified if certified else None,
             "safety_ms_median": float(np.median(self.filter_ms)) if self.filter_ms else None,
