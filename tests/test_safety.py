@@ -65,18 +65,20 @@ def test_road_check_is_sound_on_sampled_points():
     assert max(gaps) < 0.02     # tight for the small sets a tube holds (K/2 S_xx + sampling)
 
 
-def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5):
-    """A double integrator [p, v] with action a (velocity change), a wall at p <= 1."""
+def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5, arrest=False, heldout=None):
+    """A double integrator [p, v] with action a (velocity change), a wall at p <= 1;
+    ``heldout``: mu_NN's data states, whose v range is then the model domain."""
     def mu(s, a):
         s = np.atleast_2d(s)
         a = np.atleast_2d(a)
         return np.stack([s[:, 0] + s[:, 1] + a[:, 0], s[:, 1] + a[:, 0]], 1)
     Q = np.stack([np.eye(2) * 1e-4 * (k + 1) for k in range(H)])
     model = TubeModel(Q, np.ones(H), radius, radius, 0.9)
-    spec = SafetySpec(H, backup, 0.05, search_points, ())
-    wall = Halfspace("wall", np.array([1.0, 0.0]), 1.0, hard=True)
-    kit = SafetyKit(spec, [wall], model)
-    return WorldSets(kit, SimpleNamespace(mu=mu), [-1.0], [1.0], steps=100, safe=True), mu
+    spec = SafetySpec(H, backup, 0.05, search_points, (), ("v",) if heldout is not None else ())
+    wall = Halfspace("wall", np.array([1.0, 0.0]), 1.0, hard=True, arrest=arrest)
+    kit = SafetyKit(spec, [wall], model, (1,) if heldout is not None else ())
+    sur = SimpleNamespace(mu=mu, heldout={} if heldout is None else {"states": heldout})
+    return WorldSets(kit, sur, [-1.0], [1.0], steps=100, safe=True), mu
 
 
 def test_a_violation_the_tube_missed_is_caught():
@@ -112,6 +114,40 @@ def test_safe_filter_keeps_a_certified_proposal_and_replaces_an_unsafe_one():
     assert info["intervened"] and not info["certified"] and a[0] == -1.0
 
 
+def test_a_braking_distance_longer_than_the_horizon_is_not_certified():
+    """Cruise brake-hard: a check that saw only H_s certified a plan whose backup was still
+    closing on the lead at H_s and hit it after. Here: at p = -12, v = 5, braking by 1 per
+    step stays inside the wall for H = 3 steps (p = 0) but crosses it at step 4."""
+    s = np.array([-12.0, 5.0])
+    plain, mu = _toy_world(H=3)
+    arrested, _ = _toy_world(H=3, arrest=True)
+    x, crossed = s, []
+    for a in (0.0, -1.0, -1.0, -1.0):          # the plan [proposal, backup, ...] one step past H
+        x = mu(x, np.array([[a]]))[0]
+        crossed.append(x[0] > 1.0)
+    assert crossed == [False, False, False, True]
+    assert plain.margins(s, np.array([[0.0]]), plain.tube.radius)[0][0] <= 0    # H alone: certified
+    assert arrested.margins(s, np.array([[0.0]]), arrested.tube.radius)[0][0] > 0
+    a, info = arrested.filter(s, np.array([0.0]), np.array([0.0]))
+    assert not info["certified"] and a[0] == -1.0                               # the backup
+    far = np.array([-40.0, 1.0])                # stopped well within H: certified as before
+    assert arrested.filter(far, np.array([0.0]), np.array([0.0]))[1]["certified"]
+
+
+def test_outside_the_model_domain_nothing_certifies():
+    """mu_NN's data had |v| <= 1: a real state at v = 2 is where it extrapolates, so +safe
+    applies the backup however safe the (extrapolated) tube looks, and the step counts."""
+    data = np.column_stack([np.zeros(50), np.linspace(-1.0, 1.0, 50)])
+    world, _ = _toy_world(heldout=data)
+    s = np.array([-100.0, 1.05])                # within the 10 % slack: as before
+    assert world.filter(s, np.array([0.5]), np.array([0.0]))[1]["certified"]
+    s = np.array([-100.0, 2.0])
+    a, info = world.filter(s, np.array([0.5]), np.array([0.0]))
+    assert info["intervened"] and not info["certified"] and a[0] == -1.0
+    world.decided(0, s, a)
+    assert not world.certified[0] and world.summary()["safety_outside_domain_steps"] == 1
+
+
 def test_online_radius_returns_to_nominal_on_a_shifting_stream():
     rng = np.random.default_rng(2)
     p, T = 0.9, 2000
@@ -144,12 +180,17 @@ def test_safety_table_errors_name_the_field(tmp_path):
           "constraints": {"collision": {"coefficients": {"d_rel": -1.0}, "bound": 0.0}}}
     spec = parse_safety("t.toml", ok, ["d_rel", "v"], [-3.0], [2.0], has_road=False)
     assert spec.horizon == 5 and spec.backup_action == (-3.0,) and spec.hard[0].name == "collision"
+    assert spec.model_domain == () and not spec.hard[0].arrest
     bad = [({"horizon": 0}, "horizon"),
            ({"backup_action": [5.0]}, "backup_action"),
            ({"backup_action": "brake"}, "backup_action"),
            ({"constraints": {"c": {"coefficients": {"gap": 1.0}}}}, "unknown state 'gap'"),
            ({"constraints": {"c": {"kind": "road", "half_width": 1.0}}}, "declares no road"),
-           ({"constraints": {"c": {"coefficients": {"d_rel": 1.0}, "hard": False}}}, "at least one constraint must be hard")]
+           ({"constraints": {"c": {"coefficients": {"d_rel": 1.0}, "hard": False}}}, "at least one constraint must be hard"),
+           ({"model_domain": ["a_lead"]}, "model_domain: unknown state 'a_lead'"),
+           ({"constraints": {"c": {"coefficients": {"d_rel": -1.0}}, "s": {"coefficients": {"v": 1.0},
+                                                                        "hard": False, "arrest": True}}},
+            r"\[safety.constraints.s\] arrest = True: only a hard halfspace")]
     for change, words in bad:
         with pytest.raises(TaskError, match=words):
             parse_safety("t.toml", {**ok, **change}, ["d_rel", "v"], [-3.0], [2.0], has_road=False)
