@@ -67,6 +67,26 @@ def test_safe_brakes_on_a_scripted_collision_course(cruise):
     assert out["safety_interventions"] == world.interventions and out["violations_while_certified"] == 0
 
 
+def test_safe_brakes_while_the_lead_is_outside_mu_nn_data(cruise):
+    """Cruise brake-hard, seed 0, grid@10+safe at 123.5 s: the lead has just braked at
+    5 m/s^2 for 3 s (its data: a +-0.6 m/s^2 sinusoid), the gap is 28 m and closing at
+    10.7 m/s. From there mu_NN extrapolates the lead's jerk into an acceleration of several
+    m/s^2 (the lead pulling away), so the tube of a relaxed braking (-0.14) looked safe and
+    was certified; in MuJoCo full braking from there leaves 3.4 m and the relaxed steps
+    ended at -1.0 m. Outside mu_NN's data domain nothing may certify: +safe brakes."""
+    task, pi, sur, tubes = cruise
+    s = np.array([277.7215, 23.1621, -1.9095, 28.0026, -10.7262, -1.8294, 3.4821])
+    world = WorldSets(SafetyKit.of(task, tubes), sur, task.episode.action_low, task.episode.action_high,
+                      steps=2000, safe=True)
+    a_lead = task.episode.state_names.index("a_lead")
+    data = sur.heldout["states"][:, a_lead]
+    centres = world.margins(s, np.array([[-0.14]]), world.tube.radius)[1][0]
+    assert centres[:, a_lead].max() > 2 * np.abs(data).max()          # the extrapolation
+    assert not world.in_domain(s)
+    a, info = world.filter(s, np.array([-0.14]), np.array([0.0]))
+    assert info["intervened"] and not info["certified"] and a[0] == -3.0
+
+
 @pytest.mark.slow
 def test_safety_variants_are_physically_avoidable_collisions_of_pi_star(cruise):
     """pi* collides in every cruise safety variant; full braking from the event's start does not."""
