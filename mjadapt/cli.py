@@ -190,6 +190,13 @@ def _cmd_bench(args) -> None:
     check_at_door(args.tasks or task_ids(), methods=methods)
     from mjadapt.bench import bench  # lazy (heavy)
 
+    if args.estimate is not None:
+        from mjadapt.bench import estimate_bench
+
+        print(estimate_bench(tasks=args.tasks, methods=methods or None, seeds=args.seeds, quick=args.quick,
+                             jobs=args.jobs, retrain=args.retrain, cost_from=Path(args.estimate),
+                             policy=args.policy))
+        return
     out = Path(args.out) if args.out else fresh_bench_dir()
     out = bench(tasks=args.tasks, methods=methods or None, seeds=args.seeds, quick=args.quick,
                 out=out, jobs=args.jobs, progress=not args.quiet,
@@ -390,6 +397,9 @@ def parser() -> argparse.ArgumentParser:
                         "specs and put the rows of DIR/summary.csv of the same task, variant, seed and "
                         "steps beside them in the tables, reused where the config key matches exactly "
                         "(no rerun); without sweeps, maps or the scaling table")
+    b.add_argument("--estimate", nargs="?", const="results", metavar="DIR",
+                   help="run nothing: print how many runs this bench is and how long it would take, "
+                        "from the per-step costs of a finished bench folder (default: ./results)")
     b.set_defaults(func=_cmd_bench)
 
     i = add("inspect", "summary of a recording",

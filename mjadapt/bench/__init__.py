@@ -112,6 +112,24 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
         return _run_plan(out, p, quick, jobs, progress, scaling, fresh, backend, address, t_start, compare_with)
 
 
+def estimate_bench(tasks: list[str] | None = None, methods: list[str] | None = None,
+                   seeds=None, quick: bool = False, jobs: int | None = None, retrain: bool = False,
+                   cost_from: Path = Path("results"), policy: str | None = None) -> str:
+    """What ``bench`` with these arguments would run and how long it would take
+    (:mod:`mjadapt.bench.estimate`): per-step costs measured in ``cost_from``, runs nothing."""
+    from mjadapt.bench import estimate as est
+
+    p = plan(tasks, methods, seeds, quick, retrain=retrain, policy=policy)
+    costs = est.StepCosts.from_folder(Path(cost_from))
+    workers = max(1, jobs or os.cpu_count() or 1)
+    text = est.estimate(p, costs, workers).text()
+    src = costs.source or "no finished bench there: the rough default table"
+    scaling = est.scaling_seconds(Path(cost_from), SCALING_QUICK if quick else SCALING_FULL)
+    return (f"{text}\n  costs per step from {src}"
+            + ("" if scaling is None else f"\n  then the scaling table: {est.duration(scaling)} (measured)")
+            + ("" if scaling is not None else "\n  then the scaling table (not measured for this configuration)"))
+
+
 def _run_plan(out: Path, p: Plan, quick: bool, jobs, progress: bool, scaling, fresh: bool, backend: str,
               address, t_start: float, compare_with) -> Path:
     """The planned runs into ``out`` (claimed), then the scaling table and the report."""
