@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mjadapt.bench.estimate import RUN_SETUP_S, StepCosts, estimate, schedule_wall
+from mjadapt.bench.estimate import RUN_SETUP_S, WORKER_START_S, StepCosts, estimate, schedule_wall
 from mjadapt.bench.jobs import Job, Plan
 
 
@@ -49,7 +49,7 @@ def test_costs_are_the_median_per_step_and_fall_back_by_task_ratio(tmp_path):
     e = estimate(Plan(main=jobs, sweep=[], methods=["grid", "cem"], skipped_methods={}), c, jobs=2)
     one = RUN_SETUP_S + 50 * (0.02 + 0.1)
     assert e.runs == 3 and e.compute_s == pytest.approx(3 * one)
-    assert e.wall_s == pytest.approx(2 * one)          # three equal runs on two workers
+    assert e.wall_s == pytest.approx(2 * one + WORKER_START_S)   # three equal runs on two workers
     assert not e.unmeasured
 
 

@@ -130,6 +130,18 @@ def estimate_bench(tasks: list[str] | None = None, methods: list[str] | None = N
             + ("" if scaling is not None else "\n  then the scaling table (not measured for this configuration)"))
 
 
+def _predicted(pending: list[Job], out: Path, jobs) -> str:
+    """The pending runs' predicted wall time, from this folder's earlier costs or ./results'."""
+    from mjadapt.bench import estimate as est
+
+    folder = out if (out / "summary.csv").is_file() else Path("results")
+    costs = est.StepCosts.from_folder(folder)
+    e = est.estimate(Plan(main=pending, sweep=[], methods=[], skipped_methods={}), costs,
+                     max(1, jobs or os.cpu_count() or 1))
+    return (f"{e.runs} runs to go, predicted {est.duration(e.wall_s)} wall "
+            f"(costs per step from {costs.source or 'the rough default table'})")
+
+
 def _run_plan(out: Path, p: Plan, quick: bool, jobs, progress: bool, scaling, fresh: bool, backend: str,
               address, t_start: float, compare_with) -> Path:
     """The planned runs into ``out`` (claimed), then the scaling table and the report."""
@@ -144,6 +156,8 @@ def _run_plan(out: Path, p: Plan, quick: bool, jobs, progress: bool, scaling, fr
     reused = len(p.jobs) - len(pending)
     if progress and reused:
         print(f"bench: {reused} of {len(p.jobs)} runs already finished in {runs_dir}; resuming")
+    if progress and pending:
+        print(f"bench: {_predicted(pending, out, jobs)}")
 
     scaling_conf = None
     if scaling:

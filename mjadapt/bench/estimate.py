@@ -5,7 +5,8 @@ A bench is many (task, variant, seed) runs, each stepping every method of its ro
 so the model is: per-step seconds of (task, method) measured in a finished bench folder
 (the median over its rows of ``wall_s / steps`` in summary.csv, maps.csv and sweep.csv),
 falling back to the same method on another task scaled by the tasks' ratio, then to the
-rough per-optimiser table the scheduler orders unseen jobs by; plus a fixed set-up per run.
+rough per-optimiser table the scheduler orders unseen jobs by; plus a fixed set-up per run
+and the workers' start.
 The runs are then scheduled as the bench schedules them (longest first onto ``jobs``
 workers), which gives the wall time. The scaling table is left out (its own ``wall_s``
 in scaling.json when the configuration matches).
@@ -26,6 +27,8 @@ from mjadapt.bench.jobs import Job, Plan, method_cost_ms
 COST_FILES = ("summary.csv", "maps.csv", "sweep.csv")
 #: Set-up seconds per run (tau_opt, loading pi* and the surrogates; measured ~3-5 s).
 RUN_SETUP_S = 4.0
+#: Seconds a worker takes to start (importing torch, MuJoCo, the solvers: 10-20 s measured).
+WORKER_START_S = 15.0
 
 
 @dataclass
@@ -120,8 +123,8 @@ def estimate(plan: Plan, costs: StepCosts, jobs: int) -> Estimate:
         durations.append(d)
         n, s = by_task.get(job.task, (0, 0.0))
         by_task[job.task] = (n + 1, s + d)
-    return Estimate(len(durations), sum(durations), schedule_wall(durations, jobs), jobs, by_task,
-                    unmeasured)
+    wall = schedule_wall(durations, jobs) + (WORKER_START_S if durations else 0.0)
+    return Estimate(len(durations), sum(durations), wall, jobs, by_task, unmeasured)
 
 
 def scaling_seconds(folder: Path, config: dict) -> float | None:
