@@ -3,6 +3,7 @@
     python -m mjadapt.profile [TASK] [--method M]... [--steps N] [--record] [--out FILE.md]
     python -m mjadapt.profile car --theorem1 [--steps N]   # paper-sdp+cmp against a naive Theorem 1
     python -m mjadapt.profile car --oracle-search [--steps N] [--seed S]   # sim-oracle before/after
+    python -m mjadapt.profile car --mppi-peer [--steps N] [--seed S]   # mppi@10 against pytorch-mppi
 
 Runs ``mjadapt run`` in-process with timers wrapped around the components of
 the per-step loop (program build, bounds, parameter update, cvxpy's
@@ -305,12 +306,19 @@ def main(argv=None) -> int:
                     help="instead: paper-sdp+cmp's decision time against a naive cvxpy Theorem 1")
     ap.add_argument("--oracle-search", action="store_true",
                     help="instead: sim-oracle's decision before/after, step by step (mjadapt.profile_oracle)")
+    ap.add_argument("--mppi-peer", action="store_true",
+                    help="instead: mppi@H against pytorch-mppi on the same states (mjadapt.profile_peer)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--horizon", type=int, default=10, help="with --oracle-search: sim-oracle@H")
+    ap.add_argument("--horizon", type=int, default=10, help="with --oracle-search / --mppi-peer: H")
     args = ap.parse_args(argv)
     methods = args.method or ["paper-sdp", "lifted-sdp", "grid", "pso"]
     command = "python -m mjadapt.profile " + " ".join(argv or sys.argv[1:])
-    if args.oracle_search:
+    if args.mppi_peer:
+        from mjadapt import profile_peer   # needs the optional pytorch-mppi (the `peer` extra)
+
+        r = profile_peer.mppi_against_peer(args.task, args.steps, args.seed, args.horizon)
+        text = profile_peer.markdown(command, args.task, r, os.getloadavg()[0])
+    elif args.oracle_search:
         from mjadapt import profile_oracle
 
         r = profile_oracle.oracle_against_dense(args.task, args.steps, args.seed, args.horizon)
