@@ -39,7 +39,8 @@ from mjadapt import run as run_mod
 from mjadapt.adapters import planners
 from mjadapt.adapters.base import Objective, SearchBox, StepInput
 
-PLANNERS = ("mjadapt", "pytorch-mppi")
+#: ours; the peer as published (its control cost on); the peer on exactly our cost (control cost off)
+PLANNERS = ("mjadapt", "pytorch-mppi", "pytorch-mppi-matched")
 
 
 def _peer_class():
@@ -70,9 +71,9 @@ def replay(states: np.ndarray):
 class PeerMppi:
     """pytorch-mppi's MPPI set up as mjadapt's ``mppi@H`` on one task (``context``)."""
 
-    def __init__(self, context, horizon: int, torch_mu=None):
+    def __init__(self, context, horizon: int, torch_mu=None, control_cost: bool = True):
         spec = context.task.adapter
-        self.context, self.horizon = context, horizon
+        self.context, self.horizon, self.control_cost = context, horizon, control_cost
         self.samples, self.iterations = spec.mppi_samples, spec.mppi_iterations
         self.noise_std, self.temperature = spec.mppi_noise_std, spec.mppi_temperature
         self.torch_mu = torch_mu if torch_mu is not None else context.surrogates.mu_model
@@ -93,6 +94,8 @@ class PeerMppi:
                                  num_samples=self.samples, horizon=self.horizon,
                                  terminal_state_cost=self._sequence_cost)
             self.ctrl.temperature, self._width = self.temperature, width
+            if not self.control_cost:   # the sample's cost is then exactly our objective
+                self.ctrl._compute_action_cost = torch.zeros_like
         return self.ctrl
 
     def _dynamics(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -128,20 +131,26 @@ class PeerMppi:
         return self.plan
 
 
-def plan_both(ours: planners.MppiPlanner, peer: PeerMppi, step: StepInput, objective: Objective,
-              first: str = "mjadapt") -> dict:
-    """Both planners' decisions on one step, ``first`` first: {name: {plan, wall, cpu, cost}}
-    plus ``hold``, the sequence cost of pi*(s_t) held H steps (in the box)."""
-    box = step.box
-    predict = ours.predictor()
+def make_peers(context, horizon: int) -> dict[str, PeerMppi]:
+    """The two peers of PLANNERS[1:]: as published, and with its control cost off."""
+    return {PLANNERS[1]: PeerMppi(context, horizon), PLANNERS[2]: PeerMppi(context, horizon, control_cost=False)}
+
+
+def plan_all(ours: planners.MppiPlanner, peers: dict[str, PeerMppi], step: StepInput, objective: Objective,
+             rotate: int = 0) -> dict:
+    """Every planner's decision on one step, in PLANNERS order rotated by ``rotate`` (so load
+    falls on all alike): {name: {plan, wall, cpu, cost}} plus ``hold``, the sequence cost of
+    pi*(s_t) held H steps (in the box)."""
+    box, predict = step.box, ours.predictor()
+    order = PLANNERS[rotate % len(PLANNERS):] + PLANNERS[:rotate % len(PLANNERS)]
     out = {}
-    for name in (PLANNERS if first == PLANNERS[0] else PLANNERS[::-1]):
+    for name in order:
         t0, c0 = time.perf_counter(), time.process_time()
-        if name == "mjadapt":
+        if name == PLANNERS[0]:
             ours.propose(step, objective)
             plan = ours.plan                        # propose keeps its (H, m) plan
         else:
-            plan = peer.propose(step, objective, box)
+            plan = peers[name].propose(step, objective, box)
         wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
         out[name] = {"plan": np.array(plan), "wall": wall, "cpu": cpu,
                      "cost": float(objective.sequence(predict, plan[None])[0])}
@@ -151,24 +160,23 @@ def plan_both(ours: planners.MppiPlanner, peer: PeerMppi, step: StepInput, objec
 
 
 def mppi_against_peer(task_id: str = "car", steps: int = 100, seed: int = 0, horizon: int = 10) -> dict:
-    """{planner: {wall, cpu: {median, p95}, cost: {median}}, ratios, how often each plans
-    better, steps timed}: one ``mppi@H`` episode, both planners on each of its states."""
+    """{planner: {wall, cpu, cost: {median, p95}, ratios to ours, steps with a lower objective
+    than ours and than pi* held}}, plus pi* held's objective, the budget and the steps timed:
+    one ``mppi@H`` episode, every planner on each of its states."""
     torch.set_num_threads(1)
     rec = {name: {"wall": [], "cpu": [], "cost": []} for name in PLANNERS}
-    hold = []
+    hold, budget = [], {}
     orig = planners.MppiPlanner.propose
-    peers: dict[int, PeerMppi] = {}
-    budget = {}
+    peers: dict[int, dict] = {}
 
     def propose(self, step, objective):
         if self.model != "mu":
             return orig(self, step, objective)
-        peer = peers.get(id(self))
-        if peer is None or step.k == 0:
-            peer = peers[id(self)] = PeerMppi(self.context, self.horizon)
+        if id(self) not in peers or step.k == 0:
+            peers[id(self)] = make_peers(self.context, self.horizon)
         planners.MppiPlanner.propose = orig         # ours as it is, inside the timer
         try:
-            r = plan_both(self, peer, step, objective, PLANNERS[step.k % 2])
+            r = plan_all(self, peers[id(self)], step, objective, step.k)
         finally:
             planners.MppiPlanner.propose = propose
         for name in PLANNERS:
@@ -179,8 +187,8 @@ def mppi_against_peer(task_id: str = "car", steps: int = 100, seed: int = 0, hor
         budget["text"] = (f"H = {self.horizon}, {spec.mppi_samples} samples x {spec.mppi_iterations} "
                           f"iterations, noise {spec.mppi_noise_std} x box width, temperature "
                           f"{spec.mppi_temperature} x cost spread, action_box = {spec.action_box}")
-        self.plan = r["mjadapt"]["plan"]
-        return planners.Decision(self.plan[0].copy(), info={"cost": r["mjadapt"]["cost"]})
+        self.plan = r[PLANNERS[0]]["plan"]
+        return planners.Decision(self.plan[0].copy(), info={"cost": r[PLANNERS[0]]["cost"]})
 
     planners.MppiPlanner.propose = propose
     try:
@@ -191,16 +199,16 @@ def mppi_against_peer(task_id: str = "car", steps: int = 100, seed: int = 0, hor
         planners.MppiPlanner.propose = orig
     skip = min(3, len(hold) // 4)      # the first decisions warm up torch and numpy
     stat = lambda v: {"median": float(np.median(v[skip:])), "p95": float(np.percentile(v[skip:], 95))}
-    res = {name: {"wall": stat(r["wall"]), "cpu": stat(r["cpu"]), "cost": stat(r["cost"])}
-           for name, r in rec.items()}
-    ours, peer = (np.asarray(rec[n]["cost"][skip:]) for n in PLANNERS)
-    h = np.asarray(hold[skip:])
+    h, ours = np.asarray(hold[skip:]), np.asarray(rec[PLANNERS[0]]["cost"][skip:])
+    res = {}
+    for name, r in rec.items():
+        c = np.asarray(r["cost"][skip:])
+        res[name] = {"wall": stat(r["wall"]), "cpu": stat(r["cpu"]), "cost": stat(r["cost"]),
+                     "below_hold": int((c < h).sum()), "below_ours": int((c < ours).sum()),
+                     "cost_ratio_median": float(np.median(c / np.maximum(ours, 1e-300)))}
+        for key in ("wall", "cpu"):
+            res[name][f"ratio_{key}"] = res[name][key]["median"] / float(np.median(rec[PLANNERS[0]][key][skip:]))
     res["hold"] = stat(hold)
-    res["ratio_wall"] = res["pytorch-mppi"]["wall"]["median"] / res["mjadapt"]["wall"]["median"]
-    res["ratio_cpu"] = res["pytorch-mppi"]["cpu"]["median"] / res["mjadapt"]["cpu"]["median"]
-    res["cost_ratio_median"] = float(np.median(peer / np.maximum(ours, 1e-300)))
-    res["peer_better"], res["ours_better"] = int((peer < ours).sum()), int((ours < peer).sum())
-    res["below_hold"] = {"mjadapt": int((ours < h).sum()), "pytorch-mppi": int((peer < h).sum())}
     res["steps_timed"], res["budget"] = len(h), budget.get("text", "")
     return res
 
@@ -208,15 +216,16 @@ def mppi_against_peer(task_id: str = "car", steps: int = 100, seed: int = 0, hor
 def markdown(command: str, task_id: str, r: dict, load: float) -> str:
     n = r["steps_timed"]
     lines = [f"`{command}` (load {load:.1f}, {n} decisions timed; {r['budget']})", "",
-             "| planner | wall ms median (p95) | CPU ms median (p95) | objective median (p95) | "
-             "below pi*-hold |", "|---|---:|---:|---:|---:|"]
+             "| planner | wall ms median (p95) | CPU ms median (p95) | wall x ours | CPU x ours | "
+             "objective median (p95) | objective x ours (median) | lower than ours | lower than pi* held |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name in PLANNERS:
         v = r[name]
         lines.append(f"| {name} | {v['wall']['median']:.2f} ({v['wall']['p95']:.2f}) | "
-                     f"{v['cpu']['median']:.2f} ({v['cpu']['p95']:.2f}) | "
-                     f"{v['cost']['median']:.4g} ({v['cost']['p95']:.4g}) | {r['below_hold'][name]}/{n} |")
-    lines.append(f"| pi* held H steps | | | {r['hold']['median']:.4g} ({r['hold']['p95']:.4g}) | |")
-    lines += ["", f"pytorch-mppi / mjadapt: wall {r['ratio_wall']:.2f}x, CPU {r['ratio_cpu']:.2f}x; "
-              f"objective (median of per-step ratios) {r['cost_ratio_median']:.3f}x; lower objective: "
-              f"pytorch-mppi on {r['peer_better']}/{n} steps, mjadapt on {r['ours_better']}/{n}"]
+                     f"{v['cpu']['median']:.2f} ({v['cpu']['p95']:.2f}) | {v['ratio_wall']:.2f} | "
+                     f"{v['ratio_cpu']:.2f} | {v['cost']['median']:.4g} ({v['cost']['p95']:.4g}) | "
+                     f"{v['cost_ratio_median']:.4f} | {v['below_ours']}/{n} | {v['below_hold']}/{n} |")
+    lines.append(f"| pi* held H steps | | | | | {r['hold']['median']:.4g} ({r['hold']['p95']:.4g}) | | | |")
+    lines += ["", "`pytorch-mppi`: the library as published (its control cost lambda u' Sigma^-1 eps on each "
+              "sample); `-matched`: the same with that term off, so it minimises exactly our objective."]
     return "\n".join(lines) + "\n"
