@@ -3,8 +3,8 @@ sample budget, action box, noise and cost (issue #35).
 
     python -m mjadapt.profile TASK --mppi-peer [--steps N] [--seed S] [--horizon H]
 
-Runs one ``mppi@H`` episode (the task's deploy surrogates) and, at every step, plans twice on
-the same live state, in alternating order (so a shared machine's load falls on both alike):
+Runs one ``mppi@H`` episode (the task's deploy surrogates) and, at every step, plans three times
+on the same live state, in rotating order (so a shared machine's load falls on all alike):
 
 * ``mjadapt``: our planner's decision as ``MppiPlanner.propose`` makes it (numpy, the
   surrogate's numpy forward);
@@ -12,12 +12,16 @@ the same live state, in alternating order (so a shared machine's load falls on b
   ``torch.no_grad``), ``mppi_samples`` samples, horizon H, ``mppi_iterations`` calls of
   ``command(state, shift_nominal_trajectory=False)`` per decision, noise
   N(0, diag(mppi_noise_std x box width)^2), controls clamped to the step's action box, and
-  our :meth:`Objective.sequence` as its cost (see :class:`PeerMppi`).
+  our :meth:`Objective.sequence` as its cost (see :class:`PeerMppi`), as published: its
+  control cost on each sample;
+* ``pytorch-mppi-matched``: the same with that control cost off, so that each sample's cost
+  is exactly our objective.
 
 Both warm-start alike: the own previous plan shifted by one (last action repeated), pi*(s_0)
 held on the first step. The episode applies ours, so both are judged on the states our MPPI
 visited. What cannot match exactly (said in the report too): the peer adds its control cost
-lambda sum u' Sigma^-1 eps (Williams et al. 2017) to every sample's cost, does not keep the
+lambda sum u' Sigma^-1 eps (Williams et al. 2017) to every sample's cost (computed before the
+rollout, so with the previous iteration's lambda; ``-matched`` turns it off), does not keep the
 unperturbed plan among its samples, clamps to the box element-wise (a declared slew-rate
 limit is applied to its final plan only) and skips our final cost evaluation. Its
 temperature follows our rule (``mppi_temperature`` x the batch's cost spread, median - min)
@@ -49,12 +53,15 @@ def _peer_class():
     from pytorch_mppi import MPPI
 
     class SpreadTemperatureMPPI(MPPI):
-        """lambda = temperature x (median - min) of the batch's costs, as ``planners._mppi_mean``."""
+        """lambda = temperature x (median - min) of the batch's objective values, as
+        ``planners._mppi_mean`` (``cost_spread`` is set by the cost; not the spread of the
+        library's total, whose control cost scales with lambda: lambda would feed on itself
+        and overflow within a few steps, as a first version did on car2)."""
 
-        temperature = 0.5
+        temperature, cost_spread = 0.5, 0.0
 
         def _compute_weighting(self, cost_total):
-            spread = float(torch.median(cost_total) - torch.min(cost_total))
+            spread = self.cost_spread
             self.lambda_ = self.temperature * spread if spread > 0 else 1.0
             return super()._compute_weighting(cost_total)
 
@@ -107,7 +114,9 @@ class PeerMppi:
     def _sequence_cost(self, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Our Objective.sequence of the peer's rollout ((1, K, H, n) states, (1, K, H, m) actions)."""
         s, a = states[0].numpy(), actions[0].numpy()
-        return torch.from_numpy(self.objective.sequence(replay(s), a))
+        c = self.objective.sequence(replay(s), a)
+        self.ctrl.cost_spread = float(np.median(c) - c.min())
+        return torch.from_numpy(c)
 
     def nominal(self, step: StepInput) -> np.ndarray:
         """The warm start, by the rule of ``SequencePlanner.nominal``."""
@@ -205,7 +214,9 @@ def mppi_against_peer(task_id: str = "car", steps: int = 100, seed: int = 0, hor
         c = np.asarray(r["cost"][skip:])
         res[name] = {"wall": stat(r["wall"]), "cpu": stat(r["cpu"]), "cost": stat(r["cost"]),
                      "below_hold": int((c < h).sum()), "below_ours": int((c < ours).sum()),
-                     "cost_ratio_median": float(np.median(c / np.maximum(ours, 1e-300)))}
+                     "nonfinite": int((~np.isfinite(c)).sum()),
+                     "cost_ratio_median": float(np.median(c / np.maximum(ours, 1e-300))),
+                     "minus_ours_median": float(np.median(c - ours)), "gain_median": float(np.median(h - c))}
         for key in ("wall", "cpu"):
             res[name][f"ratio_{key}"] = res[name][key]["median"] / float(np.median(rec[PLANNERS[0]][key][skip:]))
     res["hold"] = stat(hold)
@@ -217,15 +228,16 @@ def markdown(command: str, task_id: str, r: dict, load: float) -> str:
     n = r["steps_timed"]
     lines = [f"`{command}` (load {load:.1f}, {n} decisions timed; {r['budget']})", "",
              "| planner | wall ms median (p95) | CPU ms median (p95) | wall x ours | CPU x ours | "
-             "objective median (p95) | objective x ours (median) | lower than ours | lower than pi* held |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "objective median (p95) | J - J_ours median | J_hold - J median | lower than ours | "
+             "lower than pi* held |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name in PLANNERS:
         v = r[name]
         lines.append(f"| {name} | {v['wall']['median']:.2f} ({v['wall']['p95']:.2f}) | "
                      f"{v['cpu']['median']:.2f} ({v['cpu']['p95']:.2f}) | {v['ratio_wall']:.2f} | "
                      f"{v['ratio_cpu']:.2f} | {v['cost']['median']:.4g} ({v['cost']['p95']:.4g}) | "
-                     f"{v['cost_ratio_median']:.4f} | {v['below_ours']}/{n} | {v['below_hold']}/{n} |")
-    lines.append(f"| pi* held H steps | | | | | {r['hold']['median']:.4g} ({r['hold']['p95']:.4g}) | | | |")
+                     f"{v['minus_ours_median']:.2e} | {v['gain_median']:.2e} | {v['below_ours']}/{n} | "
+                     f"{v['below_hold']}/{n} |" + (f" ({v['nonfinite']} non-finite)" if v["nonfinite"] else ""))
+    lines.append(f"| pi* held H steps | | | | | {r['hold']['median']:.4g} ({r['hold']['p95']:.4g}) | | | | |")
     lines += ["", "`pytorch-mppi`: the library as published (its control cost lambda u' Sigma^-1 eps on each "
               "sample); `-matched`: the same with that term off, so it minimises exactly our objective."]
     return "\n".join(lines) + "\n"
