@@ -15,7 +15,10 @@ on the same live state, in rotating order (so a shared machine's load falls on a
   our :meth:`Objective.sequence` as its cost (see :class:`PeerMppi`), as published: its
   control cost on each sample;
 * ``pytorch-mppi-matched``: the same with that control cost off, so that each sample's cost
-  is exactly our objective.
+  is exactly our objective;
+* ``pytorch-mppi-matched-np``: as ``-matched``, its dynamics mu_NN's numpy forward (the one
+  ours rolls; torch tensors in and out), which separates the library's own overhead from
+  torch's per-call cost on batches of 64 (docs/design.md: why the project has numpy forwards).
 
 Both warm-start alike: the own previous plan shifted by one (last action repeated), pi*(s_0)
 held on the first step. The episode applies ours, so both are judged on the states our MPPI
@@ -43,8 +46,9 @@ from mjadapt import run as run_mod
 from mjadapt.adapters import planners
 from mjadapt.adapters.base import Objective, SearchBox, StepInput
 
-#: ours; the peer as published (its control cost on); the peer on exactly our cost (control cost off)
-PLANNERS = ("mjadapt", "pytorch-mppi", "pytorch-mppi-matched")
+#: ours; the peer as published (its control cost on); the peer on exactly our cost (control cost
+#: off); the same rolling mu_NN's numpy forward (the one ours uses) instead of its torch module
+PLANNERS = ("mjadapt", "pytorch-mppi", "pytorch-mppi-matched", "pytorch-mppi-matched-np")
 
 
 def _peer_class():
@@ -78,9 +82,11 @@ def replay(states: np.ndarray):
 class PeerMppi:
     """pytorch-mppi's MPPI set up as mjadapt's ``mppi@H`` on one task (``context``)."""
 
-    def __init__(self, context, horizon: int, torch_mu=None, control_cost: bool = True):
+    def __init__(self, context, horizon: int, torch_mu=None, control_cost: bool = True,
+                 numpy_dynamics: bool = False):
         spec = context.task.adapter
         self.context, self.horizon, self.control_cost = context, horizon, control_cost
+        self.numpy_mu = context.surrogates.mu if numpy_dynamics else None
         self.samples, self.iterations = spec.mppi_samples, spec.mppi_iterations
         self.noise_std, self.temperature = spec.mppi_noise_std, spec.mppi_temperature
         self.torch_mu = torch_mu if torch_mu is not None else context.surrogates.mu_model
@@ -106,6 +112,8 @@ class PeerMppi:
         return self.ctrl
 
     def _dynamics(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        if self.numpy_mu is not None:
+            return torch.from_numpy(self.numpy_mu(s.numpy(), a.numpy()))
         return self.torch_mu(s, a)
 
     def _running_cost(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
@@ -141,8 +149,9 @@ class PeerMppi:
 
 
 def make_peers(context, horizon: int) -> dict[str, PeerMppi]:
-    """The two peers of PLANNERS[1:]: as published, and with its control cost off."""
-    return {PLANNERS[1]: PeerMppi(context, horizon), PLANNERS[2]: PeerMppi(context, horizon, control_cost=False)}
+    """The peers of PLANNERS[1:]: as published, with its control cost off, and that on the numpy mu_NN."""
+    return {PLANNERS[1]: PeerMppi(context, horizon), PLANNERS[2]: PeerMppi(context, horizon, control_cost=False),
+            PLANNERS[3]: PeerMppi(context, horizon, control_cost=False, numpy_dynamics=True)}
 
 
 def plan_all(ours: planners.MppiPlanner, peers: dict[str, PeerMppi], step: StepInput, objective: Objective,
@@ -239,5 +248,6 @@ def markdown(command: str, task_id: str, r: dict, load: float) -> str:
                      f"{v['below_hold']}/{n} |" + (f" ({v['nonfinite']} non-finite)" if v["nonfinite"] else ""))
     lines.append(f"| pi* held H steps | | | | | {r['hold']['median']:.4g} ({r['hold']['p95']:.4g}) | | | | |")
     lines += ["", "`pytorch-mppi`: the library as published (its control cost lambda u' Sigma^-1 eps on each "
-              "sample); `-matched`: the same with that term off, so it minimises exactly our objective."]
+              "sample); `-matched`: the same with that term off, so it minimises exactly our objective; "
+              "`-np`: that rolling mu_NN's numpy forward instead of its torch module."]
     return "\n".join(lines) + "\n"

@@ -105,8 +105,11 @@ def test_both_planners_beat_pi_star_held_on_the_same_states_and_box(car):
             assert np.all(plan >= box.plan_low - 1e-12) and np.all(plan <= box.plan_high + 1e-12)
         # on our exact objective both planners improve on pi* held (the published peer's control
         # cost pulls its plan towards u = 0, so it need not: reported, not asserted)
-        for name in (PLANNERS[0], "pytorch-mppi-matched"):
+        for name in (PLANNERS[0], "pytorch-mppi-matched", "pytorch-mppi-matched-np"):
             assert r[name]["cost"] < 0.8 * r["hold"], (name, k, r[name]["cost"], r["hold"])
+        # the same seeded noise through mu_NN's torch module or its numpy forward: the same plan
+        np.testing.assert_allclose(r["pytorch-mppi-matched-np"]["plan"], r["pytorch-mppi-matched"]["plan"],
+                                   atol=1e-9)
         # the peer is seeded per step: the same step gives the same plan
         again = PeerMppi(ctx, H, control_cost=False).propose(step, objective, box)
         np.testing.assert_array_equal(again, r["pytorch-mppi-matched"]["plan"])
