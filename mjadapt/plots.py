@@ -305,7 +305,7 @@ def sweep(path: Path, task, param: str, rows: list[dict], deploy_value: float | 
     ax.set_xlabel(label(param))
     ax.set_ylabel(f"mean {ERROR_LABEL}")
     ax.set_title(f"{task.id}: shift sweep of {param}, {seeds} seed{'s' if seeds > 1 else ''}"
-                 + (" (mean, min–max shaded)" if seeds > 1 else "") + "; surrogates of the deploy variant",
+                 + (" (mean, min–max shaded)" if seeds > 1 else "") + "; surrogates fixed at deploy, ~online from nominal",
                  fontsize=10)
     ax.grid(alpha=0.3, which="both")
     _legend_right(ax, title=f"{len(shown)} of {len(per)} methods:\nnone and each family's best"
