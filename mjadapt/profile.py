@@ -316,7 +316,11 @@ def main(argv=None) -> int:
     if args.mppi_peer:
         from mjadapt import profile_peer   # needs the optional pytorch-mppi (the `peer` extra)
 
-        r = profile_peer.mppi_against_peer(args.task, args.steps, args.seed, args.horizon)
+        try:
+            r = profile_peer.mppi_against_peer(args.task, args.steps, args.seed, args.horizon)
+        except ImportError as err:
+            print(f"mjadapt.profile: {err}", file=sys.stderr)
+            return 2
         text = profile_peer.markdown(command, args.task, r, os.getloadavg()[0])
     elif args.oracle_search:
         from mjadapt import profile_oracle

@@ -54,7 +54,10 @@ PLANNERS = ("mjadapt", "pytorch-mppi", "pytorch-mppi-matched", "pytorch-mppi-mat
 def _peer_class():
     """pytorch_mppi.MPPI with our temperature rule (imported here: an optional dependency,
     the ``peer`` extra)."""
-    from pytorch_mppi import MPPI
+    try:
+        from pytorch_mppi import MPPI
+    except ImportError as err:
+        raise ImportError(f"--mppi-peer needs pytorch-mppi ({err}): pip install 'mjadapt[peer]'") from err
 
     class SpreadTemperatureMPPI(MPPI):
         """lambda = temperature x (median - min) of the batch's objective values, as
@@ -182,6 +185,7 @@ def mppi_against_peer(task_id: str = "car", steps: int = 100, seed: int = 0, hor
     than ours and than pi* held}}, plus pi* held's objective, the budget and the steps timed:
     one ``mppi@H`` episode, every planner on each of its states."""
     torch.set_num_threads(1)
+    _peer_class()                       # fail here, before the episode, if pytorch-mppi is absent
     rec = {name: {"wall": [], "cpu": [], "cost": []} for name in PLANNERS}
     hold, budget = [], {}
     orig = planners.MppiPlanner.propose
