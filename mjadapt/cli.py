@@ -205,6 +205,16 @@ def _cmd_bench(args) -> None:
     print(f"wrote {out / 'README.md'}")
 
 
+def seeds_arg(text: str):
+    """--seeds: a count K >= 1 or 'files' (each task file's [bench] seeds)."""
+    if text == "files":
+        return text
+    try:
+        return int(text)    # its range: validate_cli_args
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: a seed count K (seeds 0..K-1) or 'files'") from None
+
+
 def fresh_bench_dir() -> Path:
     """``./bench-<stamp>`` under the working directory, never an existing folder."""
     base = Path.cwd() / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -252,7 +262,7 @@ def validate_cli_args(args) -> None:
         raise TaskError(f"--seed {seed}: must be in [0, 2**32 - 1]")
     for attr, low, high in (("seeds", 1, 1000), ("jobs", 1, 1024)):
         value = getattr(args, attr, None)
-        if value is not None and not low <= value <= high:
+        if isinstance(value, int) and not low <= value <= high:
             raise TaskError(f"--{attr} {value}: must be in [{low}, {high}]")
     _check_out("--out", getattr(args, "out", None), getattr(args, "command", "run"))
     policy = getattr(args, "policy", None)
@@ -378,8 +388,10 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--tasks", nargs="+", metavar="TASK", help=_Lazy(lambda: f"task ids (default: all: {_task_list()})"))
     b.add_argument("--method", action="append", metavar="SPEC", help=_method_help("the default roster"))
     b.add_argument("--methods", nargs="+", help=argparse.SUPPRESS)  # deprecated alias of --method
-    b.add_argument("--seeds", type=int, metavar="K", help="seeds 0..K-1 for every task (default: each task file's [bench] seeds, "
-                        "3 unless it says; shift maps 1; --quick: 1)")
+    b.add_argument("--seeds", type=seeds_arg, metavar="K|files",
+                   help="seeds 0..K-1 for every task, or 'files': each task file's [bench] seeds, also with "
+                        "--quick (shift maps and sweep then 3) (default: the task files' seeds, shift maps 1; "
+                        "--quick: 1)")
     b.add_argument("--jobs", type=int, help="parallel runs (default: the number of cores)")
     b.add_argument("--out", metavar="DIR",
                    help="results folder; an existing one is resumed, so the committed results are "

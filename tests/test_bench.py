@@ -223,6 +223,17 @@ def test_quick_plan_runs_all_methods_with_short_horizons():
     assert re.fullmatch(r"[0-9a-f]{20}", full.main[0].key)
 
 
+def test_seeds_files_gives_each_task_its_own_seeds_in_quick_mode_and_keeps_the_runs_of_fewer_seeds():
+    """`--seeds files`: the task files' [bench] seeds with the quick horizons; a run it shares
+    with `--seeds 3` has the same config key, so the larger bench resumes the smaller one."""
+    files = bench_mod.plan(quick=True, seeds="files")
+    for t in {j.task for j in files.main}:
+        assert sorted(j.seed for j in files.main if j.task == t) == list(range(load_task(t).bench.seeds))
+    assert {j.seed for j in files.maps} == {0, 1, 2}
+    three = bench_mod.plan(quick=True, seeds=3)
+    assert {j.key for j in three.jobs} <= {j.key for j in files.jobs}
+
+
 def test_a_task_files_bench_table_shapes_its_plan_without_a_bench_edit(tmp_path, monkeypatch):
     """Quick horizon, default seeds and whether the full bench sweeps it: the task file says."""
     from mjadapt.paths import TASKS_DIR

@@ -74,7 +74,8 @@ def bench(tasks: list[str] | None = None, methods: list[str] | None = None,
     """Run (or resume) the benchmark into ``out`` and write its tables and plots; returns ``out``.
 
     tasks/methods: ids (default: all tasks; every available method). seeds: a count K
-    (seeds 0..K-1) or a list (default: each task's ``[bench] seeds``, quick 1), or a dict
+    (seeds 0..K-1), a list, ``"files"`` (each task's ``[bench] seeds``, also quick; the default
+    without quick; quick 1), or a dict
     {task id: count or list, "*": the others}. quick: one seed, short horizons (each task's
     ``[bench] quick_steps``), a 2-value sweep, the 4 corners of one map and a small scaling table.
     jobs: parallel workers of the local backend (default os.cpu_count(); 1 = in this

@@ -30,6 +30,8 @@ BENCH_VERSION = 1
 DEFAULT_SEEDS = BenchSpec().seeds
 #: Full mode: the shift maps' seeds (one 2000-step cruise episode per point, method, seed).
 DEFAULT_MAP_SEEDS = (0,)
+#: ``--seeds files``: each task file's ``[bench] seeds`` (also with --quick).
+TASK_FILE_SEEDS = "files"
 #: Methods of the shift sweep (those available and requested): fixed surrogates (deploy's)
 #: and ``~online`` ones (nominal's, learning during the episode) side by side.
 SWEEP_METHODS = ("none", "lifted-sdp+cmp", "grid@10", "cem@10", "lifted-sdp~online+cmp",
@@ -271,10 +273,12 @@ def plan(tasks=None, methods=None, seeds=None, quick=False, variants=None, steps
             s = parse_spec(m)
             optimiser_class(s.optimiser).check(task, s.horizon)
     mlist = list(dict.fromkeys(m for r in rosters.values() for m in r))
-    if seeds is None and not quick:   # the full default: the tasks' own (explicit seeds apply to maps too)
-        seeds = {**{t.id: t.bench.seeds for t in task_list}, "*": DEFAULT_SEEDS}
-        if map_seeds is None:
+    if seeds == TASK_FILE_SEEDS or (seeds is None and not quick):
+        # the tasks' own [bench] seeds; the full default runs its (many) maps on one seed, while
+        # "files" keeps the maps and sweep at DEFAULT_SEEDS (explicit seeds apply to maps too)
+        if seeds is None and map_seeds is None:
             map_seeds = list(DEFAULT_MAP_SEEDS)
+        seeds = {**{t.id: t.bench.seeds for t in task_list}, "*": DEFAULT_SEEDS}
     per_task = seeds if isinstance(seeds, dict) else {}
     seeds_ = seed_list(per_task.get("*") if per_task else seeds, quick)
     main, sweep_jobs, map_jobs, notes = [], [], [], []
