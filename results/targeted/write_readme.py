@@ -23,6 +23,8 @@ RUNS = [  # (folder, what it measures, the command)
      "mjadapt run car2 --method none --method lifted-sdp+cmp --method lifted-sdp@10 --method grid@10+cmp "
      "--method mppi@10 --method cem@10 --method icem@10 --method smppi@10"),
     ("car-off-road", "#30: the car's off-road variant with the safety methods", "mjadapt run car --variant off-road SAFETY"),
+    ("cruise-deploy-safe", "#30: cruise `deploy`, the full 200 s, with the safety methods",
+     "mjadapt run cruise SAFETY"),
     ("cruise-lead-brakes", "#30: cruise, the lead brakes", "mjadapt run cruise --variant lead-brakes SAFETY"),
     ("cruise-cut-in", "#30: cruise, a car cuts in", "mjadapt run cruise --variant cut-in SAFETY"),
     ("cruise-brake-hard", "#30: cruise, the lead brakes harder than the ego can", "mjadapt run cruise --variant brake-hard SAFETY"),
@@ -33,6 +35,12 @@ RUNS = [  # (folder, what it measures, the command)
      "mjadapt run cruise --variant lag-step --method none --method lifted-sdp+cmp --method lifted-sdp~online+cmp "
      "--method cem@10 --method cem@10~online"),
 ]
+#: The commit each run was made at (metrics.json does not carry it). The safety runs were
+#: remade after the arrest and model-domain conditions of +safe; the others are older, and
+#: the code they exercise did not change their numbers (see the header text).
+MADE_AT = {"car-off-road": "f032a55", "cruise-deploy-safe": "f032a55", "cruise-lead-brakes": "f032a55",
+           "cruise-cut-in": "f032a55", "cruise-brake-hard": "f032a55"}
+DEFAULT_COMMIT = "2d2a042"
 SAFETY = ("--method none --method none+safe --method grid@10 --method grid@10+safe --method cem@10 --method "
           "cem@10+safe --method lifted-sdp+cmp --method lifted-sdp+cmp+safe --method lifted-sdp@10 --method "
           "lifted-sdp@10+safe --method pso+cmp --method pso+cmp+safe")
@@ -46,9 +54,15 @@ COLS = [("collided", "collided"), ("min gap (m)", "min_gap_m"), ("hard violation
 
 L = ["# Targeted runs", "",
      "What `mjadapt bench --quick` leaves out (full horizons, the safety variants, the path objective, the",
-     "held-out setting, the scheduled shifts), one `mjadapt run` each, seed 0, made at git `2d2a042` (the",
-     "code after it changes no run's numbers: the quick bench at both commits agrees in every field but",
-     "timings and the wall-clock-budgeted PSO's). Each folder holds the run's",
+     "held-out setting, the scheduled shifts), one `mjadapt run` each, seed 0, made at the git commit each",
+     "section names. The safety runs are from `f032a55`, after `+safe`'s arrest and model-domain conditions",
+     "(the code since changes only documentation and the online module's docstring). The others are from",
+     "`2d2a042`: the quick bench at that commit and at `441941f` agreed in every field but timings and the",
+     "wall-clock-budgeted PSO's; after `441941f` only `+safe`, the bench's estimate, the profiler and",
+     "documentation changed (the shipped nominal artifacts are the bits the cache trained), none of which",
+     "these runs' methods use (on cruise the safety-check counts of a method without `+safe` would now",
+     "include the new conditions); `cem@10~online`'s lag-step collision (−63.63 m) was reproduced at",
+     "`84815bb`. Each folder holds the run's",
      "`metrics.json` (every field, docs/design.md §2.4); the tables below are written from them by",
      "`python results/targeted/write_readme.py results/targeted`. `SAFETY`",
      f"stands for the safety methods: `{SAFETY}`.", ""]
@@ -65,7 +79,7 @@ for name, what, cmd in RUNS:
             and not (k == "model" and all(r.get("online_update_ms_median") is None for r in runs))
             and not (k is None and none is None)]
     L += [f"## `{name}`: {what}", "", f"`{cmd.replace('SAFETY', SAFETY)}` ("
-          f"{d['steps']} steps, seed {d['seed']}, variant `{d['variant']}`)", "",
+          f"{d['steps']} steps, seed {d['seed']}, variant `{d['variant']}`, made at `{MADE_AT.get(name, DEFAULT_COMMIT)}`)", "",
           "| method | " + " | ".join(h for h, _ in cols) + " |", "|:---|" + "---:|" * len(cols)]
     for r in runs:
         cells = []
