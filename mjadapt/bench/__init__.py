@@ -122,13 +122,17 @@ def estimate_bench(tasks: list[str] | None = None, methods: list[str] | None = N
 
     p = plan(tasks, methods, seeds, quick, retrain=retrain, policy=policy)
     costs = est.StepCosts.from_folder(Path(cost_from))
-    workers = max(1, jobs or os.cpu_count() or 1)
-    text = est.estimate(p, costs, workers).text()
-    src = costs.source or "no finished bench there: the rough default table"
     scaling = est.scaling_seconds(Path(cost_from), SCALING_QUICK if quick else SCALING_FULL)
-    return (f"{text}\n  costs per step from {src}"
-            + ("" if scaling is None else f"\n  then the scaling table: {est.duration(scaling)} (measured)")
-            + ("" if scaling is not None else "\n  then the scaling table (not measured for this configuration)"))
+    return "\n".join([
+        est.estimate(p, costs, _workers(jobs)).text(),
+        f"  costs per step from {costs.source or 'no finished bench there: the rough default table'}",
+        "  then the scaling table: " + ("not measured for this configuration" if scaling is None
+                                         else f"{est.duration(scaling)} (measured)")])
+
+
+def _workers(jobs: int | None) -> int:
+    """The local backend's worker count: --jobs, else one per core."""
+    return max(1, jobs or os.cpu_count() or 1)
 
 
 def _predicted(pending: list[Job], out: Path, jobs) -> str:
@@ -137,8 +141,7 @@ def _predicted(pending: list[Job], out: Path, jobs) -> str:
 
     folder = out if (out / "summary.csv").is_file() else Path("results")
     costs = est.StepCosts.from_folder(folder)
-    e = est.estimate(Plan(main=pending, sweep=[], methods=[], skipped_methods={}), costs,
-                     max(1, jobs or os.cpu_count() or 1))
+    e = est.estimate(Plan(main=pending, sweep=[], methods=[], skipped_methods={}), costs, _workers(jobs))
     return (f"{e.runs} runs to go, predicted {est.duration(e.wall_s)} wall "
             f"(costs per step from {costs.source or 'the rough default table'})")
 
