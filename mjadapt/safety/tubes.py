@@ -40,6 +40,7 @@ import numpy as np
 from mjadapt import cache
 from mjadapt.scenarios import make_deployment_env
 from mjadapt.surrogates.data import track_action
+from mjadapt.surrogates.model import Surrogates, _embed_np
 
 TUBE_CODE_VERSION = "tubes-1"
 KIND = "tubes"
@@ -108,6 +109,58 @@ def rollout_centres(mu, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
     for k in range(actions.shape[1]):
         x = mu(x, actions[:, k])
         out[:, k] = x
+    return out
+
+
+def centre_roller(surrogates):
+    """``rollout_centres`` of ``surrogates.mu`` as a (states, actions) -> centres callable.
+
+    +safe rolls mu_NN H_s steps every step (twice where it intervenes): with a batch of
+    1-25 the cost is numpy's per-call overhead, not arithmetic. For the plain
+    Surrogates' mu (not a subclass that redefines it, e.g. the online ones) the rollout
+    runs the same operations in the same order on preallocated buffers -- bit for bit
+    the values of ``rollout_centres`` (tests/test_safety_speed.py), about twice as fast.
+    """
+    if type(surrogates).mu is not Surrogates.mu:
+        return lambda states, actions: rollout_centres(surrogates.mu, states, actions)
+    return lambda states, actions: _fast_rollout(surrogates._view("mu"), states, actions)
+
+
+def _fast_rollout(v: dict, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """surrogates.model._mu_np step by step with out= buffers (see ``centre_roller``)."""
+    s = np.asarray(states, float)
+    A = np.asarray(actions, float)
+    B, H, m = A.shape
+    n = s.shape[-1]
+    out = np.empty((B, H, n))
+    embed = v["embed"]
+    d = embed["lin"][0].shape[1] if embed is not None else n     # mu_NN's input state width
+    mean, std = v["in_mean"], v["in_std"]
+    xa = (A - mean[d:]) / std[d:]                                # the action columns, all k at once
+    x = np.empty((B, d + m))
+    xs = x[:, :d]
+    hs = [np.empty((B, w.shape[1])) for w, _ in v["hidden"]]
+    (wo, bo), skip = v["out"], v["skip"]
+    y = np.empty((B, wo.shape[1]))
+    z = np.empty_like(y) if skip is not None else None
+    for k in range(H):
+        np.subtract(_embed_np(embed, s) if embed is not None else s, mean[:d], out=xs)
+        np.divide(xs, std[:d], out=xs)
+        x[:, d:] = xa[:, k]
+        h = x
+        for (w, b), buf in zip(v["hidden"], hs):
+            np.matmul(h, w, out=buf)
+            np.add(buf, b, out=buf)
+            np.maximum(buf, 0.0, out=buf)
+            h = buf
+        np.matmul(h, wo, out=y)
+        np.add(y, bo, out=y)
+        if skip is not None:
+            np.matmul(x, skip, out=z)
+            np.add(y, z, out=y)
+        np.multiply(v["out_scale"], y, out=y)
+        s = out[:, k]
+        np.add(v["out_mean"], y, out=s)
     return out
 
 
