@@ -113,25 +113,35 @@ def rollout_centres(mu, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
 
 
 def centre_roller(surrogates):
-    """``rollout_centres`` of ``surrogates.mu`` as a (states, actions) -> centres callable.
+    """``rollout_centres`` of ``surrogates.mu`` as ``roll(states, actions, groups=None)``.
 
-    +safe rolls mu_NN H_s steps every step (twice where it intervenes): with a batch of
-    1-25 the cost is numpy's per-call overhead, not arithmetic. For the plain
-    Surrogates' mu (not a subclass that redefines it, e.g. the online ones) the rollout
-    runs the same operations in the same order on preallocated buffers -- bit for bit
-    the values of ``rollout_centres`` (tests/test_safety_speed.py), about twice as fast.
+    +safe rolls mu_NN H_s steps every step (twice where it intervenes: the proposal, then
+    the backup search's candidates): with batches of 1-25 the cost is numpy's per-call
+    overhead, not arithmetic. For the plain Surrogates' mu (not a subclass that redefines
+    it, e.g. the online ones) the rollout runs the same operations in the same order on
+    preallocated buffers. ``groups`` (row boundaries, e.g. (1,): row 0 and rows 1:)
+    rolls several batches in one loop -- the elementwise operations shared, each group's
+    matrix products its own BLAS call, so every group gets bit for bit the values of its
+    own ``rollout_centres`` call (BLAS rounds a batch of 1 differently from a batch of 24;
+    tests/test_safety_speed.py checks the equality).
     """
-    if type(surrogates).mu is not Surrogates.mu:
-        return lambda states, actions: rollout_centres(surrogates.mu, states, actions)
-    return lambda states, actions: _fast_rollout(surrogates._view("mu"), states, actions)
+    if getattr(type(surrogates), "mu", None) is not Surrogates.mu:
+        def roll(states, actions, groups=None):
+            cuts = [0, *(groups or ()), len(actions)]
+            return np.concatenate([rollout_centres(surrogates.mu, states[i:j], actions[i:j])
+                                   for i, j in zip(cuts[:-1], cuts[1:])])
+        return roll
+    return lambda states, actions, groups=None: _fast_rollout(surrogates._view("mu"), states, actions, groups)
 
 
-def _fast_rollout(v: dict, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+def _fast_rollout(v: dict, states: np.ndarray, actions: np.ndarray, groups=None) -> np.ndarray:
     """surrogates.model._mu_np step by step with out= buffers (see ``centre_roller``)."""
     s = np.asarray(states, float)
     A = np.asarray(actions, float)
     B, H, m = A.shape
     n = s.shape[-1]
+    cuts = [0, *(groups or ()), B]
+    rows = [slice(i, j) for i, j in zip(cuts[:-1], cuts[1:]) if j > i]
     out = np.empty((B, H, n))
     embed = v["embed"]
     d = embed["lin"][0].shape[1] if embed is not None else n     # mu_NN's input state width
@@ -143,20 +153,27 @@ def _fast_rollout(v: dict, states: np.ndarray, actions: np.ndarray) -> np.ndarra
     (wo, bo), skip = v["out"], v["skip"]
     y = np.empty((B, wo.shape[1]))
     z = np.empty_like(y) if skip is not None else None
+
+    def matmul(a, w, dest):
+        for r in rows:
+            np.matmul(a[r], w, out=dest[r])
+
     for k in range(H):
-        np.subtract(_embed_np(embed, s) if embed is not None else s, mean[:d], out=xs)
+        if embed is not None:
+            s = np.concatenate([_embed_np(embed, s[r]) for r in rows])
+        np.subtract(s, mean[:d], out=xs)
         np.divide(xs, std[:d], out=xs)
         x[:, d:] = xa[:, k]
         h = x
         for (w, b), buf in zip(v["hidden"], hs):
-            np.matmul(h, w, out=buf)
+            matmul(h, w, buf)
             np.add(buf, b, out=buf)
             np.maximum(buf, 0.0, out=buf)
             h = buf
-        np.matmul(h, wo, out=y)
+        matmul(h, wo, y)
         np.add(y, bo, out=y)
         if skip is not None:
-            np.matmul(x, skip, out=z)
+            matmul(x, skip, z)
             np.add(y, z, out=y)
         np.multiply(v["out_scale"], y, out=y)
         s = out[:, k]

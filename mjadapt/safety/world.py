@@ -34,7 +34,7 @@ import numpy as np
 from mjadapt.safety.constraints import build_constraints
 from mjadapt.safety.online import QuantileTracker
 from mjadapt.safety.spec import SafetySpec
-from mjadapt.safety.tubes import TubeModel, online_rate, rollout_centres
+from mjadapt.safety.tubes import TubeModel, centre_roller, online_rate
 from mjadapt.sdp.ellipsoids import minkowski_outer
 
 #: The data domain of mu_NN: the held-out states' range, widened by this fraction of it each side.
@@ -83,6 +83,7 @@ class WorldSets:
 
     def __init__(self, kit: SafetyKit, surrogates, low, high, steps: int, safe: bool = False):
         self.kit, self.mu, self.safe = kit, surrogates.mu, safe
+        self.roll = centre_roller(surrogates)
         self.model: TubeModel = kit.tubes
         self.H = self.model.horizon
         self.hard = kit.hard
@@ -113,6 +114,7 @@ class WorldSets:
         self.outside_domain = 0
         self.filter_ms: list[float] = []
         self._checked = None       # (action, margin, centres) of the plan the filter last checked
+        self._speculate = False    # the filter intervened last step: roll the search with the proposal
         self._now: dict | None = None
         self.last: dict | None = None   # the last decided step's sets (for the recording)
 
@@ -133,41 +135,58 @@ class WorldSets:
         x = np.asarray(state, float)[self.index]
         return bool(np.all((x >= self.domain[0]) & (x <= self.domain[1])))
 
-    def margins(self, state: np.ndarray, first: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    def margins(self, state: np.ndarray, first: np.ndarray, radius: float, groups=None
+                ) -> tuple[np.ndarray, np.ndarray]:
         """Worst hard-constraint margin over each plan's tube (<= 0: inside), and the centres (B, H, n).
         An ``arrest`` constraint adds the rise of its value over the tube's last step (<= 0: the
-        backup has stopped the approach by H_s), so the margin is the larger of the two."""
+        backup has stopped the approach by H_s), so the margin is the larger of the two.
+        ``groups``: row boundaries of batches checked in one rollout, each with exactly the
+        values of its own call (tubes.centre_roller)."""
         plans = self.plans(first)
         start = np.broadcast_to(np.asarray(state, float), (len(plans), len(state)))
-        centres = rollout_centres(self.mu, start, plans)
+        centres = self.roll(start, plans, groups)
         shapes = self.model.tube_shapes(radius)
-        worst = np.full(len(plans), -np.inf)
+        cuts = [0, *(groups or ()), len(plans)]
+        worst = np.concatenate([self._worst(centres[i:j], shapes) for i, j in zip(cuts[:-1], cuts[1:])])
+        return worst, centres
+
+    def _worst(self, centres: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+        worst = np.full(len(centres), -np.inf)
         for c in self.hard:
             worst = np.maximum(worst, c.sup(centres, shapes).max(axis=1))
         if self.H > 1:
             for c in self.arrest:
                 worst = np.maximum(worst, c.values(centres[:, -1]) - c.values(centres[:, -2]))
-        return worst, centres
+        return worst
 
     def filter(self, state: np.ndarray, proposal: np.ndarray, policy_action: np.ndarray
                ) -> tuple[np.ndarray, dict]:
         """+safe: the proposal if its plan certifies, else the certified candidate closest to it
         (the action box grid, the backup and pi*'s action, each continued with the backup),
         else the backup action ("hold": the least violating candidate). Outside mu_NN's data
-        domain nothing certifies."""
+        domain nothing certifies. Interventions come in runs: after one, the candidates are
+        rolled with the proposal in one loop (speed only: the same values either way)."""
         t0 = time.perf_counter()
         proposal = np.asarray(proposal, float).reshape(-1)
         radius = self.tube.radius
         inside = self.in_domain(state)
-        m0, c0 = self.margins(state, proposal[None], radius)
+        cands = None
+        if self._speculate:
+            cands = self._search(policy_action)
+            m_all, c_all = self.margins(state, np.vstack([proposal[None], cands]), radius, groups=(1,))
+            m0, c0 = m_all[:1], c_all[:1]
+        else:
+            m0, c0 = self.margins(state, proposal[None], radius)
         info = {"proposal": proposal.copy(), "certified": bool(inside and m0[0] <= 0), "intervened": False}
         action = proposal
         if info["certified"]:
             self._checked = (action, float(m0[0]), c0[0])
         else:
-            cands = np.vstack([self.candidates, np.clip(np.asarray(policy_action, float).reshape(1, -1),
-                                                        self.low, self.high)])
-            m, cen = self.margins(state, cands, radius)
+            if cands is None:
+                cands = self._search(policy_action)
+                m, cen = self.margins(state, cands, radius)
+            else:
+                m, cen = m_all[1:], c_all[1:]
             ok = (m <= 0) & inside
             if ok.any():
                 dist = np.linalg.norm((cands - proposal) / (self.high - self.low), axis=1)
@@ -180,8 +199,14 @@ class WorldSets:
             info.update(certified=bool(ok.any()), intervened=True)
             self.interventions += 1
             self._checked = (action, float(m[i]), cen[i])
+        self._speculate = info["intervened"]
         self.filter_ms.append((time.perf_counter() - t0) * 1e3)
         return action, info
+
+    def _search(self, policy_action: np.ndarray) -> np.ndarray:
+        """The backup search's candidates: the action box grid, the backup, pi*'s action."""
+        return np.vstack([self.candidates, np.clip(np.asarray(policy_action, float).reshape(1, -1),
+                                                   self.low, self.high)])
 
     # ------------------------------------------------------------------ the monitor
 
