@@ -154,9 +154,9 @@ def _fast_rollout(v: dict, states: np.ndarray, actions: np.ndarray, groups=None)
     y = np.empty((B, wo.shape[1]))
     z = np.empty_like(y) if skip is not None else None
 
-    def matmul(a, w, dest):
+    def matmul(a, w, dest):    # np.dot: the same BLAS product as ``@`` (tested), less dispatch
         for r in rows:
-            np.matmul(a[r], w, out=dest[r])
+            np.dot(a[r], w, out=dest[r])
 
     for k in range(H):
         if embed is not None:
