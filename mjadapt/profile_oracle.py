@@ -9,7 +9,9 @@ same live state, in rotating order (so a shared machine's load falls on all thre
   the controls written per candidate and per step, no memo;
 * ``dense``: the same meshes, each distinct candidate rolled out once (``memoised``) and a
   held action's controls written once where the task declares them step-independent;
-* ``descent``: as ``dense``, each mesh's argmin by descent (``lattice_search``).
+* ``descent``: as ``dense``, each mesh's argmin by descent (``lattice_search``);
+* ``serial``: as ``dense`` on a one-thread ``mujoco.rollout`` (threads lower wall time, not CPU:
+  ``dense`` against ``serial`` is what the rollout threads buy on this machine now).
 
 The episode applies ``before``'s action, so every variant is judged on the states the old
 oracle visited; ``identical`` counts the steps whose action equals ``before``'s bit for bit.
@@ -27,8 +29,9 @@ from mjadapt import envvars
 from mjadapt import run as run_mod
 from mjadapt.adapters import sim_oracle
 from mjadapt.adapters.search import grid_search, lattice_search
+from mjadapt.rollout import Rollout
 
-VARIANTS = ("before", "dense", "descent")
+VARIANTS = ("before", "dense", "descent", "serial")
 
 
 def oracle_against_dense(task_id: str = "car", steps: int = 100, seed: int = 0, horizon: int = 10) -> dict:
@@ -47,11 +50,15 @@ def oracle_against_dense(task_id: str = "car", steps: int = 100, seed: int = 0, 
         kw = {"refine_rounds": 2, "refine_points": 7, "max_points": 2_000}
         declared = ro.step_dependent if ro is not None else None
         out = {}
-        order = VARIANTS[step.k % 3:] + VARIANTS[:step.k % 3]
+        serial = _serial_rollout(self, step.env, ro)
+        n = len(VARIANTS)
+        order = VARIANTS[step.k % n:] + VARIANTS[:step.k % n]
         for name in order:
             if ro is not None:
                 ro.step_dependent = True if name == "before" else declared
+            self._ro = serial if name == "serial" else ro
             cost = self.cost(step, objective)
+            self._ro = ro
             if name == "before":
                 cost = cost.__wrapped__ if hasattr(cost, "__wrapped__") else cost
             t0, c0 = time.perf_counter(), time.process_time()
@@ -81,6 +88,16 @@ def oracle_against_dense(task_id: str = "car", steps: int = 100, seed: int = 0, 
     result.update(steps_timed=len(rec["before"]["wall"]), configured=configured.get("search"),
                   threads=configured.get("threads", envvars.rollout_threads()))
     return result
+
+
+def _serial_rollout(adapter, env, ro):
+    """A one-thread Rollout of the same env beside the adapter's (built once per env)."""
+    if ro is None:
+        return None
+    if getattr(adapter, "_profile_serial_env", None) is not env:
+        adapter._profile_serial = Rollout(env, threads=1)
+        adapter._profile_serial_env = env
+    return adapter._profile_serial
 
 
 def markdown(command: str, task_id: str, r: dict, load: float) -> str:

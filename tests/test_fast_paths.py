@@ -288,3 +288,48 @@ def test_rollouts_refuse_controls_they_cannot_precompute(monkeypatch):
     monkeypatch.setattr(type(env.task), "before_step", by_step)
     with pytest.raises(ValueError, match="step_dependent_controls = False"):
         Rollout(env, threads=1)
+
+
+def test_sim_oracle_decision_is_the_same_on_any_thread_count_and_the_reference_path():
+    """The oracle's whole car search (the grid and both refinements, H = 10) picks the same action
+    bit for bit on a two-thread rollout, a one-thread rollout and the reference path (every mesh
+    point rolled out, no memo, the controls written per step): thread scheduling and the
+    shortcuts only change the time."""
+    from mjadapt.adapters.base import Objective, StepInput
+    from mjadapt.adapters.search import grid_search
+    from mjadapt.adapters.sim_oracle import SimOracleAdapter
+    from mjadapt.rollout import Rollout
+    from mjadapt.scenarios import make_deployment_env
+
+    task = load_task("car")
+    env = make_deployment_env(task, seed=0, steps=50)
+    env.reset()
+    for a in (0.1, 0.2, -0.05):
+        env.step(np.array([a]))          # with process noise: a generic mid-course state
+    H = 10
+    obj = Objective(np.zeros(4), np.zeros((H, 4)) + [0.6, 0.15, 0.3, 0.95],
+                    prev_action=np.array([-0.05]), rate_weight=0.3)
+    step = StepInput(k=3, state=env.task.state(env.physics), policy_action=np.array([0.0]),
+                     target=obj.targets[0], state_set=None, env=env)
+    points = max(11, task.adapter.grid_points // 5)
+    box = (np.asarray(task.episode.action_low, float), np.asarray(task.episode.action_high, float))
+    before = env.physics.get_state().copy()
+    results = {}
+    for name, threads, reference in (("two", 2, False), ("one", 1, False), ("reference", 1, True)):
+        oracle = SimOracleAdapter.__new__(SimOracleAdapter)
+        oracle._ro, oracle._ro_env = Rollout(env, threads=threads), env
+        try:
+            if reference:
+                oracle._ro.step_dependent = True   # controls written per candidate and step
+            cost = oracle.cost(step, obj)
+            cost = cost.__wrapped__ if reference else cost
+            results[name] = grid_search(cost, *box, points, refine_rounds=2, refine_points=7,
+                                        max_points=2_000)
+        finally:
+            oracle._ro.close()
+    assert np.array_equal(env.physics.get_state(), before)   # the live env untouched
+    ref = results["reference"]
+    assert ref.evaluations == points + 14 and np.isfinite(ref.cost)
+    for name in ("two", "one"):
+        assert np.array_equal(results[name].action, ref.action), name
+        assert results[name].cost == ref.cost, name
