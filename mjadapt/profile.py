@@ -247,7 +247,7 @@ def theorem1_against_naive(task_id: str = "car", steps: int = 100, seed: int = 0
     from mjadapt.sdp import theorem1 as t1
 
     calls, naive = [], {}
-    times = {k: [] for k in ("decision", "theorem1", "naive", "decision_cpu", "naive_cpu")}
+    times = {k: [] for k in ("decision", "theorem1", "clarabel", "naive", "decision_cpu", "naive_cpu")}
     orig_solve, orig_act = t1.PaperSDP.solve, methods_mod.Method.act
 
     def solve_hook(self, *args, **kwargs):
@@ -274,6 +274,7 @@ def theorem1_against_naive(task_id: str = "car", steps: int = 100, seed: int = 0
             times["decision"].append(d.solve_ms)
             times["decision_cpu"].append(cpu)
             times["theorem1"].append(res.solve_ms)
+            times["clarabel"].append(res.solver_ms)   # the interior-point solve alone
         return d
 
     t1.PaperSDP.solve, methods_mod.Method.act = solve_hook, act_hook
@@ -288,6 +289,8 @@ def theorem1_against_naive(task_id: str = "car", steps: int = 100, seed: int = 0
            for k, v in times.items() if len(v) > skip}
     out["ratio_decision_over_naive"] = out["decision"]["median"] / out["naive"]["median"]
     out["ratio_theorem1_over_naive"] = out["theorem1"]["median"] / out["naive"]["median"]
+    # both paths hand Clarabel the same program: its solve time alone bounds the ratio from below
+    out["ratio_clarabel_over_naive"] = out["clarabel"]["median"] / out["naive"]["median"]
     out["ratio_decision_over_naive_cpu"] = out["decision_cpu"]["median"] / out["naive_cpu"]["median"]
     out["steps_timed"] = len(times["naive"]) - skip
     return out
@@ -334,6 +337,8 @@ def main(argv=None) -> int:
                 "| ms | median | p95 |\n|---|---:|---:|\n" + "\n".join(rows) + "\n\n"
                 f"decision / naive Theorem 1: {r['ratio_decision_over_naive']:.3f}x; "
                 f"Theorem 1 alone / naive: {r['ratio_theorem1_over_naive']:.3f}x; "
+                f"Clarabel's solve alone / naive (the floor of any path to the same program): "
+                f"{r['ratio_clarabel_over_naive']:.3f}x; "
                 f"decision / naive in process CPU time: {r['ratio_decision_over_naive_cpu']:.3f}x\n")
     elif args.ab:
         text = (f"`{command}` ({args.steps} steps, load {os.getloadavg()[0]:.1f})\n\n"

@@ -102,6 +102,27 @@ def test_log_det_has_cvxpys_maximiser():
     np.testing.assert_allclose(direct.sym_value(sol.x[x], k), X.value, atol=1e-4)
 
 
+def test_cached_blocks_are_read_only_and_programs_built_twice_are_identical():
+    """svec indices, sym_basis and the log-det blocks are shared by every program of every
+    step: a caller that wrote into one would corrupt all later programs, so writing raises,
+    and two builds of the same program give the same data."""
+    with pytest.raises(ValueError):
+        direct.sym_basis(3)[0, 0, 0] = 2.0
+    with pytest.raises(ValueError):
+        direct.svec_indices(4)[2][0] = 0.0
+
+    def build():
+        prog = direct.ConeProgram()
+        x = prog.var(6)
+        prog.lmi([(x, -direct.sym_basis(3))], np.eye(3))
+        prog.log_det(x, 3)
+        return prog.data()
+
+    (_, q1, A1, b1, _, k1), (_, q2, A2, b2, _, k2) = build(), build()
+    assert k1 == k2 and np.array_equal(q1, q2) and np.array_equal(b1, b2)
+    assert (A1 != A2).nnz == 0
+
+
 def test_solver_cache_updates_in_place_and_matches_a_fresh_solve():
     """Same pattern, new values: Clarabel's update path (presolve and chordal decomposition
     off) gives the fresh solver's answer."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import clarabel
 import numpy as np
@@ -33,10 +34,17 @@ OK = ("optimal", "optimal_inaccurate")
 STALLED = ("InsufficientProgress", "MaxIterations", "MaxTime")
 
 
+@lru_cache(maxsize=None)
 def svec_indices(N: int):
-    """(rows i, cols j, weights) of svec on an N×N matrix: i ≤ j, column by column."""
+    """(rows i, cols j, weights) of svec on an N×N matrix: i ≤ j, column by column.
+    Cached and read-only: every program of every step asks for the same few sizes."""
     c, r = np.tril_indices(N)          # lower triangle by rows = upper triangle by columns
-    return c, r, np.where(r == c, 1.0, np.sqrt(2.0))
+    return _frozen(c), _frozen(r), _frozen(np.where(r == c, 1.0, np.sqrt(2.0)))
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def svec(M: np.ndarray) -> np.ndarray:
@@ -45,14 +53,32 @@ def svec(M: np.ndarray) -> np.ndarray:
     return M[..., i, j] * w
 
 
+@lru_cache(maxsize=None)
 def sym_basis(k: int) -> np.ndarray:
     """(k(k+1)/2, k, k): a symmetric matrix's entries (i ≤ j, svec order) as free variables,
-    S = Σ s_ij B_ij with S_ij = S_ji = s_ij (no √2: the variable is the entry itself)."""
+    S = Σ s_ij B_ij with S_ij = S_ji = s_ij (no √2: the variable is the entry itself).
+    Cached and read-only."""
     i, j, _ = svec_indices(k)
     B = np.zeros((len(i), k, k))
     B[np.arange(len(i)), i, j] = 1.0
     B[np.arange(len(i)), j, i] = 1.0
-    return B
+    return _frozen(B)
+
+
+@lru_cache(maxsize=None)
+def _log_det_blocks(k: int):
+    """svec'd coefficient blocks of [[D, Z], [Zᵀ, S]] for ConeProgram.log_det (cached per k):
+    Z_ab (a ≤ b) at [a, k + b] and [k + b, a], D_aa = Z_aa; S's entries in the lower right."""
+    nz = k * (k + 1) // 2
+    i, j, _ = svec_indices(k)
+    Bz = np.zeros((nz, 2 * k, 2 * k))
+    for p, (a, b) in enumerate(zip(i, j)):
+        Bz[p, a, k + b] = Bz[p, k + b, a] = 1.0
+        if a == b:
+            Bz[p, a, a] = 1.0
+    Bs = np.zeros((nz, 2 * k, 2 * k))
+    Bs[:, k:, k:] = sym_basis(k)
+    return _frozen(svec(Bz)), _frozen(svec(Bs)), _frozen(svec(np.zeros((2 * k, 2 * k))))
 
 
 def sym_value(x: np.ndarray, k: int) -> np.ndarray:
@@ -98,7 +124,9 @@ class ConeProgram:
         block = np.zeros((m, len(cols)))
         for c, rows in terms:   # rows: (len(c), m), the coefficients of each variable
             block[:, np.searchsorted(cols, c)] -= np.asarray(rows, float).T
-        self.groups.append((kind, dim, cols, block, np.broadcast_to(np.asarray(const, float), (m,)).copy()))
+        b = np.empty(m)
+        b[:] = const
+        self.groups.append((kind, dim, cols, block, b))
 
     def linear(self, kind: str, terms, const, m: int) -> None:
         """m rows const + Σ coef·x ∈ kind ('zero' or 'nonneg'): terms = [(cols, (len(cols), m))]."""
@@ -125,14 +153,8 @@ class ConeProgram:
         nz = k * (k + 1) // 2
         z, t = self.var(nz), self.var(k)
         i, j, _ = svec_indices(k)
-        Bz = np.zeros((nz, 2 * k, 2 * k))
-        for p, (a, b) in enumerate(zip(i, j)):     # Z_ab (a ≤ b) at [a, k + b] and [k + b, a]
-            Bz[p, a, k + b] = Bz[p, k + b, a] = 1.0
-            if a == b:
-                Bz[p, a, a] = 1.0                  # D_aa = Z_aa
-        Bs = np.zeros((nz, 2 * k, 2 * k))
-        Bs[:, k:, k:] = sym_basis(k)
-        self.lmi([(z, Bz), (cols, Bs)], np.zeros((2 * k, 2 * k)))
+        Bz, Bs, zero = _log_det_blocks(k)
+        self._group("psd", 2 * k, [(z, Bz), (cols, Bs)], zero, len(zero))
         diag = z[np.flatnonzero(i == j)]
         for a in range(k):                          # (t_a, 1, Z_aa) ∈ K_exp
             self.exp([(t[a:a + 1], np.array([[1.0, 0.0, 0.0]])), (diag[a:a + 1], np.array([[0.0, 0.0, 1.0]]))],

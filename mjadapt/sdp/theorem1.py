@@ -77,25 +77,28 @@ class _DirectTheorem1:
     def __init__(self, lift: Lift, families, delta, flat_reg: float):
         self.lift, self.relu = lift, ReluQC(lift, families, parameters=False)
         self.delta, self.flat_reg = delta, flat_reg
+        # the step-independent blocks, built once per layout (each step only re-weights them)
+        m, E_a = lift.net.n_action, lift.E_a
+        self.ee = np.outer(lift.e, lift.e)
+        BU = sym_basis(m)
+        pad = np.zeros((len(BU), m + 1, m + 1))
+        pad[:, :m, :m] = BU
+        self.U_terms = np.einsum("ai,pab,bj->pij", E_a, pad, E_a)       # −E_aᵀ[[−U, ·], ·]E_a: +U
+        Vm = np.zeros((m, m + 1, m + 1))
+        Vm[np.arange(m), np.arange(m), m] = Vm[np.arange(m), m, np.arange(m)] = 1.0
+        self.V_terms = -np.einsum("ai,pab,bj->pij", E_a, Vm, E_a)
 
     def build(self, Qs, coef, d, frame, low, high, mu=None) -> tuple[ConeProgram, dict]:
         """frame: B⁻¹ (k×k) of the output's frame r = B r̃, Ω = B⁻ᵀΩ̃B⁻¹ (σ⁻¹I: the residual scale);
         low, high: the step's action box."""
         lift, m, k = self.lift, self.lift.net.n_action, self.lift.net.n_out
-        N, E_a = lift.N, lift.E_a
+        N = lift.N
         prog = ConeProgram()
         v = {"tau1": prog.var(1), "tau2": prog.var(1), "U": prog.var(m * (m + 1) // 2), "V": prog.var(m),
              "om": prog.var(k * (k + 1) // 2)}
         forms = self.relu.forms(coef) if self.relu.families else []
         mults = [(f, prog.var(lift.H), M) for f, M in forms]
-        ee = np.outer(lift.e, lift.e)
-        BU = sym_basis(m)
-        pad = np.zeros((len(BU), m + 1, m + 1))
-        pad[:, :m, :m] = BU
-        U_terms = np.einsum("ai,pab,bj->pij", E_a, pad, E_a)       # −E_aᵀ[[−U, ·], ·]E_a: +U
-        Vm = np.zeros((m, m + 1, m + 1))
-        Vm[np.arange(m), np.arange(m), m] = Vm[np.arange(m), m, np.arange(m)] = 1.0
-        V_terms = -np.einsum("ai,pab,bj->pij", E_a, Vm, E_a)
+        ee, BU, U_terms, V_terms = self.ee, sym_basis(m), self.U_terms, self.V_terms
         if mu is not None:   # convex–concave: + (2μᵀV − tr(μμᵀU)) eeᵀ
             V_terms = V_terms + 2 * mu[:, None, None] * ee
             U_terms = U_terms - np.einsum("ab,pab->p", np.outer(mu, mu), BU)[:, None, None] * ee
