@@ -166,6 +166,23 @@ def test_online_radius_returns_to_nominal_on_a_shifting_stream():
     assert tracker.ratio == pytest.approx(2.0, rel=0.35)  # by growing with the scores' scale
 
 
+def test_online_radius_misses_by_the_telescoped_amount_when_it_must_move_beyond_its_range():
+    """The rule's known limit (design §3.12): the miss rate is off by exactly
+    (log λ_end − log λ_start)/(ηT); a 20× scale shift (beyond the rule's 5×) leaves it
+    ~0.05 · ln 20 / ln 5 short of p, as cruise's pso-deep measures."""
+    rng = np.random.default_rng(4)
+    p, T = 0.9, 2000
+    scores = np.abs(rng.normal(size=T)) * 20.0
+    tracker = QuantileTracker(float(np.quantile(np.abs(rng.normal(size=5000)), p)), online_rate(T), p)
+    misses = []
+    for x in scores:
+        misses.append(x > tracker.radius)
+        tracker.update(misses[-1])
+    shortfall = np.mean(misses) - (1 - p)
+    assert shortfall == pytest.approx(np.log(tracker.ratio) / (tracker.rate * T), rel=1e-9)
+    assert 0.07 < shortfall < 0.1                       # 0.05 · ln 20 / ln 5 ≈ 0.093
+
+
 def test_minkowski_outer_contains_the_sum():
     rng = np.random.default_rng(3)
     Q1, Q2 = _random_shape(rng, 3), _random_shape(rng, 3, 0.3)
