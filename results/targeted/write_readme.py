@@ -6,6 +6,7 @@ Each run is one command (listed below); rerun it with ``--out results/targeted/N
 --no-record`` and this script rewrites the tables from the new metrics.json.
 """
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -38,9 +39,13 @@ RUNS = [  # (folder, what it measures, the command)
 #: The commit each run was made at (metrics.json does not carry it). The safety runs were
 #: remade after the arrest and model-domain conditions of +safe; the others are older, and
 #: the code they exercise did not change their numbers (see the header text).
-MADE_AT = {"car-off-road": "f032a55", "cruise-deploy-safe": "f032a55", "cruise-lead-brakes": "f032a55",
+MADE_AT = {"cruise-map-safe": "4f498bd", "car-off-road": "f032a55", "cruise-deploy-safe": "f032a55", "cruise-lead-brakes": "f032a55",
            "cruise-cut-in": "f032a55", "cruise-brake-hard": "f032a55"}
 DEFAULT_COMMIT = "2d2a042"
+MAP_CMD = ("python -c 'from mjadapt.bench import bench; bench(tasks=[\"cruise\"], methods=[\"none\"], "
+           "seeds=[0], variants=[\"deploy\"], sweep=False, map_methods=[\"lifted-sdp+cmp\", "
+           "\"lifted-sdp+cmp+safe\", \"grid@10+safe\", \"cem@10+safe\", \"pso+cmp+safe\"], map_seeds=[0], "
+           "scaling=False, out=OUT)'")
 SAFETY = ("--method none --method none+safe --method grid@10 --method grid@10+safe --method cem@10 --method "
           "cem@10+safe --method lifted-sdp+cmp --method lifted-sdp+cmp+safe --method lifted-sdp@10 --method "
           "lifted-sdp@10+safe --method pso+cmp --method pso+cmp+safe")
@@ -62,7 +67,7 @@ L = ["# Targeted runs", "",
      "documentation changed (the shipped nominal artifacts are the bits the cache trained), none of which",
      "these runs' methods use (on cruise the safety-check counts of a method without `+safe` would now",
      "include the new conditions); `cem@10~online`'s lag-step collision (−63.63 m) was reproduced at",
-     "`84815bb`. Each folder holds the run's",
+     "`84815bb`. The cruise shift map with `+safe` (the last section) is from `4f498bd`. Each folder holds the run's",
      "`metrics.json` (every field, docs/design.md §2.4); the tables below are written from them by",
      "`python results/targeted/write_readme.py results/targeted`. `SAFETY`",
      f"stands for the safety methods: `{SAFETY}`.", ""]
@@ -97,6 +102,31 @@ for name, what, cmd in RUNS:
             else:
                 cells.append(fmt(r.get(k)))
         L.append(f"| `{r['method']}` | " + " | ".join(cells) + " |")
+    L.append("")
+MAP = ROOT / "cruise-map-safe"   # #30: the cruise shift map with +safe (one folder per point)
+if MAP.is_dir():
+    points = sorted(MAP.glob("cruise-map-*/metrics.json"))
+    L += ["## `cruise-map-safe`: #30: the cruise shift map (v_set × ego lag) with `+safe`", "",
+          f"`{MAP_CMD}` ({len(points)} points, the full 2000 steps, seed 0, the deploy surrogates at every "
+          f"point, made at `{MADE_AT['cruise-map-safe']}`; each point's metrics.json is in its folder)", "",
+          "![the map: tracking ratio to π* per point, collisions marked](cruise-map-safe/map-cruise-vset-egolag.png)", "",
+          "| point | method | collided | min gap (m) | tracking ratio to π* | +safe interventions | +safe ms |",
+          "|:---|:---|---:|---:|---:|---:|---:|"]
+    per_method = {}
+    for path in points:
+        d = json.loads(path.read_text())
+        point = ", ".join(f"{k} = {v}" for k, v in re.findall(r"([a-z_]+)=([0-9.]+)", path.parent.name))
+        none = next(r for r in d["runs"] if r["method"] == "none")
+        for r in d["runs"]:
+            ratio = r["tracking_error_mean"] / none["tracking_error_mean"]
+            per_method.setdefault(r["method"], []).append((bool(r.get("collided")), r.get("min_gap_m"), ratio))
+            L.append(f"| {point} | `{r['method']}` | {fmt(r.get('collided'))} | {fmt(r.get('min_gap_m'))} | "
+                     f"{fmt(ratio)}× | {fmt(r.get('safety_interventions'))} | {fmt(r.get('safety_ms_median'))} |")
+    L += ["", "Per method over the points (collisions, smallest gap, tracking ratio to π\\* from best to worst):", ""]
+    for m, rows in per_method.items():
+        L.append(f"- `{m}`: {sum(c for c, _, _ in rows)} of {len(rows)} points collided, smallest gap "
+                 f"{fmt(min(g for _, g, _ in rows))} m, tracking {fmt(min(r for _, _, r in rows))}–"
+                 f"{fmt(max(r for _, _, r in rows))}× π\\*")
     L.append("")
 (ROOT / "README.md").write_text("\n".join(L))
 print("wrote", ROOT / "README.md")
