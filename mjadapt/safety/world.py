@@ -34,7 +34,7 @@ import numpy as np
 from mjadapt.safety.constraints import build_constraints
 from mjadapt.safety.online import QuantileTracker
 from mjadapt.safety.spec import SafetySpec
-from mjadapt.safety.tubes import TubeModel, centre_roller, online_far, online_rate
+from mjadapt.safety.tubes import TubeModel, centre_roller, online_rate
 from mjadapt.sdp.ellipsoids import minkowski_outer
 
 #: The data domain of mu_NN: the held-out states' range, widened by this fraction of it each side.
@@ -92,9 +92,8 @@ class WorldSets:
         p = self.model.probability
         self.p = p
         rate = kit.spec.online_rate or online_rate(steps)
-        band, gain = online_far(rate)
-        self.reach = QuantileTracker(self.model.reach_radius, rate, p, band, gain)
-        self.tube = QuantileTracker(self.model.tube_radius, rate, p, band, gain)
+        self.reach = QuantileTracker(self.model.reach_radius, rate, p)
+        self.tube = QuantileTracker(self.model.tube_radius, rate, p)
         self.inv = np.linalg.inv(self.model.shapes)             # (H, n, n)
         extra = [self.backup] if self.backup is not None else []
         self.candidates = np.vstack([_grid(self.low, self.high, kit.spec.search_points), *extra])
@@ -297,7 +296,6 @@ class WorldSets:
             "world_reach_coverage_static": frac(self.reach_hits_static),
             "world_reach_nominal": self.p,
             "world_reach_radius_ratio": self.reach.ratio,
-            "world_online_far_updates": {"reach": self.reach.far_updates, "tube": self.tube.far_updates},
             "world_tube_coverage": {"all": frac(self.tube_all), "per_k": per_k(hits)},
             "world_tube_coverage_static": {"all": frac(self.tube_all_static), "per_k": per_k(hits_static)},
             "world_tube_nominal": self.p,
