@@ -67,7 +67,7 @@ L = ["# Targeted runs", "",
      "documentation changed (the shipped nominal artifacts are the bits the cache trained), none of which",
      "these runs' methods use (on cruise the safety-check counts of a method without `+safe` would now",
      "include the new conditions); `cem@10~online`'s lag-step collision (−63.63 m) was reproduced at",
-     "`84815bb`. The cruise shift map with `+safe` (the last section) is from `4f498bd`. Each folder holds the run's",
+     "`84815bb`. The cruise shift map with `+safe` (the last section) is from `4f498bd` and `7d007e2`. Each folder holds the run's",
      "`metrics.json` (every field, docs/design.md §2.4); the tables below are written from them by",
      "`python results/targeted/write_readme.py results/targeted`. `SAFETY`",
      f"stands for the safety methods: `{SAFETY}`.", ""]
@@ -108,7 +108,9 @@ if MAP.is_dir():
     points = sorted(MAP.glob("cruise-map-*/metrics.json"))
     L += ["## `cruise-map-safe`: #30: the cruise shift map (v_set × ego lag) with `+safe`", "",
           f"`{MAP_CMD}` ({len(points)} points, the full 2000 steps, seed 0, the deploy surrogates at every "
-          f"point, made at `{MADE_AT['cruise-map-safe']}`; each point's metrics.json is in its folder)", "",
+          f"point, made at `{MADE_AT['cruise-map-safe']}`; `lifted-sdp@10+safe` was added at `7d007e2`, the same "
+          "`mjadapt/`, by the same command with `map_methods=[\"lifted-sdp@10+safe\"]`, its `none` identical in "
+          "every non-timing field; each point's metrics.json is in its folder)", "",
           "![the map: tracking ratio to π* per point, collisions marked](cruise-map-safe/map-cruise-vset-egolag.png)", "",
           "| point | method | collided | min gap (m) | tracking ratio to π* | +safe interventions | +safe ms |",
           "|:---|:---|---:|---:|---:|---:|---:|"]
