@@ -16,7 +16,7 @@ import pytest
 from mjadapt.safety.constraints import Halfspace, RoadBand, RoadCurve, build_constraints
 from mjadapt.safety.online import QuantileTracker
 from mjadapt.safety.spec import SafetySpec
-from mjadapt.safety.tubes import TubeModel, online_rate
+from mjadapt.safety.tubes import TubeModel, fit, marginal_radius, block_inverses, online_rate
 from mjadapt.safety.world import SafetyKit, WorldSets
 from mjadapt.schema import TaskError
 from mjadapt.sdp.ellipsoids import minkowski_outer, sample_ellipsoid, sample_surface
@@ -65,15 +65,19 @@ def test_road_check_is_sound_on_sampled_points():
     assert max(gaps) < 0.02     # tight for the small sets a tube holds (K/2 S_xx + sampling)
 
 
-def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5, arrest=False, heldout=None):
+def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5, arrest=False, heldout=None,
+               marginal=False):
     """A double integrator [p, v] with action a (velocity change), a wall at p <= 1;
-    ``heldout``: mu_NN's data states, whose v range is then the model domain."""
+    ``heldout``: mu_NN's data states, whose v range is then the model domain; ``marginal``:
+    the wall is checked on its own marginal tube of p (as tubes.fit makes for every task)."""
     def mu(s, a):
         s = np.atleast_2d(s)
         a = np.atleast_2d(a)
         return np.stack([s[:, 0] + s[:, 1] + a[:, 0], s[:, 1] + a[:, 0]], 1)
     Q = np.stack([np.eye(2) * 1e-4 * (k + 1) for k in range(H)])
     model = TubeModel(Q, np.ones(H), radius, radius, 0.9)
+    if marginal:
+        model.groups, model.group_scale, model.group_radius = ((0,),), np.ones((1, H)), np.array([radius])
     spec = SafetySpec(H, backup, 0.05, search_points, (), ("v",) if heldout is not None else ())
     wall = Halfspace("wall", np.array([1.0, 0.0]), 1.0, hard=True, arrest=arrest)
     kit = SafetyKit(spec, [wall], model, (1,) if heldout is not None else ())
@@ -84,7 +88,7 @@ def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5, arrest=False, h
 def test_a_violation_the_tube_missed_is_caught():
     world, mu = _toy_world()
     s = np.array([0.0, 0.0])
-    margin, _ = world.margins(s, np.array([[0.0]]), world.tube.radius)
+    margin, _ = world.margins(s, np.array([[0.0]]))
     assert margin[0] < 0                        # standing still far from the wall: certified
     world.decided(0, s, np.array([0.0]))
     assert world.certified[0]
@@ -104,14 +108,74 @@ def test_safe_filter_keeps_a_certified_proposal_and_replaces_an_unsafe_one():
     s = np.array([0.5, 0.3])                      # heading for the wall
     a, info = world.filter(s, np.array([0.5]), np.array([0.0]))
     assert info["intervened"] and info["certified"]
-    m, _ = world.margins(s, a[None], world.tube.radius)
+    m, _ = world.margins(s, a[None])
     assert m[0] <= 0 and a[0] < 0.5
     # minimal intervention: no certified candidate of the grid is closer to the proposal
-    ok = world.margins(s, world.candidates, world.tube.radius)[0] <= 0
+    ok = world.margins(s, world.candidates)[0] <= 0
     assert np.min(np.abs(world.candidates[ok, 0] - 0.5)) >= abs(a[0] - 0.5) - 1e-12
     s = np.array([2.0, 1.0])                      # past saving: the backup action, uncertified
     a, info = world.filter(s, np.array([0.5]), np.array([0.0]))
     assert info["intervened"] and not info["certified"] and a[0] == -1.0
+
+
+def test_an_error_in_a_state_the_constraint_does_not_read_leaves_its_tube_alone():
+    """Cruise under a shifted ego lag: mu_NN mispredicts a_ego by 255x its calibrated error and
+    d_rel by 3x. One radius for the whole state then widened the collision tube 255x and
+    nothing certified, so +safe braked for no reason. Here v is mispredicted at every step,
+    p never: the whole tube's radius grows, the wall's (marginal on p) shrinks, and the
+    same proposal still certifies."""
+    s = np.array([0.0, 0.0])
+    for marginal in (False, True):
+        world, mu = _toy_world(H=5, marginal=marginal, radius=3.0)
+        for k in range(60):
+            world.decided(k, s, np.array([0.0]))
+            world.arrived(k + 1, s + np.array([0.0, 0.5]))     # p exact, v off by 0.5 (50 sigma)
+        grew = world.tube.ratio
+        certified = world.margins(np.array([0.8, 0.0]), np.array([[0.0]]))[0][0] <= 0
+        if marginal:
+            out = world.summary()
+            assert out["world_constraint_tube_coverage"]["wall"] == 1.0
+            assert out["world_constraint_tube_radius_ratio"]["wall"] < 1.0
+            assert out["world_tube_coverage"]["all"] == 0.0 and grew > 1.5
+            assert certified
+        else:
+            assert grew > 1.5 and not certified
+
+
+def test_marginal_tubes_hold_the_states_they_read_at_p_on_fresh_rollouts():
+    """tubes.fit's marginal tube of each index set: on rollouts it never saw, the real future
+    of those states stays inside over the whole horizon at ~p, while being narrower than the
+    whole tube's projection (an error of the other states does not widen it)."""
+    rng = np.random.default_rng(3)
+    H, p = 6, 0.9
+    sigma = np.array([0.01, 0.5, 0.5])              # p well predicted, the others badly
+
+    def rollouts(count):
+        out = []
+        for _ in range(count):
+            S = [np.zeros(3)]
+            A = rng.uniform(-1, 1, size=(80, 1))
+            for a in A:
+                S.append(0.9 * S[-1] + a[0] + sigma * rng.normal(size=3))
+            out.append((np.array(S), A))
+        return out
+
+    mu = lambda s, a: 0.9 * np.atleast_2d(s) + np.atleast_2d(a)[:, :1]
+    model = fit(mu, rollouts(60), H, p, groups=((0,),))
+    inv = block_inverses(model.shapes, (0,))
+    hits = []
+    for S, A in rollouts(40):
+        for t in range(len(A) - H + 1):
+            x, ok = S[t], True
+            for k in range(H):
+                x = mu(x, A[t + k][None])[0]
+                m = float(marginal_radius(S[t + k + 1] - x, inv[k], (0,)))
+                ok &= m <= model.group_radius[0] * model.group_scale[0][k]
+            hits.append(ok)
+    assert abs(np.mean(hits) - p) <= 0.05
+    whole = model.tube_radius * model.scale * np.sqrt(model.shapes[:, 0, 0])
+    own = model.group_radius[0] * model.group_scale[0] * np.sqrt(model.shapes[:, 0, 0])
+    assert np.all(own < whole)
 
 
 def test_a_braking_distance_longer_than_the_horizon_is_not_certified():
@@ -126,8 +190,8 @@ def test_a_braking_distance_longer_than_the_horizon_is_not_certified():
         x = mu(x, np.array([[a]]))[0]
         crossed.append(x[0] > 1.0)
     assert crossed == [False, False, False, True]
-    assert plain.margins(s, np.array([[0.0]]), plain.tube.radius)[0][0] <= 0    # H alone: certified
-    assert arrested.margins(s, np.array([[0.0]]), arrested.tube.radius)[0][0] > 0
+    assert plain.margins(s, np.array([[0.0]]))[0][0] <= 0    # H alone: certified
+    assert arrested.margins(s, np.array([[0.0]]))[0][0] > 0
     a, info = arrested.filter(s, np.array([0.0]), np.array([0.0]))
     assert not info["certified"] and a[0] == -1.0                               # the backup
     far = np.array([-40.0, 1.0])                # stopped well within H: certified as before

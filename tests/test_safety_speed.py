@@ -56,7 +56,6 @@ def test_filter_rolling_the_search_with_the_proposal_decides_the_same(shipped):
     low, high = task.episode.action_low, task.episode.action_high
     world = WorldSets(kit, sur, low, high, steps=50, safe=True)
     rng = np.random.default_rng(1)
-    radius = world.tube.radius
     starts = list(_starts(sur, rng, 60))
     names = list(task.episode.state_names)
     if "v_rel" in names:    # cruise's held-out states are safe: also copies closing in on the lead
@@ -67,7 +66,7 @@ def test_filter_rolling_the_search_with_the_proposal_decides_the_same(shipped):
             starts.append(s)
     cases = [(s, rng.uniform(low, high)) for s in starts]
     # keep the first 6 whose proposal fails, and 4 that certify
-    fails = [c for c in cases if world.margins(c[0], c[1][None], radius)[0][0] > 0]
+    fails = [c for c in cases if world.margins(c[0], c[1][None])[0][0] > 0]
     intervened = 0
     for s, proposal in fails[:6] + cases[:4]:
         pa = rng.uniform(low, high)

@@ -80,7 +80,7 @@ def test_safe_brakes_while_the_lead_is_outside_mu_nn_data(cruise):
                       steps=2000, safe=True)
     a_lead = task.episode.state_names.index("a_lead")
     data = sur.heldout["states"][:, a_lead]
-    centres = world.margins(s, np.array([[-0.14]]), world.tube.radius)[1][0]
+    centres = world.margins(s, np.array([[-0.14]]))[1][0]
     assert centres[:, a_lead].max() > 2 * np.abs(data).max()          # the extrapolation
     assert not world.in_domain(s)
     a, info = world.filter(s, np.array([-0.14]), np.array([0.0]))

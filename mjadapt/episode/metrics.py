@@ -56,7 +56,8 @@ RECOVERY_FACTOR = 1.5
 SAFETY_FIELDS = ("world_reach_coverage", "world_reach_coverage_static", "world_reach_nominal",
                  "world_reach_radius_ratio", "world_tube_coverage", "world_tube_coverage_static",
                  "world_tube_nominal", "world_tube_horizon", "world_certified_coverage",
-                 "safety_certified_steps", "safety_uncertified_steps", "safety_interventions",
+                 "world_constraint_tube_coverage", "world_constraint_tube_coverage_static",
+                 "world_constraint_tube_radius_ratio", "safety_certified_steps", "safety_uncertified_steps", "safety_interventions",
                  "safety_outside_domain_steps",
                  "violations_while_certified", "violations_while_certified_rate", "safety_ms_median")
 

@@ -47,6 +47,11 @@ class Halfspace:
         self.name, self.a, self.b, self.hard = name, np.asarray(a, float), float(b), bool(hard)
         self.arrest = bool(arrest)
 
+    @property
+    def indices(self) -> tuple[int, ...]:
+        """The state indices g reads (its tube is calibrated on their marginal, tubes.fit)."""
+        return tuple(int(i) for i in np.flatnonzero(self.a))
+
     def values(self, states: np.ndarray) -> np.ndarray:
         return np.asarray(states, float) @ self.a - self.b
 
@@ -63,6 +68,11 @@ class RoadBand:
     def __init__(self, name: str, ix: int, iy: int, road: RoadCurve, half_width: float, hard: bool):
         self.name, self.ix, self.iy, self.road = name, int(ix), int(iy), road
         self.w, self.hard = float(half_width), bool(hard)
+
+    @property
+    def indices(self) -> tuple[int, ...]:
+        """The state indices g reads: the position (x, y)."""
+        return tuple(sorted((self.ix, self.iy)))
 
     def offset(self, states: np.ndarray) -> np.ndarray:
         """y - y_r(x) (vertical offset from the centreline)."""
@@ -83,6 +93,15 @@ class RoadBand:
 
 
 Constraint = Halfspace | RoadBand
+
+
+def constraint_groups(constraints) -> tuple[tuple[int, ...], ...]:
+    """The distinct state-index sets of the hard constraints, in order (one marginal tube each)."""
+    out: list[tuple[int, ...]] = []
+    for c in constraints:
+        if c.hard and c.indices not in out:
+            out.append(c.indices)
+    return tuple(out)
 
 
 def build_constraints(task, spec: SafetySpec | None = None) -> list[Constraint]:

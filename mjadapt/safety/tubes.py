@@ -14,7 +14,16 @@ m_k = sqrt(e_k' Q_k^-1 e_k); on fold B, split-conformal quantiles at level ceil(
     reach:  m_1                      -> lambda_reach (W_1 holds s_{t+1} with probability ~p)
     tube:   max_k m_k / c_k          -> lambda_tube  (the whole future stays inside with ~p)
 
-so one quantile covers all k jointly; fold C measures the coverage (``info``). Windows of
+so one quantile covers all k jointly; fold C measures the coverage (``info``).
+
+The safety check needs less than the whole state: a hard constraint reads a few states
+(cruise's collision d_rel, the car's road band (x, y)), and ``sup`` over an ellipsoid reads
+only that block of its shape. So each distinct index set I of the hard constraints gets
+its own marginal tube E(., (lambda_I c_{k,I})^2 Q_k) with c_{k,I} and lambda_I fitted in the
+same folds to the marginal radius m_{k,I} = sqrt(e_I' (Q_k)_II^-1 e_I): the real x_I lies in
+the tube's projection with ~p, hence g(x) <= sup. One scalar radius for all n states lets an
+error the constraint does not read (cruise's a_ego under a shifted lag, 255x its calibrated
+size) widen the collision tube as much as one it does (d_rel: 3x). Windows of
 one rollout overlap, so exchangeability holds between rollouts, not windows: the
 guarantee is approximate, and the episode's online radius (online.py) corrects drift.
 
@@ -38,11 +47,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mjadapt import cache
+from mjadapt.safety.constraints import build_constraints, constraint_groups
 from mjadapt.scenarios import make_deployment_env
 from mjadapt.surrogates.data import track_action
 from mjadapt.surrogates.model import Surrogates, _embed_np
 
-TUBE_CODE_VERSION = "tubes-1"
+TUBE_CODE_VERSION = "tubes-2"
 KIND = "tubes"
 #: Transitions per calibration (rollouts = ceil of this over the horizon, at least 6).
 CALIBRATION_TRANSITIONS = 12_000
@@ -77,10 +87,19 @@ class TubeModel:
     tube_radius: float          # lambda_tube
     probability: float
     info: dict = field(default_factory=dict)
+    groups: tuple[tuple[int, ...], ...] = ()    # the hard constraints' index sets I
+    group_scale: np.ndarray | None = None       # (G, H) c_{k,I}
+    group_radius: np.ndarray | None = None      # (G,) lambda_I
 
     @property
     def horizon(self) -> int:
         return len(self.scale)
+
+    def group_shapes(self, g: int, radius: float) -> np.ndarray:
+        """(H, n, n) shapes of group g's marginal tube at radius lambda: (lambda c_{k,I})^2 Q_k
+        (only the I block is meant: a constraint on I reads no other entry)."""
+        r = radius * self.group_scale[g]
+        return (r * r)[:, None, None] * self.shapes
 
     def reach_shape(self, radius: float) -> np.ndarray:
         """Shape of W_1 at radius lambda: lambda^2 Q_1."""
@@ -92,14 +111,23 @@ class TubeModel:
         return (r * r)[:, None, None] * self.shapes
 
     def to_arrays(self) -> dict:
+        G, H = len(self.groups), self.horizon
         return {"shapes": self.shapes, "scale": self.scale,
-                "radii": np.array([self.reach_radius, self.tube_radius, self.probability])}
+                "radii": np.array([self.reach_radius, self.tube_radius, self.probability]),
+                "group_sizes": np.array([len(g) for g in self.groups], int),
+                "group_indices": np.array([i for g in self.groups for i in g], int),
+                "group_scale": np.zeros((0, H)) if not G else np.asarray(self.group_scale, float),
+                "group_radius": np.zeros(0) if not G else np.asarray(self.group_radius, float)}
 
     @classmethod
     def from_arrays(cls, arrays: dict, info: dict) -> "TubeModel":
         r = np.asarray(arrays["radii"], float)
+        sizes, flat = np.asarray(arrays["group_sizes"], int), np.asarray(arrays["group_indices"], int)
+        cuts = np.concatenate([[0], np.cumsum(sizes)])
+        groups = tuple(tuple(int(i) for i in flat[a:b]) for a, b in zip(cuts[:-1], cuts[1:]))
         return cls(np.asarray(arrays["shapes"], float), np.asarray(arrays["scale"], float),
-                   float(r[0]), float(r[1]), float(r[2]), info)
+                   float(r[0]), float(r[1]), float(r[2]), info, groups,
+                   np.asarray(arrays["group_scale"], float), np.asarray(arrays["group_radius"], float))
 
 
 def rollout_centres(mu, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -235,8 +263,21 @@ def _conformal(scores: np.ndarray, p: float) -> float:
     return float(np.quantile(scores, level, method="higher"))
 
 
-def fit(mu, rollouts: list, horizon: int, p: float) -> TubeModel:
-    """Q_k, c_k and the conformal radii from calibration rollouts (module doc)."""
+def marginal_radius(errors: np.ndarray, inverse: np.ndarray, index) -> np.ndarray:
+    """m_{k,I} = sqrt(e_I' inverse e_I) of (..., n) errors, inverse = ((Q_k)_II)^-1 (..., |I|, |I|)."""
+    e = np.asarray(errors, float)[..., list(index)]
+    return np.sqrt(np.maximum(np.einsum("...i,...ij,...j->...", e, inverse, e), 0.0))
+
+
+def block_inverses(shapes: np.ndarray, index) -> np.ndarray:
+    """((Q_k)_II)^-1 for every k: (H, |I|, |I|)."""
+    i = list(index)
+    return np.linalg.inv(shapes[:, i][:, :, i])
+
+
+def fit(mu, rollouts: list, horizon: int, p: float, groups=()) -> TubeModel:
+    """Q_k, c_k and the conformal radii from calibration rollouts, and the marginal tube of
+    each index set in ``groups`` (module doc)."""
     errors, fold = [[] for _ in range(horizon)], []
     for r, (S, A) in enumerate(rollouts):
         N = len(A) - horizon + 1
@@ -268,22 +309,39 @@ def fit(mu, rollouts: list, horizon: int, p: float) -> TubeModel:
     joint = (radius / scale).max(1)
     reach, tube = _conformal(radius[b, 0], p), _conformal(joint[b], p)
     per_k = (radius[c] <= tube * scale).mean(0)
+    g_scale, g_radius, g_cov = [], [], {}
+    for index in groups:
+        m = marginal_radius(E, block_inverses(shapes, index)[None], index)     # (N, H)
+        sc = np.maximum(np.quantile(m[a], p, axis=0), 1e-12)
+        joint_i = (m / sc).max(1)
+        g_scale.append(sc)
+        g_radius.append(_conformal(joint_i[b], p))
+        g_cov[",".join(map(str, index))] = float(np.mean(joint_i[c] <= g_radius[-1]))
     info = {"probability": p, "horizon": horizon, "windows": {"shape": int(a.sum()), "quantile": int(b.sum()),
                                                               "test": int(c.sum())},
             "rollouts": len(rollouts),
             "test_coverage": {"reach": float(np.mean(radius[c, 0] <= reach)),
                               "tube_all": float(np.mean(joint[c] <= tube)),
-                              "tube_per_k_min": float(per_k.min())},
+                              "tube_per_k_min": float(per_k.min()),
+                              "constraint_tubes": g_cov},
             "method": "split conformal by rollout: Q_k, c_k on fold A, quantiles on fold B, "
                       "coverage on fold C (docs/design.md §3.12)"}
-    return TubeModel(shapes, scale, reach, tube, p, info)
+    G = len(groups)
+    return TubeModel(shapes, scale, reach, tube, p, info, tuple(tuple(g) for g in groups),
+                     np.array(g_scale).reshape(G, horizon), np.array(g_radius, float))
 
 
 def tube_key(task, surrogate_key: str) -> str:
     """The cache key of a tube calibration: the surrogates' key and what the calibration reads."""
     s = task.safety
     return task.fingerprint(TUBE_CODE_VERSION, surrogate_key, s.horizon, s.backup_action,
-                            task.adapter.probability, CALIBRATION_TRANSITIONS, PERTURBATIONS, EXPLORATION)
+                            task.adapter.probability, CALIBRATION_TRANSITIONS, PERTURBATIONS, EXPLORATION,
+                            hard_groups(task))
+
+
+def hard_groups(task) -> tuple[tuple[int, ...], ...]:
+    """The index sets of the task's hard constraints (constraints.constraint_groups)."""
+    return constraint_groups(build_constraints(task))
 
 
 def load_or_calibrate(task, variant, policy, surrogates, progress: bool = False, seed: int = 0,
@@ -300,7 +358,7 @@ def load_or_calibrate(task, variant, policy, surrogates, progress: bool = False,
             pass   # unusable content under a valid header: recalibrate
     t0 = time.perf_counter()
     rollouts = collect(task, variant, policy, task.safety.horizon, seed, progress)
-    model = fit(surrogates.mu, rollouts, task.safety.horizon, task.adapter.probability)
+    model = fit(surrogates.mu, rollouts, task.safety.horizon, task.adapter.probability, hard_groups(task))
     model.info["collect_seconds"] = time.perf_counter() - t0
     model.info["variant"] = variant.name
     cache.save(cache.artifact_path(KIND, task.id, variant.name, key), key, model.to_arrays(),

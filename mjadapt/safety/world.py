@@ -10,7 +10,8 @@ Every step of every method with surrogates (docs/design.md §3.12):
 * the **a-posteriori tube** W_1..W_H of the actions actually applied from s_t, scored
   as each k-step prediction comes due (the delayed feedback of the online tube radius);
 * the **safety check** of the applied action: the tube of the plan [a_t, backup, ...]
-  over H_s must stay inside every hard constraint, end with every ``arrest`` constraint's
+  over H_s must stay inside every hard constraint -- each constraint checked on the marginal
+  tube of the states it reads (tubes.py), with its own online radius -- end with every ``arrest`` constraint's
   value no longer rising along its centres (the backup has stopped the approach within
   H_s: a braking distance longer than H_s is not certified, however far the constraint
   still is at H_s), and start from a real state inside mu_NN's data domain (the declared
@@ -34,7 +35,7 @@ import numpy as np
 from mjadapt.safety.constraints import build_constraints
 from mjadapt.safety.online import QuantileTracker
 from mjadapt.safety.spec import SafetySpec
-from mjadapt.safety.tubes import TubeModel, centre_roller, online_rate
+from mjadapt.safety.tubes import TubeModel, block_inverses, centre_roller, marginal_radius, online_rate
 from mjadapt.sdp.ellipsoids import minkowski_outer
 
 #: The data domain of mu_NN: the held-out states' range, widened by this fraction of it each side.
@@ -95,6 +96,14 @@ class WorldSets:
         self.reach = QuantileTracker(self.model.reach_radius, rate, p)
         self.tube = QuantileTracker(self.model.tube_radius, rate, p)
         self.inv = np.linalg.inv(self.model.shapes)             # (H, n, n)
+        # the marginal tube each hard constraint is checked on (None: the whole tube, for a
+        # calibration without marginal tubes)
+        groups = list(self.model.groups)
+        self.group_of = [groups.index(c.indices) if c.indices in groups else None for c in self.hard]
+        self.group_trackers = [QuantileTracker(float(r), rate, p) for r in (self.model.group_radius
+                                                                            if groups else ())]
+        self.group_inv = [block_inverses(self.model.shapes, g) for g in groups]
+        self.group_hits = np.zeros((len(groups), 2))            # whole-horizon hits online, static
         extra = [self.backup] if self.backup is not None else []
         self.candidates = np.vstack([_grid(self.low, self.high, kit.spec.search_points), *extra])
         self.index = list(kit.domain_index)
@@ -135,7 +144,13 @@ class WorldSets:
         x = np.asarray(state, float)[self.index]
         return bool(np.all((x >= self.domain[0]) & (x <= self.domain[1])))
 
-    def margins(self, state: np.ndarray, first: np.ndarray, radius: float, groups=None
+    def constraint_shapes(self) -> list[np.ndarray]:
+        """(H, n, n) tube shapes each hard constraint is checked on, at the current online radii."""
+        whole = self.model.tube_shapes(self.tube.radius) if None in self.group_of else None
+        per_group = [self.model.group_shapes(g, t.radius) for g, t in enumerate(self.group_trackers)]
+        return [whole if g is None else per_group[g] for g in self.group_of]
+
+    def margins(self, state: np.ndarray, first: np.ndarray, groups=None
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Worst hard-constraint margin over each plan's tube (<= 0: inside), and the centres (B, H, n).
         An ``arrest`` constraint adds the rise of its value over the tube's last step (<= 0: the
@@ -145,15 +160,15 @@ class WorldSets:
         plans = self.plans(first)
         start = np.broadcast_to(np.asarray(state, float), (len(plans), len(state)))
         centres = self.roll(start, plans, groups)
-        shapes = self.model.tube_shapes(radius)
+        shapes = self.constraint_shapes()
         cuts = [0, *(groups or ()), len(plans)]
         worst = np.concatenate([self._worst(centres[i:j], shapes) for i, j in zip(cuts[:-1], cuts[1:])])
         return worst, centres
 
-    def _worst(self, centres: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+    def _worst(self, centres: np.ndarray, shapes: list[np.ndarray]) -> np.ndarray:
         worst = np.full(len(centres), -np.inf)
-        for c in self.hard:
-            worst = np.maximum(worst, c.sup(centres, shapes).max(axis=1))
+        for c, S in zip(self.hard, shapes):
+            worst = np.maximum(worst, c.sup(centres, S).max(axis=1))
         if self.H > 1:
             for c in self.arrest:
                 worst = np.maximum(worst, c.values(centres[:, -1]) - c.values(centres[:, -2]))
@@ -168,15 +183,14 @@ class WorldSets:
         rolled with the proposal in one loop (speed only: the same values either way)."""
         t0 = time.perf_counter()
         proposal = np.asarray(proposal, float).reshape(-1)
-        radius = self.tube.radius
         inside = self.in_domain(state)
         cands = None
         if self._speculate:
             cands = self._search(policy_action)
-            m_all, c_all = self.margins(state, np.vstack([proposal[None], cands]), radius, groups=(1,))
+            m_all, c_all = self.margins(state, np.vstack([proposal[None], cands]), groups=(1,))
             m0, c0 = m_all[:1], c_all[:1]
         else:
-            m0, c0 = self.margins(state, proposal[None], radius)
+            m0, c0 = self.margins(state, proposal[None])
         info = {"proposal": proposal.copy(), "certified": bool(inside and m0[0] <= 0), "intervened": False}
         action = proposal
         if info["certified"]:
@@ -184,7 +198,7 @@ class WorldSets:
         else:
             if cands is None:
                 cands = self._search(policy_action)
-                m, cen = self.margins(state, cands, radius)
+                m, cen = self.margins(state, cands)
             else:
                 m, cen = m_all[1:], c_all[1:]
             ok = (m <= 0) & inside
@@ -219,7 +233,7 @@ class WorldSets:
         if checked is not None and np.array_equal(checked[0], a):
             margin, centres = checked[1], checked[2]
         else:
-            m, c = self.margins(state, a[None], self.tube.radius)
+            m, c = self.margins(state, a[None])
             margin, centres = float(m[0]), c[0]
         inside = self.in_domain(state)
         self.outside_domain += not inside
@@ -237,8 +251,11 @@ class WorldSets:
             X = self.mu(X, np.broadcast_to(a, (len(X), len(a))))
             for t, x in zip(self.pending, X):
                 t["centre"] = x
+        G = len(self.group_trackers)
         self.pending.append({"start": k, "centre": c1, "radius": self.tube.radius, "missed": False,
-                             "missed_static": False, "resolved": False})
+                             "missed_static": False, "resolved": False,
+                             "group_radius": [t.radius for t in self.group_trackers],
+                             "group_missed": [False] * G, "group_missed_static": [False] * G})
         self._now = {"k": k, "c1": c1, "reach_radius": r_on, "cert_set": cert_set}
         self.last = {"reach": (c1, self.model.reach_shape(r_on)), "certified_world": cert_set,
                      "tube": (centres, self.tube.radius * self.model.scale), "margin": margin,
@@ -271,6 +288,7 @@ class WorldSets:
             if not on and not t["resolved"]:                    # the outcome is known: a miss
                 self.tube.update(True)
                 t["resolved"] = True
+            self._marginals(t, e, j)
             if j == self.H - 1:
                 if not t["resolved"]:
                     self.tube.update(False)
@@ -285,6 +303,20 @@ class WorldSets:
                 if self.certified.get(t):
                     self.violated.add(t)
         return violated
+
+    def _marginals(self, t: dict, e: np.ndarray, j: int) -> None:
+        """Score pending tube t's marginal tubes at its k = j + 1 (the same delayed feedback)."""
+        for g, (index, tracker) in enumerate(zip(self.model.groups, self.group_trackers)):
+            m = float(marginal_radius(e, self.group_inv[g][j], index))
+            scale = self.model.group_scale[g][j]
+            if m > t["group_radius"][g] * scale and not t["group_missed"][g]:
+                tracker.update(True)
+                t["group_missed"][g] = True
+            t["group_missed_static"][g] |= m > self.model.group_radius[g] * scale
+            if j == self.H - 1:
+                if not t["group_missed"][g]:
+                    tracker.update(False)
+                self.group_hits[g] += (not t["group_missed"][g], not t["group_missed_static"][g])
 
     def summary(self) -> dict:
         frac = lambda v: float(np.mean(v)) if len(v) else None
@@ -301,6 +333,7 @@ class WorldSets:
             "world_tube_nominal": self.p,
             "world_tube_horizon": self.H,
             "world_certified_coverage": frac(self.cert_hits),
+            **self._constraint_summary(),
             "safety_certified_steps": int(certified),
             "safety_uncertified_steps": int(len(self.certified) - certified),
             "safety_interventions": self.interventions if self.safe else None,
@@ -309,3 +342,18 @@ class WorldSets:
             "violations_while_certified_rate": len(self.violated) / certified if certified else None,
             "safety_ms_median": float(np.median(self.filter_ms)) if self.filter_ms else None,
         }
+
+    def _constraint_summary(self) -> dict:
+        """Per hard constraint: how often the real future of its states stayed in its marginal
+        tube over the whole H_s (online and static radius), and its online radius ratio."""
+        n = len(self.tube_all)
+        cov, cov_static, ratio = {}, {}, {}
+        for c, g in zip(self.hard, self.group_of):
+            if g is None:
+                continue
+            cov[c.name] = float(self.group_hits[g, 0] / n) if n else None
+            cov_static[c.name] = float(self.group_hits[g, 1] / n) if n else None
+            ratio[c.name] = self.group_trackers[g].ratio
+        return {"world_constraint_tube_coverage": cov or None,
+                "world_constraint_tube_coverage_static": cov_static or None,
+                "world_constraint_tube_radius_ratio": ratio or None}
