@@ -54,7 +54,7 @@ RECOVERY_FACTOR = 1.5
 #: The world-set and safety fields (mjadapt.safety.world.WorldSets.summary), null where they do
 #: not apply (no [safety] table, no surrogates).
 SAFETY_FIELDS = ("world_reach_coverage", "world_reach_coverage_static", "world_reach_nominal",
-                 "world_reach_radius_ratio", "world_tube_coverage", "world_tube_coverage_static",
+                 "world_reach_radius_ratio", "world_online_far_updates", "world_tube_coverage", "world_tube_coverage_static",
                  "world_tube_nominal", "world_tube_horizon", "world_certified_coverage",
                  "world_constraint_tube_coverage", "world_constraint_tube_coverage_static",
                  "world_constraint_tube_radius_ratio", "safety_certified_steps", "safety_uncertified_steps", "safety_interventions",

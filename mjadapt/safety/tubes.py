@@ -64,6 +64,10 @@ RIDGE = 1e-6             # eps of Q_k = D (R + eps I) D: the correlation is neve
 ONLINE_RANGE = 5.0
 #: ... while the long-run miss rate stays within this of 1 - p (see online_rate).
 ONLINE_TOLERANCE = 0.05
+#: The plain rule spends this share of the tolerance (the dead band: up to 5^0.8 = 3.6x) ...
+ONLINE_BAND = 0.8
+#: ... and the faster step beyond it keeps the tolerance up to this factor (online_far).
+ONLINE_FAR_RANGE = 100.0
 
 
 def online_rate(steps: int) -> float:
@@ -75,6 +79,20 @@ def online_rate(steps: int) -> float:
     holds with eta = ln(ONLINE_RANGE) / (ONLINE_TOLERANCE T): cruise (T = 2000) 0.016,
     car (500) 0.064, linear car (100) 0.32."""
     return math.log(ONLINE_RANGE) / (ONLINE_TOLERANCE * max(int(steps), 1))
+
+
+def online_far(rate: float) -> tuple[float, float]:
+    """(B, G) of the online radius's far range for the step ``rate`` (safety.online).
+
+    The radius is the plain rule's while the excess miss count |S| <= B = ONLINE_BAND
+    ln(ONLINE_RANGE) / eta (the radius within 3.6x of its static value); beyond it the step
+    is (1 + G) eta, with G chosen so that a radius that must move by ONLINE_FAR_RANGE
+    still ends within ONLINE_TOLERANCE of 1 - p: ln(FAR) = eta B + (1 + G) eta (S_max - B),
+    S_max = ln(ONLINE_RANGE) / eta. Cruise's pso-deep needs ~23x (the plain rule's 5x left
+    it 0.10 short); the price is a coarser step out there (x1.16 per miss at T = 2000)."""
+    ratio = math.log(ONLINE_FAR_RANGE) / math.log(ONLINE_RANGE)
+    band = ONLINE_BAND * math.log(ONLINE_RANGE) / rate
+    return band, (ratio - ONLINE_BAND) / (1.0 - ONLINE_BAND) - 1.0
 
 
 @dataclass

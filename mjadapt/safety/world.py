@@ -35,7 +35,7 @@ import numpy as np
 from mjadapt.safety.constraints import build_constraints
 from mjadapt.safety.online import QuantileTracker
 from mjadapt.safety.spec import SafetySpec
-from mjadapt.safety.tubes import TubeModel, block_inverses, centre_roller, marginal_radius, online_rate
+from mjadapt.safety.tubes import TubeModel, block_inverses, centre_roller, marginal_radius, online_far, online_rate
 from mjadapt.sdp.ellipsoids import minkowski_outer
 
 #: The data domain of mu_NN: the held-out states' range, widened by this fraction of it each side.
@@ -93,8 +93,9 @@ class WorldSets:
         p = self.model.probability
         self.p = p
         rate = kit.spec.online_rate or online_rate(steps)
-        self.reach = QuantileTracker(self.model.reach_radius, rate, p)
-        self.tube = QuantileTracker(self.model.tube_radius, rate, p)
+        band, gain = online_far(rate)
+        self.reach = QuantileTracker(self.model.reach_radius, rate, p, band, gain)
+        self.tube = QuantileTracker(self.model.tube_radius, rate, p, band, gain)
         self.inv = np.linalg.inv(self.model.shapes)             # (H, n, n)
         # the marginal tube each hard constraint is checked on (None: the whole tube, for a
         # calibration without marginal tubes)
@@ -328,6 +329,7 @@ class WorldSets:
             "world_reach_coverage_static": frac(self.reach_hits_static),
             "world_reach_nominal": self.p,
             "world_reach_radius_ratio": self.reach.ratio,
+            "world_online_far_updates": {"reach": self.reach.far_updates, "tube": self.tube.far_updates},
             "world_tube_coverage": {"all": frac(self.tube_all), "per_k": per_k(hits)},
             "world_tube_coverage_static": {"all": frac(self.tube_all_static), "per_k": per_k(hits_static)},
             "world_tube_nominal": self.p,
