@@ -66,7 +66,7 @@ def test_road_check_is_sound_on_sampled_points():
 
 
 def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5, arrest=False, heldout=None,
-               marginal=False):
+               marginal=False, clearance=0.0):
     """A double integrator [p, v] with action a (velocity change), a wall at p <= 1;
     ``heldout``: mu_NN's data states, whose v range is then the model domain; ``marginal``:
     the wall is checked on its own marginal tube of p (as tubes.fit makes for every task)."""
@@ -79,7 +79,7 @@ def _toy_world(H=5, backup=(-1.0,), radius=1.0, search_points=5, arrest=False, h
     if marginal:
         model.groups, model.group_scale, model.group_radius = ((0,),), np.ones((1, H)), np.array([radius])
     spec = SafetySpec(H, backup, 0.05, search_points, (), ("v",) if heldout is not None else ())
-    wall = Halfspace("wall", np.array([1.0, 0.0]), 1.0, hard=True, arrest=arrest)
+    wall = Halfspace("wall", np.array([1.0, 0.0]), 1.0, hard=True, arrest=arrest, clearance=clearance)
     kit = SafetyKit(spec, [wall], model, (1,) if heldout is not None else ())
     sur = SimpleNamespace(mu=mu, heldout={} if heldout is None else {"states": heldout})
     return WorldSets(kit, sur, [-1.0], [1.0], steps=100, safe=True), mu
@@ -176,6 +176,20 @@ def test_marginal_tubes_hold_the_states_they_read_at_p_on_fresh_rollouts():
     whole = model.tube_radius * model.scale * np.sqrt(model.shapes[:, 0, 0])
     own = model.group_radius[0] * model.group_scale[0] * np.sqrt(model.shapes[:, 0, 0])
     assert np.all(own < whole)
+
+
+def test_a_clearance_keeps_certified_plans_off_the_boundary_but_not_the_violation_count():
+    """Cruise's d_rel tube is ~0 wide a few steps ahead, so without a clearance +safe braked to
+    micrometres of the lead (and touched it once). A plan stopping 0.5 from the wall
+    certifies with clearance 0, not with 1; a real state past the wall by less than the
+    clearance but not past the wall itself is no violation."""
+    s = np.array([0.3, 0.2])                      # [0, -1, ...]: p = 0.5, then away from the wall
+    plain, _ = _toy_world(H=3)
+    kept, _ = _toy_world(H=3, clearance=1.0)
+    assert plain.margins(s, np.array([[0.0]]))[0][0] <= 0
+    assert kept.margins(s, np.array([[0.0]]))[0][0] > 0
+    kept.decided(0, s, np.array([-1.0]))
+    assert kept.arrived(1, np.array([0.9, 0.0])) == []           # inside the clearance, not a violation
 
 
 def test_a_braking_distance_longer_than_the_horizon_is_not_certified():
@@ -300,7 +314,11 @@ def test_safety_table_errors_name_the_field(tmp_path):
            ({"model_domain": ["a_lead"]}, "model_domain: unknown state 'a_lead'"),
            ({"constraints": {"c": {"coefficients": {"d_rel": -1.0}}, "s": {"coefficients": {"v": 1.0},
                                                                         "hard": False, "arrest": True}}},
-            r"\[safety.constraints.s\] arrest = True: only a hard halfspace")]
+            r"\[safety.constraints.s\] arrest = True: only a hard halfspace"),
+           ({"constraints": {"c": {"coefficients": {"d_rel": -1.0}, "clearance": -1.0}}}, "clearance = -1.0: must be non-negative"),
+           ({"constraints": {"c": {"coefficients": {"d_rel": -1.0}}, "s": {"coefficients": {"v": 1.0},
+                                                                        "hard": False, "clearance": 1.0}}},
+            r"\[safety.constraints.s\] clearance = 1.0: only a hard constraint")]
     for change, words in bad:
         with pytest.raises(TaskError, match=words):
             parse_safety("t.toml", {**ok, **change}, ["d_rel", "v"], [-3.0], [2.0], has_road=False)

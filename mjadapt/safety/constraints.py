@@ -43,9 +43,10 @@ class Halfspace:
     """a . s <= b; g(s) = a . s - b. ``arrest``: a tube checked against it must also end with
     g no longer rising along its centres (world.WorldSets.margins: the braking-distance condition)."""
 
-    def __init__(self, name: str, a: np.ndarray, b: float, hard: bool, arrest: bool = False):
+    def __init__(self, name: str, a: np.ndarray, b: float, hard: bool, arrest: bool = False,
+                 clearance: float = 0.0):
         self.name, self.a, self.b, self.hard = name, np.asarray(a, float), float(b), bool(hard)
-        self.arrest = bool(arrest)
+        self.arrest, self.clearance = bool(arrest), float(clearance)
 
     @property
     def indices(self) -> tuple[int, ...]:
@@ -65,9 +66,10 @@ class RoadBand:
 
     arrest = False
 
-    def __init__(self, name: str, ix: int, iy: int, road: RoadCurve, half_width: float, hard: bool):
+    def __init__(self, name: str, ix: int, iy: int, road: RoadCurve, half_width: float, hard: bool,
+                 clearance: float = 0.0):
         self.name, self.ix, self.iy, self.road = name, int(ix), int(iy), road
-        self.w, self.hard = float(half_width), bool(hard)
+        self.w, self.hard, self.clearance = float(half_width), bool(hard), float(clearance)
 
     @property
     def indices(self) -> tuple[int, ...]:
@@ -117,9 +119,9 @@ def _one(task, c: ConstraintSpec, names: list[str]) -> Constraint:
         a = np.zeros(len(names))
         for key, value in c.coefficients:
             a[names.index(key)] = value
-        return Halfspace(c.name, a, c.bound, c.hard, c.arrest)
+        return Halfspace(c.name, a, c.bound, c.hard, c.arrest, c.clearance)
     road: RoadCurve = scenario_module(task.scenario).safety_road(task)
-    return RoadBand(c.name, names.index(road.x), names.index(road.y), road, c.half_width, c.hard)
+    return RoadBand(c.name, names.index(road.x), names.index(road.y), road, c.half_width, c.hard, c.clearance)
 
 
 def violation_metrics(task, states: np.ndarray) -> dict:

@@ -16,6 +16,7 @@ checked *exactly* on an ellipsoid (constraints.py):
     bound = 0.0
     hard = true                        # hard: +safe enforces it; soft: reported only
     arrest = true                      # the backup must also arrest the approach within H_s
+    clearance = 2.0                    # the check certifies g <= -clearance (a violation is still g > 0)
 
     [safety.constraints.road]          # |y - y_r(x)| <= half_width (car scenarios)
     kind = "road"
@@ -44,9 +45,13 @@ class _ConstraintTable:
     bound: float = 0.0
     half_width: float = 0.0
     arrest: bool = False
+    clearance: float = 0.0
 
     def check(self) -> None:
         require(self.kind in CONSTRAINT_KINDS, "kind", self.kind, f"must be one of {', '.join(CONSTRAINT_KINDS)}")
+        require(self.clearance >= 0, "clearance", self.clearance, "must be non-negative (the constraint's units)")
+        if self.clearance:
+            require(self.hard, "clearance", self.clearance, "only a hard constraint is checked, so only it has a clearance")
         if self.kind == "road":
             require(self.half_width > 0, "half_width", self.half_width, "must be positive (m)")
         if self.arrest:
@@ -65,6 +70,7 @@ class ConstraintSpec:
     bound: float = 0.0
     half_width: float = 0.0
     arrest: bool = False     # the backup's tube must end with this constraint's value not rising
+    clearance: float = 0.0   # the safety check certifies a tube only with g <= -clearance on it
 
 
 @dataclass(frozen=True)
@@ -162,7 +168,8 @@ def parse_safety(file: str, table, state_names, action_low, action_high, has_roa
             if not has_road:
                 raise TaskError(f"{cwhere} kind = \"road\": this task's scenario declares no road "
                                 f"(its module has no safety_road)")
-        out.append(ConstraintSpec(cname, c.kind, c.hard, pairs, c.bound, c.half_width, c.arrest))
+        out.append(ConstraintSpec(cname, c.kind, c.hard, pairs, c.bound, c.half_width, c.arrest,
+                                  c.clearance))
     if not any(c.hard for c in out):
         raise TaskError(f"{where}: at least one constraint must be hard (+safe enforces the hard ones)")
     return SafetySpec(head.horizon, backup, head.online_rate, head.search_points, tuple(out),

@@ -168,8 +168,8 @@ class WorldSets:
 
     def _worst(self, centres: np.ndarray, shapes: list[np.ndarray]) -> np.ndarray:
         worst = np.full(len(centres), -np.inf)
-        for c, S in zip(self.hard, shapes):
-            worst = np.maximum(worst, c.sup(centres, S).max(axis=1))
+        for c, S in zip(self.hard, shapes):    # certified: g + clearance <= 0 over the tube
+            worst = np.maximum(worst, c.sup(centres, S).max(axis=1) + c.clearance)
         if self.H > 1:
             for c in self.arrest:
                 worst = np.maximum(worst, c.values(centres[:, -1]) - c.values(centres[:, -2]))
