@@ -37,14 +37,16 @@ RUNS = [  # (folder, what it measures, the command)
      "--method cem@10 --method cem@10~online"),
 ]
 #: The commit each run was made at (metrics.json does not carry it). The safety runs were
-#: remade after the arrest and model-domain conditions of +safe; the others are older, and
-#: the code they exercise did not change their numbers (see the header text).
-MADE_AT = {"cruise-map-safe": "4f498bd", "car-off-road": "f032a55", "cruise-deploy-safe": "f032a55", "cruise-lead-brakes": "f032a55",
-           "cruise-cut-in": "f032a55", "cruise-brake-hard": "f032a55"}
+#: remade after +safe's constraint tubes; the others are older, and the code they exercise
+#: did not change their numbers (see the header text).
+SAFETY_COMMIT = "ebca09a"
+MADE_AT = {name: SAFETY_COMMIT for name in ("cruise-map-safe", "car-off-road", "cruise-deploy-safe",
+                                            "cruise-lead-brakes", "cruise-cut-in", "cruise-brake-hard")}
 DEFAULT_COMMIT = "2d2a042"
 MAP_CMD = ("python -c 'from mjadapt.bench import bench; bench(tasks=[\"cruise\"], methods=[\"none\"], "
            "seeds=[0], variants=[\"deploy\"], sweep=False, map_methods=[\"lifted-sdp+cmp\", "
-           "\"lifted-sdp+cmp+safe\", \"grid@10+safe\", \"cem@10+safe\", \"pso+cmp+safe\"], map_seeds=[0], "
+           "\"lifted-sdp+cmp+safe\", \"grid@10+safe\", \"cem@10+safe\", \"pso+cmp+safe\", \"lifted-sdp@10+safe\"], "
+           "map_seeds=[0], "
            "scaling=False, out=OUT)'")
 SAFETY = ("--method none --method none+safe --method grid@10 --method grid@10+safe --method cem@10 --method "
           "cem@10+safe --method lifted-sdp+cmp --method lifted-sdp+cmp+safe --method lifted-sdp@10 --method "
@@ -55,19 +57,22 @@ COLS = [("collided", "collided"), ("min gap (m)", "min_gap_m"), ("hard violation
         ("path error (m)", "path_error_mean"), ("path ratio to π*", "path"), ("action TV", "action_total_variation"),
         ("TV ratio to π*", "tv"), ("saturation", "action_saturation"), ("μ_NN error first → last 10 %", "model"),
         ("update ms", "online_update_ms_median"), ("+safe ms", "safety_ms_median"),
-        ("solve ms median", "solve_ms_median"), ("world reach coverage", "world_reach_coverage")]
+        ("solve ms median", "solve_ms_median"), ("world reach coverage", "world_reach_coverage"),
+        ("constraint tube coverage", "world_constraint_tube_coverage"),
+        ("violations while certified", "violations_while_certified_rate")]
 
 L = ["# Targeted runs", "",
      "What `mjadapt bench --quick` leaves out (full horizons, the safety variants, the path objective, the",
      "held-out setting, the scheduled shifts), one `mjadapt run` each, seed 0, made at the git commit each",
-     "section names. The safety runs are from `f032a55`, after `+safe`'s arrest and model-domain conditions",
-     "(the code since changes only documentation and the online module's docstring). The others are from",
+     f"section names. The safety runs and the cruise map with `+safe` are from `{SAFETY_COMMIT}`, after `+safe`'s",
+     "constraint tubes (each hard constraint checked on the marginal tube of the states it reads) and the",
+     "online radius's far range for the monitored sets (docs/design.md §3.12). The others are from",
      "`2d2a042`: the quick bench at that commit and at `441941f` agreed in every field but timings and the",
      "wall-clock-budgeted PSO's; after `441941f` only `+safe`, the bench's estimate, the profiler and",
      "documentation changed (the shipped nominal artifacts are the bits the cache trained), none of which",
      "these runs' methods use (on cruise the safety-check counts of a method without `+safe` would now",
      "include the new conditions); `cem@10~online`'s lag-step collision (−63.63 m) was reproduced at",
-     "`84815bb`. The cruise shift map with `+safe` (the last section) is from `4f498bd` and `7d007e2`. Each folder holds the run's",
+     "`84815bb` (their world-set columns predate the constraint tubes and the far range). Each folder holds the run's",
      "`metrics.json` (every field, docs/design.md §2.4); the tables below are written from them by",
      "`python results/targeted/write_readme.py results/targeted`. `SAFETY`",
      f"stands for the safety methods: `{SAFETY}`.", ""]
@@ -97,6 +102,9 @@ for name, what, cmd in RUNS:
                 cells.append(f"{fmt(v / none['path_error_mean'])}×" if v is not None and none else "—")
             elif k == "tv":
                 cells.append(f"{fmt(r['action_total_variation'] / none['action_total_variation'])}×" if none else "—")
+            elif k == "world_constraint_tube_coverage":
+                v = r.get(k)
+                cells.append(", ".join(fmt(x) for x in v.values()) if v else "—")
             elif k == "model":
                 cells.append(f"{fmt(r.get('model_error_first'))} → {fmt(r.get('model_error_last'))}")
             else:
@@ -108,12 +116,11 @@ if MAP.is_dir():
     points = sorted(MAP.glob("cruise-map-*/metrics.json"))
     L += ["## `cruise-map-safe`: #30: the cruise shift map (v_set × ego lag) with `+safe`", "",
           f"`{MAP_CMD}` ({len(points)} points, the full 2000 steps, seed 0, the deploy surrogates at every "
-          f"point, made at `{MADE_AT['cruise-map-safe']}`; `lifted-sdp@10+safe` was added at `7d007e2`, the same "
-          "`mjadapt/`, by the same command with `map_methods=[\"lifted-sdp@10+safe\"]`, its `none` identical in "
-          "every non-timing field; each point's metrics.json is in its folder)", "",
+          f"point, made at `{MADE_AT['cruise-map-safe']}`; each point's metrics.json is in its folder)", "",
           "![the map: tracking ratio to π* per point, collisions marked](cruise-map-safe/map-cruise-vset-egolag.png)", "",
-          "| point | method | collided | min gap (m) | tracking ratio to π* | +safe interventions | +safe ms |",
-          "|:---|:---|---:|---:|---:|---:|---:|"]
+          "| point | method | collided | min gap (m) | tracking ratio to π* | +safe interventions | +safe ms | "
+          "world reach coverage |",
+          "|:---|:---|---:|---:|---:|---:|---:|---:|"]
     per_method = {}
     for path in points:
         d = json.loads(path.read_text())
@@ -123,7 +130,8 @@ if MAP.is_dir():
             ratio = r["tracking_error_mean"] / none["tracking_error_mean"]
             per_method.setdefault(r["method"], []).append((bool(r.get("collided")), r.get("min_gap_m"), ratio))
             L.append(f"| {point} | `{r['method']}` | {fmt(r.get('collided'))} | {fmt(r.get('min_gap_m'))} | "
-                     f"{fmt(ratio)}× | {fmt(r.get('safety_interventions'))} | {fmt(r.get('safety_ms_median'))} |")
+                     f"{fmt(ratio)}× | {fmt(r.get('safety_interventions'))} | {fmt(r.get('safety_ms_median'))} | "
+                     f"{fmt(r.get('world_reach_coverage'))} |")
     L += ["", "Per method over the points (collisions, smallest gap, tracking ratio to π\\* from best to worst):", ""]
     for m, rows in per_method.items():
         L.append(f"- `{m}`: {sum(c for c, _, _ in rows)} of {len(rows)} points collided, smallest gap "
