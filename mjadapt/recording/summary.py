@@ -60,8 +60,11 @@ def summary_text(info: dict, path: Path | str | None = None) -> str:
         shown = [k for k in _metric_rows(runs) if any(r.get(k) is not None for r in runs)]   # null everywhere: left out
         lines += ["  " + s for s in _table(["metric", *names], [[k, *(_fmt(r.get(k)) for r in runs)] for k in shown])]
         for k in _metric_rows(runs, dicts=True):
-            lines.append(f"  {k}:")
-            lines += [f"    {n}: {_fmt(r.get(k))}" for n, r in zip(names, runs) if r.get(k)]
+            rows = [f"{n}: {_fmt(r.get(k))}" for n, r in zip(names, runs) if r.get(k)]
+            if len(rows) == 1:     # one method has it: one line
+                lines.append(f"  {k}: {rows[0]}")
+            else:
+                lines += [f"  {k}:", *(f"    {row}" for row in rows)]
     else:
         lines.append("metrics: none stored")
     return "\n".join(lines)
