@@ -105,6 +105,7 @@ class WorldSets:
                                                                             if groups else ())]
         self.group_inv = [block_inverses(self.model.shapes, g) for g in groups]
         self.group_hits = np.zeros((len(groups), 2))            # whole-horizon hits online, static
+        self._shapes = self.constraint_shapes()   # the radii move only as outcomes arrive
         extra = [self.backup] if self.backup is not None else []
         self.candidates = np.vstack([_grid(self.low, self.high, kit.spec.search_points), *extra])
         self.index = list(kit.domain_index)
@@ -161,7 +162,7 @@ class WorldSets:
         plans = self.plans(first)
         start = np.broadcast_to(np.asarray(state, float), (len(plans), len(state)))
         centres = self.roll(start, plans, groups)
-        shapes = self.constraint_shapes()
+        shapes = self._shapes
         cuts = [0, *(groups or ()), len(plans)]
         worst = np.concatenate([self._worst(centres[i:j], shapes) for i, j in zip(cuts[:-1], cuts[1:])])
         return worst, centres
@@ -298,6 +299,7 @@ class WorldSets:
             else:
                 keep.append(t)
         self.pending = keep
+        self._shapes = self.constraint_shapes()
         violated = [c.name for c in self.hard if c.values(s) > 0]
         if violated:
             for t in range(max(0, k1 - self.H), k1):
